@@ -1,0 +1,79 @@
+"""jaxbrach: a differentiable, batched simulator of a two-link brachiating robot.
+
+Implements Nguyen & Liu, "Robust Control of a Brachiating Robot" with the conventions of
+DESIGN.md: physics, the feedback-linearization, sliding-mode and target-dynamics controllers,
+hybrid grasps on a sloped member or ladder, batched RK4 rollouts in ``lax.scan``.
+"""
+
+from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics, limit_torque
+from ._dynamics import (
+    ModelTerms,
+    acceleration,
+    bias,
+    energy,
+    forward_dynamics,
+    mass_matrix,
+    model_terms,
+    plastic_impact,
+    points,
+    swap_coordinates,
+)
+from ._errors import InputError
+from ._oscillator import Oscillator, oscillator
+from ._robot import Chain, Link, Robot, chain, paper_robot, validate_robot
+from ._rollout import (
+    FAILURES,
+    SimConfig,
+    SimParams,
+    State,
+    Summary,
+    Trace,
+    rollout,
+    simulate,
+    step,
+    validate,
+)
+from ._scenarios import SCENARIOS, Scenario, scenario
+from ._world import Ladder, Member, ladder
+
+__all__ = [
+    "FAILURES",
+    "Chain",
+    "FeedbackLinearization",
+    "InputError",
+    "Ladder",
+    "Link",
+    "Member",
+    "ModelTerms",
+    "Oscillator",
+    "Robot",
+    "SCENARIOS",
+    "Scenario",
+    "SimConfig",
+    "SimParams",
+    "SlidingMode",
+    "State",
+    "Summary",
+    "TargetDynamics",
+    "Trace",
+    "acceleration",
+    "bias",
+    "chain",
+    "energy",
+    "forward_dynamics",
+    "ladder",
+    "limit_torque",
+    "mass_matrix",
+    "model_terms",
+    "oscillator",
+    "paper_robot",
+    "plastic_impact",
+    "points",
+    "rollout",
+    "scenario",
+    "simulate",
+    "step",
+    "swap_coordinates",
+    "validate",
+    "validate_robot",
+]

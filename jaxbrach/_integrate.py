@@ -1,0 +1,77 @@
+"""Fixed-step RK4 with its free third-order dense output and event location inside a step.
+
+The dense output (the natural continuous extension of classical RK4) reuses the four stage
+derivatives, and the guard is located on the cubic Hermite interpolant of its own values and
+rates at both ends of the step, so locating an event costs no extra dynamics evaluation.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def rk4_stages(f, y, h):
+    """The four stage derivatives of classical RK4 for ``y' = f(y, c)``, ``c`` the stage
+    fraction of the step (0, 1/2, 1/2, 1). ``f`` returns ``(dy, aux)``; ``aux`` (e.g. the
+    torque) is returned per stage."""
+    k1, a1 = f(y, 0.0)
+    k2, a2 = f(jax.tree.map(lambda x, k: x + 0.5 * h * k, y, k1), 0.5)
+    k3, a3 = f(jax.tree.map(lambda x, k: x + 0.5 * h * k, y, k2), 0.5)
+    k4, a4 = f(jax.tree.map(lambda x, k: x + h * k, y, k3), 1.0)
+    return (k1, k2, k3, k4), (a1, a2, a3, a4)
+
+
+def dense_weights(theta):
+    """Weights ``b_i(theta)`` of RK4's continuous extension; ``b_i(1)`` are ``1/6, 1/3, 1/3, 1/6``."""
+    t2 = theta * theta
+    t3 = t2 * theta
+    b1 = theta - 1.5 * t2 + (2.0 / 3.0) * t3
+    b23 = t2 - (2.0 / 3.0) * t3
+    b4 = -0.5 * t2 + (2.0 / 3.0) * t3
+    return b1, b23, b23, b4
+
+
+def dense_state(y, ks, h, theta):
+    """State at ``t0 + theta h`` (third order); ``theta = 1`` gives the RK4 step."""
+    b = dense_weights(theta)
+    return jax.tree.map(
+        lambda x, k1, k2, k3, k4: x + h * (b[0] * k1 + b[1] * k2 + b[2] * k3 + b[3] * k4), y, *ks
+    )
+
+
+def hermite(g0, g1, dg0, dg1, theta):
+    """Cubic Hermite on [0, 1] with values ``g0, g1`` and slopes ``dg0, dg1`` (per unit theta),
+    and its derivative in theta."""
+    t2 = theta * theta
+    t3 = t2 * theta
+    h00 = 2 * t3 - 3 * t2 + 1
+    h10 = t3 - 2 * t2 + theta
+    h01 = -2 * t3 + 3 * t2
+    h11 = t3 - t2
+    value = h00 * g0 + h10 * dg0 + h01 * g1 + h11 * dg1
+    slope = (6 * t2 - 6 * theta) * (g0 - g1) + (3 * t2 - 4 * theta + 1) * dg0 + (3 * t2 - 2 * theta) * dg1
+    return value, slope
+
+
+def locate_crossing(g0, g1, dg0, dg1, found, iterations: int = 3):
+    """Fraction ``theta`` in [0, 1] where the guard's Hermite interpolant crosses zero.
+
+    Newton iterations under ``stop_gradient`` from the secant guess, then one differentiable
+    Newton step, so gradients equal those of the exact root (implicit function theorem):
+    ``dtheta = -dg / g'``. Where ``found`` is false the result is 1 and every division is made
+    safe first, so no NaN reaches gradients through the branch not taken.
+    """
+    safe_gap = jnp.where(found, g0 - g1, 1.0)
+    theta = jnp.where(found, g0 / safe_gap, 1.0)
+    sg = jax.lax.stop_gradient
+    g0s, g1s, d0s, d1s = sg(g0), sg(g1), sg(dg0), sg(dg1)
+    theta = sg(jnp.clip(theta, 0.0, 1.0))
+    for _ in range(iterations):
+        value, slope = hermite(g0s, g1s, d0s, d1s, theta)
+        ok = found & (slope > 0)
+        theta = jnp.clip(theta - jnp.where(ok, value / jnp.where(ok, slope, 1.0), 0.0), 0.0, 1.0)
+    value, slope = hermite(g0, g1, dg0, dg1, theta)
+    ok = found & (slope > 0)
+    theta = theta - jnp.where(ok, value / jnp.where(ok, slope, 1.0), 0.0)
+    return jnp.where(found, jnp.clip(theta, 0.0, 1.0), 1.0)

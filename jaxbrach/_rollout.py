@@ -1,0 +1,430 @@
+"""Hybrid rollouts: RK4 in ``lax.scan``, grasps located inside the step, masked resets.
+
+One rollout is a pure function ``rollout(config, params, q0, dq0)``; ``jax.vmap`` it over any
+leaves of ``params`` and the initial state and each rollout resets on its own. Nothing loops in
+Python over time steps or rollouts.
+
+Time keeping: the scan runs on the grid ``t_n = n dt``. A grasp found at ``t*`` inside step
+``n`` resets the state at ``t*``; the next step then runs from ``t*`` to ``t_{n+2}`` (size
+``dt + lag``), so the grid never shifts and ``t*`` stays differentiable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _dynamics as dyn
+from ._controllers import Controller, limit_torque, validate_controller
+from ._integrate import dense_state, locate_crossing, rk4_stages
+from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
+from ._oscillator import Oscillator, Stride, evaluate, stride_setting, validate_oscillator
+from ._robot import Robot, chain, validate_robot
+from ._world import Ladder, Member, start_handhold, validate_world
+
+RUNNING, SUCCESS, FAILED = 0, 1, 2
+FAILURES = ("none", "gripper_strike", "elbow_strike", "non_finite", "timeout")
+NO_FAILURE, GRIPPER_STRIKE, ELBOW_STRIKE, NON_FINITE, TIMEOUT = range(5)
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static settings of a rollout (hashable; changing one recompiles).
+
+    Attributes:
+        dt: s, RK4 step (default 1 ms).
+        duration: s, horizon; a rollout that has not made ``target_strides`` grasps by then
+            fails with ``timeout``.
+        target_strides: grasps that make a success; the rollout stops (freezes) there.
+        max_strides: grasps recorded in the summary (default ``target_strides``).
+        impact: ``"plastic"`` (floating-base plastic impact) or ``"arrest"`` (all velocity lost).
+        swap: ``"physical"`` (the other physical link holds after a grasp) or ``"relabel"``
+            (keep the start's link parameters on every swing, as if the robot were symmetric).
+        output: ``"summary"`` (memory independent of the horizon) or ``"trace"``.
+        decimate: steps per trace sample, and per checkpointed chunk.
+        event: ``"locate"`` (reset at the located crossing time) or ``"step_end"`` (masked reset
+            at the end of the step, whose gradients miss the event-time term; for comparison).
+        smooth_limit: use ``u_max tanh(tau/u_max)`` instead of the hard clip.
+        checkpoint: rematerialise each chunk of ``decimate`` steps in reverse mode, so memory
+            grows with ``duration / (dt decimate)`` instead of ``duration / dt``.
+    """
+
+    dt: float = 1e-3
+    duration: float = 10.0
+    target_strides: int = 1
+    max_strides: int | None = None
+    impact: str = "plastic"
+    swap: str = "physical"
+    output: str = "summary"
+    decimate: int = 10
+    event: str = "locate"
+    smooth_limit: bool = False
+    checkpoint: bool = False
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n_steps // self.decimate)
+
+    @property
+    def slots(self) -> int:
+        return max(self.max_strides or self.target_strides, self.target_strides, 1)
+
+    def validate(self) -> "SimConfig":
+        check_positive("dt", self.dt)
+        check_positive("duration", self.duration)
+        if self.duration < self.dt:
+            raise InputError(f"duration={self.duration:g} s must be at least dt={self.dt:g} s")
+        if self.dt > 0.05:
+            raise InputError(f"dt={self.dt:g} s is too coarse for RK4 here; use dt in (0, 0.05] s")
+        if int(self.target_strides) != self.target_strides or self.target_strides < 1:
+            raise InputError(f"target_strides={self.target_strides} must be an integer >= 1")
+        if self.max_strides is not None and (int(self.max_strides) != self.max_strides or self.max_strides < 1):
+            raise InputError(f"max_strides={self.max_strides} must be an integer >= 1")
+        if int(self.decimate) != self.decimate or self.decimate < 1:
+            raise InputError(f"decimate={self.decimate} must be an integer >= 1")
+        check_choice("impact", self.impact, ("plastic", "arrest"))
+        check_choice("swap", self.swap, ("physical", "relabel"))
+        check_choice("output", self.output, ("summary", "trace"))
+        check_choice("event", self.event, ("locate", "step_end"))
+        return self
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SimParams:
+    """Everything numeric about one rollout; every leaf may be batched under ``vmap``.
+
+    Attributes:
+        robot: the simulated plant.
+        controller: :class:`FeedbackLinearization`, :class:`SlidingMode` or
+            :class:`TargetDynamics`.
+        world: :class:`Member` or :class:`Ladder`.
+        oscillator: per-stride schedule of ``alpha0, nu0, omega``.
+        u_max: N m, elbow torque limit (``inf`` for none).
+        model: the robot the controller believes in; ``None`` means the plant itself, and then
+            one evaluation of the model per RK4 stage serves both.
+    """
+
+    robot: Robot
+    controller: Controller
+    world: Member | Ladder
+    oscillator: Oscillator
+    u_max: jax.Array | float = float("inf")
+    model: Robot | None = None
+
+
+class State(NamedTuple):
+    """Rollout state carried through the scan (one rollout; shapes without batch)."""
+
+    q: jax.Array  # (2,) rad
+    dq: jax.Array  # (2,) rad/s
+    support: jax.Array  # int, physical link holding
+    handhold: jax.Array  # (2,) m, global
+    stride: jax.Array  # int, grasps made
+    step: jax.Array  # int, grid index n: the state is at n dt - lag
+    lag: jax.Array  # s, in [0, dt)
+    reset_step: jax.Array  # int, grid index of the oscillator's clock origin
+    reset_lag: jax.Array  # s, the origin is at reset_step dt - reset_lag
+    setting: Stride  # the current stride's oscillator
+    status: jax.Array  # int: RUNNING, SUCCESS, FAILED
+    failure: jax.Array  # int: index into FAILURES
+    end_time: jax.Array  # s, time of success or failure (nan while running)
+    peak_torque: jax.Array  # N m, max |tau| over all RK4 stages so far
+    tau: jax.Array  # N m, torque at the end of the last step
+    grasp_times: jax.Array  # (K,) s
+    grasp_points: jax.Array  # (K, 2) m
+
+
+class Summary(NamedTuple):
+    """What a rollout achieved; memory independent of the horizon.
+
+    ``grasp_times`` (s), ``grasp_points`` (m, global) and ``stride_lengths`` (m, distance from
+    the previous handhold) have ``K = config.slots`` entries, ``nan`` beyond ``strides``.
+    ``failure`` indexes :data:`FAILURES`; ``end_time`` is when the rollout succeeded or failed.
+    ``climb`` (m) is the height of the last handhold above the first; ``max_abs_torque`` (N m).
+    """
+
+    strides: jax.Array
+    grasp_times: jax.Array
+    grasp_points: jax.Array
+    stride_lengths: jax.Array
+    success: jax.Array
+    failure: jax.Array
+    end_time: jax.Array
+    climb: jax.Array
+    max_abs_torque: jax.Array
+    final_q: jax.Array
+    final_dq: jax.Array
+
+
+class Trace(NamedTuple):
+    """Samples every ``decimate`` steps, leading axis time (``config.n_chunks`` samples)."""
+
+    t: jax.Array  # s
+    q: jax.Array  # (T, 2)
+    dq: jax.Array  # (T, 2)
+    theta: jax.Array  # rad, theta1 + theta2/2
+    alpha: jax.Array  # rad, oscillator
+    tau: jax.Array  # N m
+    support: jax.Array
+    handhold: jax.Array  # (T, 2)
+    stride: jax.Array
+    status: jax.Array
+
+
+def _chain(robot: Robot, support, config: SimConfig):
+    return chain(robot, support if config.swap == "physical" else 0)
+
+
+def _guard(world, c, handhold, stride, q, dq):
+    """Guard value ``g``, its rate ``dg/dt`` (1/s), grasp validity and the strike flags."""
+
+    def guard_of(qq):
+        p = dyn.points(c, qq)
+        value, valid = world.guard(handhold + p.gripper, handhold, stride)
+        return value, (valid, p)
+
+    g, dg, (valid, p) = jax.jvp(guard_of, (q,), (dq,), has_aux=True)
+    strike_elbow, strike_gripper = world.strike(handhold + p.elbow, handhold + p.gripper, handhold)
+    return g, dg, valid, strike_elbow, strike_gripper, p.gripper
+
+
+def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
+    """The state at t = 0: holding the first handhold with physical link 0."""
+    q0 = jnp.asarray(q0, dtype=float)
+    dq0 = jnp.asarray(dq0, dtype=float)
+    zero = jnp.zeros((), q0.dtype)
+    k = config.slots
+    setting = params.controller.stride_start(stride_setting(params.oscillator, 0), q0, dq0)
+    izero = jnp.zeros((), jnp.int32)
+    return State(
+        q=q0,
+        dq=dq0,
+        support=izero,
+        handhold=start_handhold(params.world).astype(q0.dtype),
+        stride=izero,
+        step=izero,
+        lag=zero,
+        reset_step=izero,
+        reset_lag=zero,
+        setting=setting,
+        status=izero,
+        failure=izero,
+        end_time=jnp.full((), jnp.nan, q0.dtype),
+        peak_torque=zero,
+        tau=zero,
+        grasp_times=jnp.full((k,), jnp.nan, q0.dtype),
+        grasp_points=jnp.full((k, 2), jnp.nan, q0.dtype),
+    )
+
+
+def step(config: SimConfig, params: SimParams, s: State) -> State:
+    """Advance one grid step (or from a located grasp to the next grid point)."""
+    dt = config.dt
+    c = _chain(params.robot, s.support, config)
+    c_model = None if params.model is None else _chain(params.model, s.support, config)
+    h = dt + s.lag
+    clock0 = (s.step - s.reset_step).astype(h.dtype) * dt + s.reset_lag - s.lag
+
+    def field(y, frac):
+        q, dq = y
+        terms = dyn.model_terms(c, q, dq)
+        model_terms = terms if c_model is None else dyn.model_terms(c_model, q, dq)
+        alpha, dalpha, ddalpha = evaluate(s.setting, clock0 + frac * h)
+        tau = params.controller.torque(model_terms, q, dq, alpha, dalpha, ddalpha)
+        tau = limit_torque(tau, params.u_max, config.smooth_limit)
+        return (dq, dyn.acceleration(terms, tau)), tau
+
+    y0 = (s.q, s.dq)
+    ks, taus = rk4_stages(field, y0, h)
+    q1, dq1 = dense_state(y0, ks, h, 1.0)
+
+    g0, dg0, *_ = _guard(params.world, c, s.handhold, s.stride, s.q, s.dq)
+    g1, dg1, valid, strike_elbow, strike_gripper, _ = _guard(params.world, c, s.handhold, s.stride, q1, dq1)
+    running = (s.status == RUNNING) & (s.step < config.n_steps)
+    finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(dq1))
+    grasp = running & finite & (g0 < 0) & (g1 >= 0) & valid
+
+    if config.event == "locate":
+        frac = locate_crossing(g0, g1, h * dg0, h * dg1, grasp)
+    else:
+        frac = jnp.ones_like(h)
+    q_hit, dq_hit = dense_state(y0, ks, h, frac)
+    t_hit = (s.step + 1).astype(h.dtype) * dt - (1.0 - frac) * h
+
+    # reset: impact, role swap, new handhold, oscillator restarted at t_hit
+    new_support = 1 - s.support
+    c_new = _chain(params.robot, new_support, config)
+    grip_hit = dyn.points(c, q_hit).gripper
+    if config.impact == "plastic":
+        q_post, dq_post = dyn.plastic_impact(c, c_new, q_hit, dq_hit)
+    else:
+        q_post, _ = dyn.swap_coordinates(q_hit, dq_hit)
+        dq_post = jnp.zeros_like(dq_hit)
+    new_stride = s.stride + 1
+    setting_post = params.controller.stride_start(
+        stride_setting(params.oscillator, new_stride), q_post, dq_post
+    )
+    slot = jnp.arange(config.slots) == s.stride
+    done = new_stride >= config.target_strides
+
+    peak = jnp.maximum(s.peak_torque, jnp.max(jnp.abs(jnp.stack(taus))))
+    failure = jnp.where(
+        ~finite,
+        NON_FINITE,
+        jnp.where(strike_elbow, ELBOW_STRIKE, jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE)),
+    )
+    failed = running & ~grasp & (failure != NO_FAILURE)
+    advance = running & ~grasp & ~failed
+    t1 = (s.step + 1).astype(h.dtype) * dt
+
+    def pick(on_grasp, on_advance, old):
+        return jnp.where(grasp, on_grasp, jnp.where(advance, on_advance, old))
+
+    return State(
+        q=pick(q_post, q1, s.q),
+        dq=pick(dq_post, dq1, s.dq),
+        support=jnp.where(grasp, new_support, s.support),
+        handhold=jnp.where(grasp, s.handhold + grip_hit, s.handhold),
+        stride=jnp.where(grasp, new_stride, s.stride),
+        step=jnp.where(running, s.step + 1, s.step),
+        lag=pick((1.0 - frac) * h, jnp.zeros_like(h), s.lag),
+        reset_step=jnp.where(grasp, s.step + 1, s.reset_step),
+        reset_lag=jnp.where(grasp, (1.0 - frac) * h, s.reset_lag),
+        setting=jax.tree.map(lambda a, b: jnp.where(grasp, a, b), setting_post, s.setting),
+        status=jnp.where(grasp & done, SUCCESS, jnp.where(failed, FAILED, s.status)),
+        failure=jnp.where(failed, failure, s.failure),
+        end_time=jnp.where(grasp & done, t_hit, jnp.where(failed, t1, s.end_time)),
+        peak_torque=jnp.where(running & finite, peak, s.peak_torque),
+        tau=jnp.where(running & finite, taus[3], s.tau),
+        grasp_times=jnp.where(grasp & slot, t_hit, s.grasp_times),
+        grasp_points=jnp.where((grasp & slot)[:, None], s.handhold + grip_hit, s.grasp_points),
+    )
+
+
+def summarize(config: SimConfig, params: SimParams, s: State) -> Summary:
+    """Summary of a final state (a rollout still running at the horizon has timed out)."""
+    timed_out = s.status == RUNNING
+    start = start_handhold(params.world).astype(s.handhold.dtype)
+    previous = jnp.concatenate([start[None], s.grasp_points[:-1]], axis=0)
+    gap = s.grasp_points - previous
+    lengths = jnp.sqrt(jnp.sum(gap * gap, axis=-1))  # nan beyond the strides made
+    horizon = jnp.asarray(config.n_steps * config.dt, s.lag.dtype)
+    return Summary(
+        strides=s.stride,
+        grasp_times=s.grasp_times,
+        grasp_points=s.grasp_points,
+        stride_lengths=lengths,
+        success=s.status == SUCCESS,
+        failure=jnp.where(timed_out, TIMEOUT, s.failure),
+        end_time=jnp.where(timed_out, horizon, s.end_time),
+        climb=s.handhold[1] - start[1],
+        max_abs_torque=s.peak_torque,
+        final_q=s.q,
+        final_dq=s.dq,
+    )
+
+
+def rollout(config: SimConfig, params: SimParams, q0, dq0=None):
+    """Simulate one rollout from ``q0`` (rad, shape (2,)) and ``dq0`` (rad/s, default rest).
+
+    Pure and traceable: ``jax.jit``, ``jax.vmap`` and ``jax.grad`` apply. Inputs are *not*
+    validated here (use :func:`simulate`, or :func:`validate` first).
+
+    Returns:
+        A :class:`Summary`, or ``(Summary, Trace)`` when ``config.output == "trace"``.
+    """
+    q0 = jnp.asarray(q0, dtype=float)
+    dq0 = jnp.zeros_like(q0) if dq0 is None else jnp.asarray(dq0, dtype=q0.dtype)
+    state = initial_state(config, params, q0, dq0)
+    trace = config.output == "trace"
+
+    def inner(s, _):
+        return step(config, params, s), None
+
+    def chunk(s, _):
+        s, _ = jax.lax.scan(inner, s, None, length=config.decimate)
+        return s, (_trace_sample(config, s) if trace else None)
+
+    if config.checkpoint:
+        chunk = jax.checkpoint(chunk)
+    final, samples = jax.lax.scan(chunk, state, None, length=config.n_chunks)
+    summary = summarize(config, params, final)
+    return (summary, samples) if trace else summary
+
+
+def _trace_sample(config: SimConfig, s: State) -> Trace:
+    dt = config.dt
+    clock = (s.step - s.reset_step).astype(s.lag.dtype) * dt + s.reset_lag - s.lag
+    alpha, _, _ = evaluate(s.setting, clock)
+    return Trace(
+        t=s.step.astype(s.lag.dtype) * dt - s.lag,
+        q=s.q,
+        dq=s.dq,
+        theta=s.q[0] + 0.5 * s.q[1],
+        alpha=alpha,
+        tau=s.tau,
+        support=s.support,
+        handhold=s.handhold,
+        stride=s.stride,
+        status=s.status,
+    )
+
+
+def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
+    """Check every user input eagerly (before compiling); raise :class:`InputError`."""
+    config.validate()
+    validate_robot(params.robot, "robot")
+    if params.model is not None:
+        validate_robot(params.model, "model")
+    validate_controller(params.controller)
+    validate_world(params.world)
+    validate_oscillator(params.oscillator)
+    if is_concrete(params.u_max):
+        check_positive("u_max", params.u_max, allow_inf=True)
+    for name, value in (("q0", q0), ("dq0", dq0)):
+        if value is None or not is_concrete(value):
+            continue
+        arr = np.asarray(value, dtype=float)
+        if arr.shape[-1:] != (2,):
+            raise InputError(f"{name} has shape {arr.shape}; it must end in 2 (theta1, theta2)")
+        check_finite(name, arr)
+
+
+def simulate(config: SimConfig, params: SimParams, q0, dq0=None, *, params_batched: bool = False):
+    """Validate, then run one rollout or a batch, compiled once per config and shape.
+
+    ``q0`` (and ``dq0``) of shape (2,) run one rollout; shape (B, 2) run B rollouts with
+    ``vmap``, sharing ``params`` unless ``params_batched`` (every leaf of ``params`` then has a
+    leading axis B). For other mixes, ``jax.vmap`` :func:`rollout` with your own ``in_axes``.
+    """
+    validate(config, params, q0, dq0)
+    q0 = jnp.asarray(q0, dtype=float)
+    dq0 = jnp.zeros_like(q0) if dq0 is None else jnp.asarray(dq0, dtype=q0.dtype)
+    if q0.ndim == 1:
+        return _compiled(config, False, False)(params, q0, dq0)
+    if q0.ndim != 2:
+        raise InputError(f"q0 has shape {q0.shape}; it must be (2,) or (B, 2)")
+    return _compiled(config, True, params_batched)(params, q0, jnp.broadcast_to(dq0, q0.shape))
+
+
+_CACHE: dict = {}
+
+
+def _compiled(config: SimConfig, batched: bool, params_batched: bool):
+    key = (config, batched, params_batched)
+    if key not in _CACHE:
+        fn = lambda p, q, dq: rollout(config, p, q, dq)  # noqa: E731
+        if batched:
+            fn = jax.vmap(fn, in_axes=(0 if params_batched else None, 0, 0))
+        _CACHE[key] = jax.jit(fn)
+    return _CACHE[key]

@@ -1,0 +1,131 @@
+"""The seed's numerical experiments, by name, with the parameters it reports.
+
+Where the seed is silent this module chooses, and says so in ``notes``: omega for climbing
+(3.5 rad/s), the sliding-mode boundary layer for swing-up (0.01 rad/s), the motor limit for the
+sliding-mode runs (the seed says only "limited elbow joint torque"; we use the +-4 N m motor of
+experiment 2 for swing-up and the +-5 N m of experiment 6 for climbing) and the impact model
+(plastic).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics
+from ._errors import InputError
+from ._oscillator import Oscillator, oscillator
+from ._robot import Robot, paper_robot
+from ._rollout import SimConfig, SimParams
+from ._world import Member
+
+INF = float("inf")
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A named experiment: what to simulate and what the seed reported for it."""
+
+    name: str
+    summary: str
+    seed_result: str
+    controller: FeedbackLinearization | SlidingMode | TargetDynamics
+    oscillator: Oscillator
+    config: SimConfig
+    q0: tuple[float, float] = (0.0, 0.0)
+    slope: float = 0.0
+    u_max: float = INF
+    robot: Robot = dataclasses.field(default_factory=paper_robot)
+    notes: str = ""
+
+    def params(self) -> SimParams:
+        return SimParams(
+            robot=self.robot,
+            controller=self.controller,
+            world=Member(slope=self.slope),
+            oscillator=self.oscillator,
+            u_max=self.u_max,
+        )
+
+    def replace(self, **changes) -> "Scenario":
+        return dataclasses.replace(self, **changes)
+
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in [
+        Scenario(
+            name="swing-up-fl",
+            summary="FL swing-up from rest, no torque limit (seed experiment 1)",
+            seed_result="bar at 2.2 s, peak torque 7.7 N m, grasp 0.6 m from the handhold",
+            controller=FeedbackLinearization(5.0, 5.0),
+            oscillator=oscillator(math.pi / 2, 0.0, 3.0),
+            config=SimConfig(duration=4.0, target_strides=1),
+        ),
+        Scenario(
+            name="swing-up-fl-limited",
+            summary="FL swing-up from rest, torque limited to +-4 N m (seed experiment 2, Fig. 2)",
+            seed_result="bar at 2.2 s with |tau| <= 4 N m",
+            controller=FeedbackLinearization(5.0, 5.0),
+            oscillator=oscillator(math.pi / 2, 0.0, 3.0),
+            config=SimConfig(duration=4.0, target_strides=1),
+            u_max=4.0,
+        ),
+        Scenario(
+            name="swing-up-fl-fast",
+            summary="FL fast swing-up, alpha0 = 0, nu0 = -4.7 rad/s",
+            seed_result="bar at 1.6 s",
+            controller=FeedbackLinearization(5.0, 5.0),
+            oscillator=oscillator(0.0, -4.7, 3.0),
+            config=SimConfig(duration=4.0, target_strides=1),
+        ),
+        Scenario(
+            name="swing-up-smc",
+            summary="Sliding-mode swing-up, model-free (seed experiment 3, Fig. 3)",
+            seed_result="bar at 1.6 s, with limited torque and no model",
+            controller=SlidingMode(lam1=5.0, k0=7.0, c2=0.1, eps=0.01),
+            oscillator=oscillator(0.0, -4.7, 3.0),
+            config=SimConfig(duration=4.0, target_strides=1),
+            u_max=4.0,
+            notes="eps = 0.01 rad/s and the +-4 N m limit are our choices (the seed gives neither)",
+        ),
+        Scenario(
+            name="climb-fl",
+            summary="FL climbing a 0.1 rad member from rest, +-5 N m (seed experiment 6, Figs. 4, 6)",
+            seed_result="six strides",
+            controller=FeedbackLinearization(5.0, 5.0),
+            oscillator=oscillator(-1.8, 1.3, 3.5),
+            config=SimConfig(duration=12.0, target_strides=6),
+            slope=0.1,
+            u_max=5.0,
+            notes="omega = 3.5 rad/s is our choice (the seed gives none for climbing)",
+        ),
+        Scenario(
+            name="climb-smc",
+            summary="Sliding-mode climbing a 0.1 rad member from q0 = (-0.6, -1.2) (experiment 7)",
+            seed_result="eight strides, torque about +-4 N m",
+            controller=SlidingMode(lam1=5.0, k0=3.0, c2=0.2, eps=0.001),
+            oscillator=oscillator(-1.7, 1.3, 3.5),
+            config=SimConfig(duration=12.0, target_strides=8),
+            q0=(-0.6, -1.2),
+            slope=0.1,
+            u_max=5.0,
+            notes="omega = 3.5 rad/s and the +-5 N m motor are our choices",
+        ),
+        Scenario(
+            name="swing-up-td",
+            summary="Target-dynamics baseline (seed ref. [15]) from rest: oscillator started from the robot's own state",
+            seed_result="cannot swing up from rest (reverse-time symmetric target dynamics)",
+            controller=TargetDynamics(5.0, 5.0),
+            oscillator=oscillator(0.0, 0.0, 3.0),
+            config=SimConfig(duration=4.0, target_strides=1),
+        ),
+    ]
+}
+
+
+def scenario(name: str) -> Scenario:
+    """The named scenario; :class:`InputError` lists the names if ``name`` is unknown."""
+    if name not in SCENARIOS:
+        raise InputError(f"unknown scenario {name!r}; choose one of: {', '.join(SCENARIOS)}")
+    return SCENARIOS[name]

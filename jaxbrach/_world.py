@@ -1,0 +1,118 @@
+"""Where the robot can grasp: a straight sloped member, or a ladder of discrete rungs.
+
+Positions are global (m), with the first handhold at the origin. A guard is a scalar function
+of the free gripper's global position that crosses zero upwards when a grasp happens.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import InputError, check_interval, check_positive, is_concrete
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Member:
+    """A straight member through the origin at ``slope`` rad (> 0 climbs towards +x).
+
+    The free gripper grasps when it comes within ``capture_tol`` (m) of the member from below,
+    at least ``min_stride`` (m) ahead of the current handhold along the member. The elbow, or
+    the gripper ahead of the handhold outside a valid grasp, rising through the member is a
+    bar strike. The member
+    begins ``start`` m along itself from the origin (``-inf``: it runs both ways; ``0``: the
+    robot starts at its end, so a swing behind the first handhold meets free space).
+    """
+
+    slope: jax.Array | float = 0.0
+    capture_tol: jax.Array | float = 0.01
+    min_stride: jax.Array | float = 0.1
+    start: jax.Array | float = float("-inf")
+
+    def frame(self):
+        """Unit vectors along and normal (upwards) to the member."""
+        c, s = jnp.cos(self.slope), jnp.sin(self.slope)
+        return jnp.stack([c, s]), jnp.stack([-s, c])
+
+    def height(self, p):
+        """Signed distance (m) of point ``p`` above the member."""
+        _, normal = self.frame()
+        return normal @ p
+
+    def guard(self, gripper, handhold, stride):
+        """Zero-crossing upwards at a grasp; ``valid`` says the gripper is far enough ahead."""
+        along, normal = self.frame()
+        valid = along @ (gripper - handhold) >= self.min_stride
+        return normal @ gripper + self.capture_tol, valid
+
+    def strike(self, elbow, gripper, handhold):
+        along, normal = self.frame()
+
+        def through(p):
+            return (normal @ p > 0.0) & (along @ p >= self.start)
+
+        # Behind the handhold the gripper is the trailing end that has just let go, starting on
+        # the member; only ahead of the handhold does rising through the member hit the bar.
+        ahead = along @ (gripper - handhold) > 0.0
+        return through(elbow), through(gripper) & ahead
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Ladder:
+    """Discrete rungs at ``rungs`` (shape (R, 2), m); the robot starts holding ``rungs[0]``.
+
+    Stride ``k`` ends when the free gripper enters the ``capture_radius`` (m) of rung ``k+1``.
+    Rungs are points, so there is no bar strike.
+    """
+
+    rungs: jax.Array
+    capture_radius: jax.Array | float = 0.03
+
+    def guard(self, gripper, handhold, stride):
+        target = self.rungs[jnp.minimum(stride + 1, self.rungs.shape[-2] - 1)]
+        gap = gripper - target
+        return self.capture_radius - jnp.sqrt(gap @ gap), stride + 1 < self.rungs.shape[-2]
+
+    def strike(self, elbow, gripper, handhold):
+        return jnp.zeros((), bool), jnp.zeros((), bool)
+
+
+def ladder(spacing: float, rise: float = 0.0, rungs: int = 8, capture_radius: float = 0.03) -> Ladder:
+    """Evenly spaced rungs: each ``spacing`` m ahead and ``rise`` m above the last."""
+    k = np.arange(rungs, dtype=float)
+    return Ladder(rungs=jnp.stack([k * spacing, k * rise], axis=-1), capture_radius=capture_radius)
+
+
+def start_handhold(world):
+    """Global position of the first handhold."""
+    if isinstance(world, Ladder):
+        return world.rungs[..., 0, :]
+    return jnp.zeros(jnp.shape(world.slope) + (2,))
+
+
+def validate_world(world, name: str = "world"):
+    if not all(is_concrete(x) for x in jax.tree_util.tree_leaves(world)):
+        return world
+    if isinstance(world, Member):
+        check_interval(f"{name}.slope", world.slope, -np.pi / 2, np.pi / 2,
+                       text="inside (-pi/2, pi/2) rad")
+        check_positive(f"{name}.capture_tol", world.capture_tol)
+        check_positive(f"{name}.min_stride", world.min_stride)
+        if np.any(np.isnan(np.asarray(world.start, dtype=float))) or np.any(np.asarray(world.start) > 0):
+            raise InputError(f"{name}.start={float(np.max(world.start)):g} must be <= 0 m (the member "
+                             "must include the first handhold)")
+    elif isinstance(world, Ladder):
+        rungs = np.asarray(world.rungs, dtype=float)
+        if rungs.ndim < 2 or rungs.shape[-1] != 2 or rungs.shape[-2] < 2:
+            raise InputError(f"{name}.rungs has shape {rungs.shape}; it must be (R, 2) with R >= 2")
+        if not np.all(np.isfinite(rungs)):
+            raise InputError(f"{name}.rungs must be finite")
+        check_positive(f"{name}.capture_radius", world.capture_radius)
+    else:
+        raise InputError(f"{name} must be a jaxbrach.Member or jaxbrach.Ladder, not {type(world).__name__}")
+    return world

@@ -1,0 +1,54 @@
+"""The ``jaxbrach`` command. Each subcommand lives in its own module and registers itself.
+
+Errors in user input print one line (``jaxbrach: error: ...``) and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ._errors import InputError
+
+# subcommand modules, each with ``add_parser(subparsers)`` setting ``func`` on its parser
+_SUBCOMMANDS = ("jaxbrach._cli_run",)
+_OPTIONAL = ("jaxbrach._sensitivity_cli", "jaxbrach._montecarlo_cli", "jaxbrach._bench_cli")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage dump
+        self.exit(2, f"jaxbrach: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="jaxbrach", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name in _SUBCOMMANDS:
+        importlib.import_module(name).add_parser(sub)
+    for name in _OPTIONAL:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as err:
+            if err.name != name:
+                raise
+            continue
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as err:
+        print(f"jaxbrach: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("jaxbrach: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
