@@ -198,10 +198,23 @@ def _guard(world, c, handhold, stride, q, dq):
     return g, dg, valid, strike_elbow, strike_gripper, p.gripper
 
 
+def as_state_array(x):
+    """A float array; float32 stays float32, so the state's dtype follows ``q0``."""
+    x = jnp.asarray(x)
+    return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(jnp.result_type(float))
+
+
+def cast(tree, dtype):
+    """Cast every floating leaf of a pytree (params, robots) to ``dtype``."""
+    return jax.tree.map(
+        lambda x: jnp.asarray(x, dtype) if jnp.issubdtype(jnp.result_type(x), jnp.floating) else x, tree
+    )
+
+
 def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
     """The state at t = 0: holding the first handhold with physical link 0."""
-    q0 = jnp.asarray(q0, dtype=float)
-    dq0 = jnp.asarray(dq0, dtype=float)
+    q0 = as_state_array(q0)
+    dq0 = jnp.asarray(dq0, dtype=q0.dtype)
     zero = jnp.zeros((), q0.dtype)
     k = config.slots
     setting = params.controller.stride_start(stride_setting(params.oscillator, 0), q0, dq0)
@@ -343,7 +356,7 @@ def rollout(config: SimConfig, params: SimParams, q0, dq0=None):
     Returns:
         A :class:`Summary`, or ``(Summary, Trace)`` when ``config.output == "trace"``.
     """
-    q0 = jnp.asarray(q0, dtype=float)
+    q0 = as_state_array(q0)
     dq0 = jnp.zeros_like(q0) if dq0 is None else jnp.asarray(dq0, dtype=q0.dtype)
     state = initial_state(config, params, q0, dq0)
     trace = config.output == "trace"
@@ -408,7 +421,7 @@ def simulate(config: SimConfig, params: SimParams, q0, dq0=None, *, params_batch
     leading axis B). For other mixes, ``jax.vmap`` :func:`rollout` with your own ``in_axes``.
     """
     validate(config, params, q0, dq0)
-    q0 = jnp.asarray(q0, dtype=float)
+    q0 = as_state_array(q0)
     dq0 = jnp.zeros_like(q0) if dq0 is None else jnp.asarray(dq0, dtype=q0.dtype)
     if q0.ndim == 1:
         return _compiled(config, False, False)(params, q0, dq0)
