@@ -6,6 +6,7 @@ hybrid grasps on a sloped member or ladder, batched RK4 rollouts in ``lax.scan``
 """
 
 from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics, limit_torque
+from ._disturbance import Disturbance
 from ._dynamics import (
     ModelTerms,
     acceleration,
@@ -40,6 +41,7 @@ from ._world import Ladder, Member, ladder
 __all__ = [
     "FAILURES",
     "Chain",
+    "Disturbance",
     "FeedbackLinearization",
     "InputError",
     "Ladder",

@@ -24,6 +24,7 @@ from ._controllers import Controller, limit_torque, validate_controller
 from ._integrate import dense_state, locate_crossing, rk4_stages
 from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
 from ._oscillator import Oscillator, Stride, evaluate, stride_setting, validate_oscillator
+from ._disturbance import Disturbance, impulse, measure, validate_disturbance
 from ._robot import Robot, chain, validate_robot
 from ._world import Ladder, Member, start_handhold, validate_world
 
@@ -52,6 +53,7 @@ class SimConfig:
         smooth_limit: use ``u_max tanh(tau/u_max)`` instead of the hard clip.
         checkpoint: rematerialise each chunk of ``decimate`` steps in reverse mode, so memory
             grows with ``duration / (dt decimate)`` instead of ``duration / dt``.
+        max_delay_steps: size of the sensing-delay buffer (with a :class:`Disturbance`).
     """
 
     dt: float = 1e-3
@@ -65,6 +67,7 @@ class SimConfig:
     event: str = "locate"
     smooth_limit: bool = False
     checkpoint: bool = False
+    max_delay_steps: int = 0
 
     @property
     def n_steps(self) -> int:
@@ -89,6 +92,8 @@ class SimConfig:
             raise InputError(f"target_strides={self.target_strides} must be an integer >= 1")
         if self.max_strides is not None and (int(self.max_strides) != self.max_strides or self.max_strides < 1):
             raise InputError(f"max_strides={self.max_strides} must be an integer >= 1")
+        if int(self.max_delay_steps) != self.max_delay_steps or self.max_delay_steps < 0:
+            raise InputError(f"max_delay_steps={self.max_delay_steps} must be an integer >= 0")
         if int(self.decimate) != self.decimate or self.decimate < 1:
             raise InputError(f"decimate={self.decimate} must be an integer >= 1")
         check_choice("impact", self.impact, ("plastic", "arrest"))
@@ -112,6 +117,8 @@ class SimParams:
         u_max: N m, elbow torque limit (``inf`` for none).
         model: the robot the controller believes in; ``None`` means the plant itself, and then
             one evaluation of the model per RK4 stage serves both.
+        disturbance: sensing/torque noise, sensing delay and an impulse (``None``: none, and
+            the controller runs in continuous time).
     """
 
     robot: Robot
@@ -120,6 +127,7 @@ class SimParams:
     oscillator: Oscillator
     u_max: jax.Array | float = float("inf")
     model: Robot | None = None
+    disturbance: Disturbance | None = None
 
 
 class State(NamedTuple):
@@ -142,6 +150,8 @@ class State(NamedTuple):
     tau: jax.Array  # N m, torque at the end of the last step
     grasp_times: jax.Array  # (K,) s
     grasp_points: jax.Array  # (K, 2) m
+    best_margin: jax.Array  # m, best grasp margin of the current stride (see Summary)
+    history: jax.Array  # (D, 4) past (q, dq) for the sensing delay; D = 0 without one
 
 
 class Summary(NamedTuple):
@@ -151,6 +161,9 @@ class Summary(NamedTuple):
     the previous handhold) have ``K = config.slots`` entries, ``nan`` beyond ``strides``.
     ``failure`` indexes :data:`FAILURES`; ``end_time`` is when the rollout succeeded or failed.
     ``climb`` (m) is the height of the last handhold above the first; ``max_abs_torque`` (N m).
+    ``best_margin`` (m) is the largest grasp margin (world's ``margin``: >= 0 exactly where a
+    grasp is possible) reached during the stride in progress at the end, ``-inf`` right after a
+    grasp: a smooth measure of how close a failed stride came, for optimisation.
     """
 
     strides: jax.Array
@@ -162,6 +175,7 @@ class Summary(NamedTuple):
     end_time: jax.Array
     climb: jax.Array
     max_abs_torque: jax.Array
+    best_margin: jax.Array
     final_q: jax.Array
     final_dq: jax.Array
 
@@ -195,7 +209,8 @@ def _guard(world, c, handhold, stride, q, dq):
 
     g, dg, (valid, p) = jax.jvp(guard_of, (q,), (dq,), has_aux=True)
     strike_elbow, strike_gripper = world.strike(handhold + p.elbow, handhold + p.gripper, handhold)
-    return g, dg, valid, strike_elbow, strike_gripper, p.gripper
+    margin = world.margin(handhold + p.gripper, handhold, stride)
+    return g, dg, valid, strike_elbow, strike_gripper, margin
 
 
 def as_state_array(x):
@@ -237,6 +252,10 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
         tau=zero,
         grasp_times=jnp.full((k,), jnp.nan, q0.dtype),
         grasp_points=jnp.full((k, 2), jnp.nan, q0.dtype),
+        best_margin=jnp.full((), -jnp.inf, q0.dtype),
+        history=jnp.broadcast_to(
+            jnp.concatenate([q0, dq0]), (config.max_delay_steps if params.disturbance is not None else 0, 4)
+        ),
     )
 
 
@@ -248,21 +267,46 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     h = dt + s.lag
     clock0 = (s.step - s.reset_step).astype(h.dtype) * dt + s.reset_lag - s.lag
 
-    def field(y, frac):
-        q, dq = y
-        terms = dyn.model_terms(c, q, dq)
-        model_terms = terms if c_model is None else dyn.model_terms(c_model, q, dq)
-        alpha, dalpha, ddalpha = evaluate(s.setting, clock0 + frac * h)
-        tau = params.controller.torque(model_terms, q, dq, alpha, dalpha, ddalpha)
-        tau = limit_torque(tau, params.u_max, config.smooth_limit)
-        return (dq, dyn.acceleration(terms, tau)), tau
+    def control(terms, q, dq, clock):
+        alpha, dalpha, ddalpha = evaluate(s.setting, clock)
+        return params.controller.torque(terms, q, dq, alpha, dalpha, ddalpha)
+
+    history = s.history
+    if params.disturbance is None:
+
+        def field(y, frac):
+            q, dq = y
+            terms = dyn.model_terms(c, q, dq)
+            model_terms = terms if c_model is None else dyn.model_terms(c_model, q, dq)
+            tau = control(model_terms, q, dq, clock0 + frac * h)
+            tau = limit_torque(tau, params.u_max, config.smooth_limit)
+            return (dq, dyn.acceleration(terms, tau)), tau
+
+    else:  # sampled-data controller: one noisy, delayed measurement per step, torque held
+        d = params.disturbance
+        q_m, dq_m, tau_noise = measure(d, s.step, s.q, s.dq)
+        if config.max_delay_steps > 0:
+            size = config.max_delay_steps
+            history = history.at[s.step % size].set(jnp.concatenate([q_m, dq_m]))
+            delayed = history[(s.step - jnp.minimum(d.delay_steps, s.step)) % size]
+            q_m, dq_m = delayed[:2], delayed[2:]
+        held = dyn.model_terms(c if c_model is None else c_model, q_m, dq_m)
+        tau_held = limit_torque(control(held, q_m, dq_m, clock0) + tau_noise, params.u_max, config.smooth_limit)
+
+        def field(y, frac):
+            q, dq = y
+            return (dq, dyn.acceleration(dyn.model_terms(c, q, dq), tau_held)), tau_held
 
     y0 = (s.q, s.dq)
     ks, taus = rk4_stages(field, y0, h)
     q1, dq1 = dense_state(y0, ks, h, 1.0)
+    if params.disturbance is not None:
+        dq1 = impulse(params.disturbance, s.step, dt, dq1)
 
     g0, dg0, *_ = _guard(params.world, c, s.handhold, s.stride, s.q, s.dq)
-    g1, dg1, valid, strike_elbow, strike_gripper, _ = _guard(params.world, c, s.handhold, s.stride, q1, dq1)
+    g1, dg1, valid, strike_elbow, strike_gripper, margin1 = _guard(
+        params.world, c, s.handhold, s.stride, q1, dq1
+    )
     running = (s.status == RUNNING) & (s.step < config.n_steps)
     finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(dq1))
     grasp = running & finite & (g0 < 0) & (g1 >= 0) & valid
@@ -321,6 +365,10 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         tau=jnp.where(running & finite, taus[3], s.tau),
         grasp_times=jnp.where(grasp & slot, t_hit, s.grasp_times),
         grasp_points=jnp.where((grasp & slot)[:, None], s.handhold + grip_hit, s.grasp_points),
+        best_margin=jnp.where(
+            grasp, -jnp.inf, jnp.where(advance, jnp.maximum(s.best_margin, margin1), s.best_margin)
+        ),
+        history=jnp.where(running, history, s.history),
     )
 
 
@@ -342,6 +390,7 @@ def summarize(config: SimConfig, params: SimParams, s: State) -> Summary:
         end_time=jnp.where(timed_out, horizon, s.end_time),
         climb=s.handhold[1] - start[1],
         max_abs_torque=s.peak_torque,
+        best_margin=s.best_margin,
         final_q=s.q,
         final_dq=s.dq,
     )
@@ -402,6 +451,7 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
     validate_controller(params.controller)
     validate_world(params.world)
     validate_oscillator(params.oscillator)
+    validate_disturbance(params.disturbance, config.max_delay_steps)
     if is_concrete(params.u_max):
         check_positive("u_max", params.u_max, allow_inf=True)
     for name, value in (("q0", q0), ("dq0", dq0)):

@@ -49,6 +49,11 @@ class Member:
         valid = along @ (gripper - handhold) >= self.min_stride
         return normal @ gripper + self.capture_tol, valid
 
+    def margin(self, gripper, handhold, stride):
+        """How far inside the grasp region the gripper is (m): ``>= 0`` where a grasp can happen."""
+        along, normal = self.frame()
+        return jnp.minimum(normal @ gripper + self.capture_tol, along @ (gripper - handhold) - self.min_stride)
+
     def strike(self, elbow, gripper, handhold):
         along, normal = self.frame()
 
@@ -77,6 +82,10 @@ class Ladder:
         target = self.rungs[jnp.minimum(stride + 1, self.rungs.shape[-2] - 1)]
         gap = gripper - target
         return self.capture_radius - jnp.sqrt(gap @ gap), stride + 1 < self.rungs.shape[-2]
+
+    def margin(self, gripper, handhold, stride):
+        value, valid = self.guard(gripper, handhold, stride)
+        return jnp.where(valid, value, -jnp.inf)
 
     def strike(self, elbow, gripper, handhold):
         return jnp.zeros((), bool), jnp.zeros((), bool)

@@ -1,0 +1,75 @@
+"""Disturbances for robustness studies: sensing noise and delay, torque noise, one impulse.
+
+With a :class:`Disturbance` in :class:`~jaxbrach.SimParams` the controller becomes a sampled-data
+controller: once per step it reads a (noisy, delayed) measurement, computes the torque, adds
+torque noise and holds the result across the RK4 stages (zero-order hold at ``1/dt``). Without
+one, the controller is continuous-time and shares the plant's model evaluation at every stage.
+Noise is drawn from ``jax.random.fold_in(key, step)``, so a rollout is reproducible whatever the
+batch, chunk or device layout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from ._errors import InputError, check_finite, check_nonnegative, is_concrete
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Disturbance:
+    """Per-rollout disturbance parameters (all leaves may be batched).
+
+    Attributes:
+        key: PRNG key (``jax.random.key`` or legacy uint32[2]) for this rollout's noise.
+        q_std: rad, standard deviation of the measurement noise on ``q`` (each joint).
+        dq_std: rad/s, the same on ``dq``.
+        tau_std: N m, standard deviation of additive torque noise (before the motor limit).
+        delay_steps: int, sensing delay in steps (``<= SimConfig.max_delay_steps``).
+        impulse_time: s, when a joint-velocity impulse hits (``inf``: never).
+        impulse_dq: rad/s, shape (2,), the velocity jump added to ``dq`` then.
+    """
+
+    key: jax.Array
+    q_std: jax.Array | float = 0.0
+    dq_std: jax.Array | float = 0.0
+    tau_std: jax.Array | float = 0.0
+    delay_steps: jax.Array | int = 0
+    impulse_time: jax.Array | float = float("inf")
+    impulse_dq: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros(2))
+
+
+def measure(d: Disturbance, step, q, dq):
+    """Noisy measurement of ``(q, dq)`` and the torque-noise sample for grid step ``step``."""
+    key = jax.random.fold_in(d.key, step)
+    noise = jax.random.normal(key, (5,), q.dtype)
+    return q + d.q_std * noise[0:2], dq + d.dq_std * noise[2:4], d.tau_std * noise[4]
+
+
+def impulse(d: Disturbance, step, dt, dq):
+    """``dq`` after the impulse, applied at the end of the step that contains ``impulse_time``."""
+    t0 = step.astype(dq.dtype) * dt
+    hit = (t0 < d.impulse_time) & (d.impulse_time <= t0 + dt)
+    return jnp.where(hit, dq + d.impulse_dq, dq)
+
+
+def validate_disturbance(d: Disturbance | None, max_delay_steps: int, name: str = "disturbance"):
+    if d is None:
+        return d
+    leaves = [d.q_std, d.dq_std, d.tau_std, d.delay_steps, d.impulse_time, d.impulse_dq]
+    if not all(is_concrete(x) for x in leaves):
+        return d
+    for field in ("q_std", "dq_std", "tau_std", "delay_steps"):
+        check_nonnegative(f"{name}.{field}", getattr(d, field))
+    if jnp.any(jnp.asarray(d.delay_steps) > max_delay_steps):
+        raise InputError(
+            f"{name}.delay_steps={int(jnp.max(jnp.asarray(d.delay_steps)))} exceeds "
+            f"SimConfig.max_delay_steps={max_delay_steps}; raise max_delay_steps"
+        )
+    check_finite(f"{name}.impulse_dq", d.impulse_dq)
+    if jnp.any(jnp.isnan(jnp.asarray(d.impulse_time))):
+        raise InputError(f"{name}.impulse_time must be a time in s or inf, not NaN")
+    return d
