@@ -21,6 +21,7 @@ from ._dynamics import (
 )
 from ._errors import InputError
 from ._oscillator import Oscillator, oscillator
+from ._plot import animate_rollout, link_positions, plot_configurations, plot_panels
 from ._robot import Chain, Link, Robot, chain, paper_robot, validate_robot
 from ._rollout import (
     FAILURES,
@@ -60,6 +61,7 @@ __all__ = [
     "TargetDynamics",
     "Trace",
     "acceleration",
+    "animate_rollout",
     "bias",
     "cast",
     "chain",
@@ -67,11 +69,14 @@ __all__ = [
     "forward_dynamics",
     "ladder",
     "limit_torque",
+    "link_positions",
     "mass_matrix",
     "model_terms",
     "oscillator",
     "paper_robot",
     "plastic_impact",
+    "plot_configurations",
+    "plot_panels",
     "points",
     "rollout",
     "scenario",

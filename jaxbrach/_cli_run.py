@@ -1,0 +1,265 @@
+"""``jaxbrach list`` and ``jaxbrach run NAME``: the seed's experiments from the command line.
+
+``run`` takes the named scenario, applies the overrides, validates every value before anything
+is compiled (one-line :class:`InputError`, exit status 2), simulates one rollout and reports it
+as text or as one JSON object; ``--plot`` and ``--animate`` draw it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import re
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._errors import InputError, check_choice, check_finite, check_interval, check_positive
+from ._oscillator import oscillator
+from ._rollout import FAILURES, SimConfig, SimParams, cast, simulate
+from ._scenarios import SCENARIOS, Scenario, scenario
+
+# gain options and the controller fields they set (each controller has only some of them)
+GAINS = ("lam1", "lam2", "k0", "c2", "eps")
+SCHEDULE = ("alpha0", "nu0", "omega")  # comma-separated: entry k for stride k, the last repeats
+PLOT_STEP = 0.01  # s between trace samples for figures and animations
+OVERRIDES = (
+    ("--slope", "rad, member slope, inside (-pi/2, pi/2)"),
+    ("--umax", "N m, elbow torque limit (positive, finite)"),
+    ("--duration", "s, horizon"),
+    ("--dt", "s, RK4 step"),
+    ("--lam1", "1/s, sync gain (every controller)"),
+    ("--lam2", "1/s, feedback-linearization / target-dynamics gain"),
+    ("--k0", "N m, sliding mode eps0 + c1"),
+    ("--c2", "N m s^2, sliding mode velocity gain"),
+    ("--eps", "rad/s, sliding mode boundary layer"),
+    ("--alpha0", "rad, oscillator alpha(0); A or A0,A1,... per stride (the last repeats)"),
+    ("--nu0", "rad/s, oscillator alpha'(0); per-stride list allowed"),
+    ("--omega", "rad/s, oscillator frequency; per-stride list allowed"),
+    ("--q0", "rad, initial configuration"),
+    ("--impact", "plastic | arrest"),
+    ("--swap", "physical | relabel"),
+    ("--strides", "grasps that count as success"),
+)
+
+
+def add_parser(subparsers) -> None:
+    """Register ``list`` and ``run`` on the ``jaxbrach`` command."""
+    p = subparsers.add_parser("list", help="the seed's experiments, one line each")
+    p.set_defaults(func=_list)
+
+    p = subparsers.add_parser(
+        "run",
+        help="simulate one scenario (with overrides) and report it",
+        description="Simulate one named scenario. Values that start with '-' (q0, schedules) may "
+        "be written --q0=-0.6,-1.2 or --q0 -0.6,-1.2.",
+    )
+    # let "-0.6,-1.2" be a value rather than an unknown option
+    p._negative_number_matcher = re.compile(r"^-\.?\d")
+    p.add_argument("name", help="scenario name (see `jaxbrach list`)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="FILE.png", help="write the panel figure and, next to it, FILE-configurations.png")
+    p.add_argument("--animate", metavar="FILE.gif", help="write a GIF animation")
+    p.add_argument("--x64", action="store_true", help="simulate in float64 (default float32)")
+    g = p.add_argument_group("overrides (default: the scenario's value)")
+    for option, text in OVERRIDES:
+        g.add_argument(option, metavar="TH1,TH2" if option == "--q0" else None, help=text)
+    p.set_defaults(func=_run)
+
+
+def _list(args) -> int:
+    width = max(len(n) for n in SCENARIOS)
+    for name, sc in SCENARIOS.items():
+        print(f"{name:<{width}}  {sc.summary}  [seed: {sc.seed_result}]")
+    return 0
+
+
+# ----------------------------------------------------------------------------- parsing
+
+
+def _number(option: str, text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{option}={text!r} is not a number") from None
+
+
+def _numbers(option: str, text: str) -> list[float]:
+    parts = [s.strip() for s in text.split(",")]
+    if not all(parts):
+        raise InputError(f"{option}={text!r} must be comma-separated numbers, e.g. 1.57,-1.8")
+    return [_number(option, s) for s in parts]
+
+
+def _pad(values: list[float], length: int) -> list[float]:
+    """Repeat the last entry up to ``length`` (a schedule's last entry holds from then on)."""
+    return values + [values[-1]] * (length - len(values))
+
+
+def _check_output(option: str, path: str | None, suffixes: tuple[str, ...]) -> None:
+    if path is None:
+        return
+    if not path.lower().endswith(suffixes):
+        raise InputError(f"{option}={path!r} must end in {' or '.join(suffixes)}")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise InputError(f"{option}={path!r}: folder {folder!r} does not exist")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """A scenario with the overrides applied: what ``jaxbrach run`` simulates."""
+
+    scenario: Scenario
+    config: SimConfig
+    params: SimParams
+    q0: tuple[float, float]
+
+
+def build_run(args: argparse.Namespace) -> RunSpec:
+    """Apply the overrides in ``args`` to the named scenario; every value is checked here."""
+    sc = scenario(args.name)
+    controller = sc.controller
+    fields = [f.name for f in dataclasses.fields(controller)]
+    gains = {}
+    for gain in GAINS:
+        text = getattr(args, gain)
+        if text is None:
+            continue
+        if gain not in fields:
+            allowed = ", ".join(f"--{f}" for f in fields)
+            raise InputError(
+                f"--{gain} does not apply to {sc.name} ({type(controller).__name__} takes {allowed})"
+            )
+        gains[gain] = float(check_positive(f"--{gain}", _number(f"--{gain}", text)))
+    controller = dataclasses.replace(controller, **gains)
+
+    schedule = {k: list(np.asarray(getattr(sc.oscillator, k), dtype=float)) for k in SCHEDULE}
+    for key in SCHEDULE:
+        text = getattr(args, key)
+        if text is None:
+            continue
+        values = _numbers(f"--{key}", text)
+        check = check_positive if key == "omega" else check_finite
+        check(f"--{key}", np.asarray(values))
+        schedule[key] = values
+    length = max(len(v) for v in schedule.values())
+    osc = oscillator(*(_pad(schedule[k], length) for k in SCHEDULE))
+
+    changes = {}
+    for option, field in (("dt", "dt"), ("duration", "duration")):
+        text = getattr(args, option)
+        if text is not None:
+            changes[field] = float(check_positive(f"--{option}", _number(f"--{option}", text)))
+    if args.strides is not None:
+        try:
+            n = int(args.strides)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise InputError(f"--strides={args.strides!r} must be an integer >= 1")
+        changes["target_strides"] = n
+    for option in ("impact", "swap"):
+        text = getattr(args, option)
+        if text is not None:
+            choices = ("plastic", "arrest") if option == "impact" else ("physical", "relabel")
+            changes[option] = check_choice(f"--{option}", text, choices)
+    config = dataclasses.replace(sc.config, **changes)
+
+    slope = sc.slope
+    if args.slope is not None:
+        slope = float(check_interval("--slope", _number("--slope", args.slope), -math.pi / 2, math.pi / 2,
+                                     text="inside (-pi/2, pi/2) rad"))
+    u_max = sc.u_max
+    if args.umax is not None:
+        u_max = float(check_positive("--umax", _number("--umax", args.umax)))
+    q0 = sc.q0
+    if args.q0 is not None:
+        values = _numbers("--q0", args.q0)
+        if len(values) != 2:
+            raise InputError(f"--q0={args.q0!r} must be two numbers TH1,TH2 (rad)")
+        q0 = tuple(float(v) for v in check_finite("--q0", np.asarray(values)))
+
+    sc = sc.replace(controller=controller, oscillator=osc, config=config, slope=slope, u_max=u_max, q0=q0)
+    config.validate()  # the remaining rules (dt not too coarse, duration >= dt)
+    _check_output("--plot", args.plot, (".png",))
+    _check_output("--animate", args.animate, (".gif",))
+    return RunSpec(scenario=sc, config=config, params=sc.params(), q0=q0)
+
+
+# ----------------------------------------------------------------------------- reporting
+
+
+def summary_record(name: str, summary) -> dict:
+    """The JSON-ready record of one rollout's :class:`Summary` (s, m, N m; ``None`` for none)."""
+    s = jax.tree.map(np.asarray, summary)
+    k = int(s.strides)
+    failure = FAILURES[int(s.failure)]
+    times = [float(t) for t in s.grasp_times[:k]]
+    return {
+        "scenario": name,
+        "strides": k,
+        "grasp_times": times,
+        "grasp_points": [[float(x), float(y)] for x, y in s.grasp_points[:k]],
+        "stride_lengths": [float(v) for v in s.stride_lengths[:k]],
+        "first_grasp_time": times[0] if times else None,
+        "max_abs_torque": float(s.max_abs_torque),
+        "success": bool(s.success),
+        "failure": None if failure == "none" else failure,
+        "end_time": float(s.end_time),
+        "climb": float(s.climb),
+    }
+
+
+def _report(spec: RunSpec, rec: dict) -> str:
+    sc = spec.scenario
+    limit = "none" if math.isinf(sc.u_max) else f"+-{sc.u_max:g} N m"
+    outcome = "success" if rec["success"] else f"FAILED ({rec['failure']} at {rec['end_time']:.3f} s)"
+    lines = [
+        f"{sc.name}: {rec['strides']} of {spec.config.target_strides} strides, {outcome}",
+        f"  seed reports: {sc.seed_result}",
+        f"  peak |tau| {rec['max_abs_torque']:.2f} N m (limit {limit}); climbed {rec['climb']:.3f} m",
+    ]
+    if rec["strides"]:
+        lines.append("  stride  grasp t [s]  grasp point x, y [m]  length [m]")
+        for k, (t, (x, y), d) in enumerate(zip(rec["grasp_times"], rec["grasp_points"], rec["stride_lengths"])):
+            lines.append(f"  {k + 1:>6}  {t:>11.3f}  {x:>9.3f}, {y:>7.3f}  {d:>10.3f}")
+    return "\n".join(lines)
+
+
+def _run(args) -> int:
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)  # before any of this run's arrays exist
+    spec = build_run(args)
+    dtype = jnp.float64 if args.x64 else jnp.float32
+    params = cast(spec.params, dtype)
+    q0 = jnp.asarray(spec.q0, dtype)
+    drawing = args.plot is not None or args.animate is not None
+    config = spec.config
+    if drawing:
+        config = dataclasses.replace(config, output="trace", decimate=max(1, round(PLOT_STEP / config.dt)))
+    result = simulate(config, params, q0)
+    summary, trace = result if drawing else (result, None)
+    rec = summary_record(spec.scenario.name, summary)
+    if drawing:
+        from . import _plot
+
+        title = f"{spec.scenario.name}: {spec.scenario.summary}"
+        if args.plot:
+            _plot.plot_panels(summary, trace, params, title=title, path=args.plot)
+            sticks = args.plot[: -len(".png")] + "-configurations.png"
+            _plot.plot_configurations(summary, trace, params, config, title=title, path=sticks)
+        if args.animate:
+            _plot.animate_rollout(summary, trace, params, config, args.animate, title=spec.scenario.name)
+    if args.json:
+        print(json.dumps(rec))
+    else:
+        print(_report(spec, rec))
+        for path in filter(None, (args.plot, args.animate)):
+            print(f"  wrote {path}", file=sys.stderr)
+    return 0
