@@ -21,7 +21,7 @@ import numpy as np
 
 from ._errors import InputError, check_choice, check_finite, check_interval, check_positive
 from ._oscillator import oscillator
-from ._rollout import FAILURES, SimConfig, SimParams, cast, simulate
+from ._rollout import FAILURES, cast, simulate
 from ._scenarios import SCENARIOS, Scenario, scenario
 
 # gain options and the controller fields they set (each controller has only some of them)
@@ -111,18 +111,8 @@ def _check_output(option: str, path: str | None, suffixes: tuple[str, ...]) -> N
         raise InputError(f"{option}={path!r}: folder {folder!r} does not exist")
 
 
-@dataclasses.dataclass(frozen=True)
-class RunSpec:
-    """A scenario with the overrides applied: what ``jaxbrach run`` simulates."""
-
-    scenario: Scenario
-    config: SimConfig
-    params: SimParams
-    q0: tuple[float, float]
-
-
-def build_run(args: argparse.Namespace) -> RunSpec:
-    """Apply the overrides in ``args`` to the named scenario; every value is checked here."""
+def build_run(args: argparse.Namespace) -> Scenario:
+    """The named scenario with the overrides in ``args`` applied; every value is checked here."""
     sc = scenario(args.name)
     controller = sc.controller
     fields = [f.name for f in dataclasses.fields(controller)]
@@ -152,10 +142,10 @@ def build_run(args: argparse.Namespace) -> RunSpec:
     osc = oscillator(*(_pad(schedule[k], length) for k in SCHEDULE))
 
     changes = {}
-    for option, field in (("dt", "dt"), ("duration", "duration")):
+    for option in ("dt", "duration"):
         text = getattr(args, option)
         if text is not None:
-            changes[field] = float(check_positive(f"--{option}", _number(f"--{option}", text)))
+            changes[option] = float(check_positive(f"--{option}", _number(f"--{option}", text)))
     if args.strides is not None:
         try:
             n = int(args.strides)
@@ -185,11 +175,10 @@ def build_run(args: argparse.Namespace) -> RunSpec:
             raise InputError(f"--q0={args.q0!r} must be two numbers TH1,TH2 (rad)")
         q0 = tuple(float(v) for v in check_finite("--q0", np.asarray(values)))
 
-    sc = sc.replace(controller=controller, oscillator=osc, config=config, slope=slope, u_max=u_max, q0=q0)
     config.validate()  # the remaining rules (dt not too coarse, duration >= dt)
     _check_output("--plot", args.plot, (".png",))
     _check_output("--animate", args.animate, (".gif",))
-    return RunSpec(scenario=sc, config=config, params=sc.params(), q0=q0)
+    return sc.replace(controller=controller, oscillator=osc, config=config, slope=slope, u_max=u_max, q0=q0)
 
 
 # ----------------------------------------------------------------------------- reporting
@@ -216,12 +205,11 @@ def summary_record(name: str, summary) -> dict:
     }
 
 
-def _report(spec: RunSpec, rec: dict) -> str:
-    sc = spec.scenario
+def _report(sc: Scenario, rec: dict) -> str:
     limit = "none" if math.isinf(sc.u_max) else f"+-{sc.u_max:g} N m"
     outcome = "success" if rec["success"] else f"FAILED ({rec['failure']} at {rec['end_time']:.3f} s)"
     lines = [
-        f"{sc.name}: {rec['strides']} of {spec.config.target_strides} strides, {outcome}",
+        f"{sc.name}: {rec['strides']} of {sc.config.target_strides} strides, {outcome}",
         f"  seed reports: {sc.seed_result}",
         f"  peak |tau| {rec['max_abs_torque']:.2f} N m (limit {limit}); climbed {rec['climb']:.3f} m",
     ]
@@ -235,31 +223,31 @@ def _report(spec: RunSpec, rec: dict) -> str:
 def _run(args) -> int:
     if args.x64:
         jax.config.update("jax_enable_x64", True)  # before any of this run's arrays exist
-    spec = build_run(args)
+    sc = build_run(args)
     dtype = jnp.float64 if args.x64 else jnp.float32
-    params = cast(spec.params, dtype)
-    q0 = jnp.asarray(spec.q0, dtype)
+    params = cast(sc.params(), dtype)
+    q0 = jnp.asarray(sc.q0, dtype)
     drawing = args.plot is not None or args.animate is not None
-    config = spec.config
+    config = sc.config
     if drawing:
         config = dataclasses.replace(config, output="trace", decimate=max(1, round(PLOT_STEP / config.dt)))
     result = simulate(config, params, q0)
     summary, trace = result if drawing else (result, None)
-    rec = summary_record(spec.scenario.name, summary)
+    rec = summary_record(sc.name, summary)
     if drawing:
         from . import _plot
 
-        title = f"{spec.scenario.name}: {spec.scenario.summary}"
+        title = f"{sc.name}: {sc.summary}"
         if args.plot:
             _plot.plot_panels(summary, trace, params, title=title, path=args.plot)
             sticks = args.plot[: -len(".png")] + "-configurations.png"
             _plot.plot_configurations(summary, trace, params, config, title=title, path=sticks)
         if args.animate:
-            _plot.animate_rollout(summary, trace, params, config, args.animate, title=spec.scenario.name)
+            _plot.animate_rollout(summary, trace, params, config, args.animate, title=sc.name)
     if args.json:
         print(json.dumps(rec))
     else:
-        print(_report(spec, rec))
+        print(_report(sc, rec))
         for path in filter(None, (args.plot, args.animate)):
             print(f"  wrote {path}", file=sys.stderr)
     return 0

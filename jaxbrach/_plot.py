@@ -54,9 +54,18 @@ def _figure(width: float, height: float):
     return fig
 
 
+def _wrap(fig, text: str, points: float) -> str:
+    return textwrap.fill(text, int(fig.get_figwidth() * 120 / points))
+
+
 def _title(fig, text: str | None, default: str):
-    chars = int(fig.get_figwidth() * 11)
-    fig.suptitle(textwrap.fill(text or default, chars), fontsize=11, x=0.01, ha="left")
+    fig.suptitle(_wrap(fig, text or default, 11), fontsize=11, x=0.01, ha="left")
+
+
+def _map_size(x_span: float, y_span: float, *, max_width: float, max_height: float, margin):
+    """Figure size (in) for a map drawn at equal aspect: at most 4 in per m, within the bounds."""
+    scale = min(4.0, max_width / x_span, max_height / y_span)
+    return max(5.0, scale * x_span + margin[0]), scale * y_span + margin[1]
 
 
 def _save(fig, path: str | None, dpi: int = 110):
@@ -181,7 +190,7 @@ def _draw_world(ax, world, x_range):
             solid_capstyle="butt", zorder=1)
 
 
-def _link_legend(ax, robot):
+def _link_legend(ax, robot, below: bool = True):
     from matplotlib.lines import Line2D
 
     handles = [
@@ -190,7 +199,10 @@ def _link_legend(ax, robot):
         for k in (0, 1)
     ]
     handles.append(Line2D([], [], marker="o", ls="", mfc="white", mec=GRASP_COLOR, label="grasp"))
-    ax.legend(handles=handles, loc="lower right", fontsize=8, framealpha=0.9)
+    if below:  # under the axes, outside the data
+        ax.figure.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
+    else:
+        ax.legend(handles=handles, loc="lower right", fontsize=7, framealpha=0.9)
 
 
 def _segments(pos, support):
@@ -225,8 +237,7 @@ def plot_configurations(summary: Summary, trace: Trace, params: SimParams, confi
     picks = np.arange(0, n, step)
     keys = np.concatenate([[0], np.nonzero(np.diff(stride) != 0)[0] + 1, [n - 1]])
     (x0, x1), (y0, y1) = _frame_limits(pos, grasp_points)
-    width = min(14.0, max(5.0, 2.2 * (x1 - x0) + 1.0))
-    fig = _figure(width, max(3.0, width * (y1 - y0) / (x1 - x0) + 1.0))
+    fig = _figure(*_map_size(x1 - x0, y1 - y0, max_width=12.5, max_height=5.5, margin=(1.2, 1.8)))
     ax = fig.subplots()
     _draw_world(ax, params.world, (x0 - 0.2, x1 + 0.2))
     for idx, alpha, lw in ((picks, 0.28, 1.4), (np.unique(keys), 1.0, 2.6)):
@@ -241,6 +252,9 @@ def plot_configurations(summary: Summary, trace: Trace, params: SimParams, confi
         ax.plot(x, y, "o", ms=8, mfc="white", mec=GRASP_COLOR, mew=1.6, zorder=4)
         ax.annotate(f"{k + 1}", (x, y), xytext=(0, 7), textcoords="offset points", ha="center",
                     fontsize=8)
+    struck = {"elbow_strike": 1, "gripper_strike": 2}.get(FAILURES[int(summary.failure)])
+    if struck is not None:  # where the bar was hit
+        ax.plot(*pos[-1, struck], "X", ms=13, color=LIMIT_COLOR, mec="white", zorder=5)
     ax.set_aspect("equal")
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1 + 0.08)
@@ -249,7 +263,7 @@ def plot_configurations(summary: Summary, trace: Trace, params: SimParams, confi
     ax.grid(alpha=0.2)
     _link_legend(ax, params.robot)
     _title(fig, title, "configurations")
-    ax.set_title(f"{_outcome(summary)}; one configuration every {step * sample_dt:g} s",
+    ax.set_title(_wrap(fig, f"{_outcome(summary)}; one configuration every {step * sample_dt:g} s", 9),
                  fontsize=9, loc="left", color="#444444")
     return _save(fig, path)
 
@@ -275,8 +289,7 @@ def animate_rollout(summary: Summary, trace: Trace, params: SimParams, config: S
     frames = list(range(0, n, step)) + [n - 1] * max(1, fps // 2)  # hold the last frame
     keep = max(1, round(tail / sample_dt))
     (x0, x1), (y0, y1) = _frame_limits(pos, grasp_points)
-    width = min(9.0, max(4.0, 1.6 * (x1 - x0) + 1.0))
-    fig = _figure(width, max(2.6, width * (y1 - y0) / (x1 - x0) + 0.6))
+    fig = _figure(*_map_size(x1 - x0, y1 - y0, max_width=8.5, max_height=4.0, margin=(0.3, 0.5)))
     ax = fig.subplots()
     _draw_world(ax, params.world, (x0 - 0.2, x1 + 0.2))
     ax.plot([0.0], [0.0], "s", ms=6, color=GRASP_COLOR, zorder=4)
@@ -291,7 +304,7 @@ def animate_rollout(summary: Summary, trace: Trace, params: SimParams, config: S
     ax.set_ylim(y0, y1 + 0.05)
     ax.set_xticks([])
     ax.set_yticks([])
-    _link_legend(ax, params.robot)
+    _link_legend(ax, params.robot, below=False)
     if title:
         ax.set_title(title, fontsize=10, loc="left")
 

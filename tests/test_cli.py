@@ -87,15 +87,16 @@ def test_schedule_and_other_overrides_are_applied():
     spec = _spec("climb-fl", "--alpha0", "1.57,-1.8", "--omega=3.5,3.25,3", "--q0", "-0.6,-1.2",
                  "--strides", "3", "--impact", "arrest", "--swap", "relabel", "--slope", "0.05",
                  "--lam2", "4", "--dt", "0.002", "--duration", "5")
-    osc = spec.params.oscillator
+    params = spec.params()
+    osc = params.oscillator
     np.testing.assert_allclose(osc.alpha0, [1.57, -1.8, -1.8], rtol=1e-6)  # last entry repeats
     np.testing.assert_allclose(osc.nu0, [1.3, 1.3, 1.3], rtol=1e-6)  # the scenario's value
     np.testing.assert_allclose(osc.omega, [3.5, 3.25, 3.0], rtol=1e-6)
     assert spec.q0 == (-0.6, -1.2)
     c = spec.config
     assert (c.target_strides, c.impact, c.swap, c.dt, c.duration) == (3, "arrest", "relabel", 0.002, 5.0)
-    assert float(spec.params.world.slope) == pytest.approx(0.05)
-    assert float(spec.params.controller.lam2) == 4.0 and float(spec.params.controller.lam1) == 5.0
+    assert float(params.world.slope) == pytest.approx(0.05)
+    assert float(params.controller.lam2) == 4.0 and float(params.controller.lam1) == 5.0
 
 
 BAD = [
