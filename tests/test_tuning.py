@@ -1,0 +1,129 @@
+"""The tuning package: objective, its gradient on failed strides, resume, a tiny sweep, replay.
+
+Every test shares one small task (2 strides, 3.2 s, dt = 4 ms), the one the tiny sweep builds,
+so the rollout is compiled once per kind (values, forward-mode gradients, single replay).
+"""
+
+import io
+import json
+import os
+import shlex
+from contextlib import redirect_stdout
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxbrach as jb
+import tuning
+from jaxbrach import cli
+from tuning.__main__ import main as tuning_main, parse_slopes
+
+TASK = tuning.Task(space=tuning.space("fl", 2), strides=2, duration=3.2, u_max=5.0, dt=0.004)
+SEED_Z = TASK.space.inverse(tuning.seed_values("fl", 2))
+
+
+def _summary(strides, success, failure, margin, k=2):
+    nan = jnp.full((k,), jnp.nan)
+    return jb.Summary(
+        strides=jnp.asarray(strides), grasp_times=nan, grasp_points=jnp.full((k, 2), jnp.nan),
+        stride_lengths=nan, success=jnp.asarray(success), failure=jnp.asarray(failure),
+        end_time=jnp.asarray(3.0), climb=jnp.asarray(0.0), max_abs_torque=jnp.asarray(5.0),
+        best_margin=jnp.asarray(margin), final_q=jnp.zeros(2), final_dq=jnp.zeros(2),
+    )
+
+
+def test_score_orders_outcomes():
+    timeout, strike = jb.FAILURES.index("timeout"), jb.FAILURES.index("elbow_strike")
+    j = lambda *a: float(tuning.score(TASK, _summary(*a), 0.1))  # noqa: E731
+    assert j(1, False, timeout, -0.001) > j(1, False, timeout, -0.05) > j(0, False, timeout, -0.0001)
+    assert j(1, False, timeout, -0.02) > j(1, False, strike, -0.02)  # strike penalty
+    assert j(1, False, strike, -0.3) > j(0, False, timeout, -1e-6)  # a stride made beats none
+    assert np.isfinite(j(0, False, jb.FAILURES.index("non_finite"), float("nan")))
+
+
+def test_space_bounds_and_inverse():
+    sp = TASK.space
+    for z in (np.full(sp.dim, -40.0), np.full(sp.dim, 40.0), np.zeros(sp.dim)):
+        v = sp.values(jnp.asarray(z, jnp.float32))
+        for name, i in sp.entries:
+            lo, hi, _ = tuning.BOUNDS[name]
+            x = float(np.atleast_1d(v[name])[i])
+            assert lo - 1e-6 * abs(lo) <= x <= hi + 1e-6 * abs(hi), (name, x)  # float32 rounding
+    back = sp.values(jnp.asarray(SEED_Z))
+    assert float(back["lam1"]) == pytest.approx(5.0, rel=1e-5)
+    np.testing.assert_allclose(back["nu0"], [1.3, 1.3], rtol=1e-5)
+    np.testing.assert_allclose(back["alpha0"], [-1.8, -1.8], rtol=1e-5)
+
+
+def test_gradient_finite_nonzero_on_failing_stride():
+    """On 0.4 rad the seed's parameters fail the first stride (J = w exp(margin / scale) < 1):
+    dJ/dz is finite and non-zero, and a small step along it raises J (an ascent direction).
+    (J is only piecewise smooth here, since ``best_margin`` is a maximum over step ends, so a
+    central difference matches the derivative only on a scale below the kinks.)"""
+    slope = 0.4
+    z = np.stack([SEED_Z, SEED_Z])
+    g, value, success = tuning.gradients(TASK, z, [slope, slope])
+    assert not success.any() and 0.0 < value[0] < 1.0  # no stride made
+    assert np.all(np.isfinite(g)) and np.linalg.norm(g[0]) > 1e-2
+    u = g[0] / np.linalg.norm(g[0])
+    j, _ = tuning.values(TASK, np.stack([SEED_Z + 1e-3 * u, SEED_Z]), [slope, slope])
+    assert j[1] == pytest.approx(value[0], abs=1e-6)
+    assert j[0] > j[1]
+
+
+def test_resume_gives_the_uninterrupted_result(tmp_path):
+    settings = tuning.Settings(iterations=4, lr=0.1, checkpoint_every=1)
+    slopes = np.array([0.1, 0.4], np.float32)
+    z0 = np.stack([SEED_Z, SEED_Z + 0.3])
+    whole = tuning.gradient_tune(TASK, slopes, z0, settings, progress=False)
+    path = str(tmp_path / "adam.npz")
+    part = tuning.gradient_tune(TASK, slopes, z0, settings, checkpoint=path, fingerprint="t", progress=False,
+                                stop_after=2)
+    assert part["iterations"] == 2 and not part["done"]
+    resumed = tuning.gradient_tune(TASK, slopes, z0, settings, checkpoint=path, fingerprint="t", progress=False)
+    assert resumed["iterations"] == 4
+    for key in ("best_z", "best_value", "history"):
+        np.testing.assert_array_equal(resumed[key], whole[key])
+    assert np.all(np.diff(np.fmax.accumulate(whole["history"], axis=0), axis=0) >= 0)
+    with pytest.raises(jb.InputError, match="different run"):
+        tuning.gradient_tune(TASK, slopes, z0, settings, checkpoint=path, fingerprint="other", progress=False)
+
+
+def test_tiny_sweep_end_to_end_and_replay(tmp_path):
+    out = str(tmp_path / "sweep")
+    argv = ["sweep", "--slopes", "0.1", "--strides", "2", "--restarts", "2", "--iterations", "3",
+            "--dt", "0.004", "--duration", "3.2", "--out", out, "--json", "--quiet"]
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert tuning_main(argv) == 0
+    report = json.loads(buf.getvalue())
+    for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png", "adam.npz"):
+        assert os.path.getsize(os.path.join(out, name)) > 0
+    (res,) = report["results"]
+    assert {"slope", "params", "strides", "mean_stride", "climb_rate", "max_abs_torque", "replay"} <= set(res)
+    assert report["budget"]["rollouts_per_slope"] == 2 * 2 * 3
+    # the tuner never returns worse than the seed's parameters, which it starts from
+    assert res["objective"] >= res["seed_objective"] - 1e-5
+    assert res["max_abs_torque"] <= 5.0 + 1e-5
+    # the replay command, through jaxbrach's own CLI, gives the same strides
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert cli.main(shlex.split(res["replay"])[1:] + ["--json"]) == 0
+    run = json.loads(buf.getvalue())
+    assert run["strides"] == res["strides"]
+    np.testing.assert_allclose(run["stride_lengths"], res["stride_lengths"], atol=1e-6)
+    # rerunning with the finished checkpoint resumes instead of retuning: same report
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert tuning_main(argv) == 0
+    assert json.loads(buf.getvalue())["results"] == report["results"]
+
+
+def test_cli_input_errors(capsys):
+    assert parse_slopes("0.1:0.6:0.05")[-1] == pytest.approx(0.6)
+    assert len(parse_slopes("0.1:0.6:0.05")) == 11
+    assert tuning_main(["sweep", "--slopes", "0.1:x:0.1"]) == 2
+    assert "tuning: error: --slopes" in capsys.readouterr().err
+    assert tuning_main(["sweep", "--slopes", "0.1", "--controller", "pid"]) == 2
+    assert "controller='pid'" in capsys.readouterr().err

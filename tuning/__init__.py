@@ -1,0 +1,44 @@
+"""tuning: gradient-based tuning of the brachiator's gains and oscillator per slope (optax).
+
+* :class:`Space` / :func:`space`: the tuned parameters, bounded by sigmoid reparameterisation;
+* :class:`Task`, :func:`score`, :func:`evaluate`: the objective (K strides from rest, climb
+  rate or commanded stride length, with gradients on failed strides via ``best_margin``);
+* :func:`gradient_tune` (Adam, batched over problems, early stopping, resumable checkpoint),
+  :func:`random_search` (the baseline at equal rollout budget);
+* :func:`sweep` (per slope) and :func:`stride_control` (per-stride ``nu0``), also as
+  ``python -m tuning sweep|stride``; every result carries its ``jaxbrach run`` replay command.
+"""
+
+from ._objective import MARGIN_SCALE, STRIDE_SCALE, Perturbation, Task, evaluate, perturbations, progress, score
+from ._optimize import Settings, gradient_tune, gradients, random_search, values
+from ._replay import command, record, replay, rounded
+from ._space import BOUNDS, CONTROLLERS, Space, seed_values, space
+from ._stride import stride_control
+from ._sweep import sweep
+
+__all__ = [
+    "BOUNDS",
+    "CONTROLLERS",
+    "MARGIN_SCALE",
+    "STRIDE_SCALE",
+    "Perturbation",
+    "Settings",
+    "Space",
+    "Task",
+    "command",
+    "evaluate",
+    "gradient_tune",
+    "gradients",
+    "perturbations",
+    "progress",
+    "random_search",
+    "record",
+    "replay",
+    "rounded",
+    "score",
+    "seed_values",
+    "space",
+    "stride_control",
+    "sweep",
+    "values",
+]

@@ -1,0 +1,127 @@
+"""``python -m tuning sweep|stride``: gradient-based tuning from the command line.
+
+Errors in user input print one line (``tuning: error: ...``) and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from jaxbrach import InputError
+
+from ._stride import stride_control, stride_table
+from ._sweep import sweep, table
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f"tuning: error: {message}\n")
+
+
+def _float(text: str, name: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{name}={text!r} is not a number") from None
+
+
+def parse_slopes(text: str) -> list[float]:
+    """``A:B:STEP`` (inclusive of B, within rounding) or ``A,B,C`` (rad)."""
+    if ":" in text:
+        parts = text.split(":")
+        if len(parts) != 3:
+            raise InputError(f"--slopes={text!r} must be START:STOP:STEP or comma-separated values")
+        a, b, step = (_float(p, "--slopes") for p in parts)
+        if step <= 0 or b < a:
+            raise InputError(f"--slopes={text!r} needs STEP > 0 and STOP >= START")
+        n = int(round((b - a) / step)) + 1
+        values = [a + i * step for i in range(n) if a + i * step <= b + 1e-9]
+    else:
+        values = [_float(p, "--slopes") for p in text.split(",")]
+    for v in values:
+        if not -1.5 < v < 1.5:
+            raise InputError(f"slope {v:g} rad must be inside (-1.5, 1.5)")
+    return [round(v, 6) for v in values]
+
+
+def _common(p):
+    p.add_argument("--controller", default="fl", help="fl (feedback linearization) or smc (sliding mode)")
+    p.add_argument("--umax", type=float, default=5.0, help="N m, elbow torque limit (default 5)")
+    p.add_argument("--dt", type=float, default=2e-3, help="s, RK4 step (default 0.002)")
+    p.add_argument("--duration", type=float, default=None, help="s, time budget (default 1.6 s per stride)")
+    p.add_argument("--restarts", type=int, default=8, help="restarts per slope (sweep) or Newton candidates per stride (stride); default %(default)s")
+    p.add_argument("--iterations", type=int, default=30, help="Adam iterations (sweep) or Newton steps per stride (stride); default %(default)s")
+    p.add_argument("--lr", type=float, default=0.1, help="sweep: peak Adam learning rate in z space (default %(default)s)")
+    p.add_argument("--out", default=None, help="folder for results and the resumable checkpoint")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="python -m tuning", description="Gradient-based tuning of the brachiator's controllers.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("sweep", help="tune per slope: K strides from rest, fastest climb")
+    p.add_argument("--slopes", default="0.1:0.6:0.05", help="rad, START:STOP:STEP or A,B,C (default 0.1:0.6:0.05)")
+    p.add_argument("--strides", type=int, default=5, help="consecutive strides from rest (default 5)")
+    p.add_argument("--stages", type=int, default=2, help="oscillator schedule length (2: swing-up, climbing)")
+    p.add_argument("--robust", type=int, default=0, help="perturbed rollouts averaged per evaluation (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--init", metavar="SWEEP.json", help="continue from a previous sweep: explore around its results")
+    _common(p)
+    p.set_defaults(func=_sweep)
+    p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")
+    p.add_argument("--slope", type=float, default=0.1, help="rad (default 0.1)")
+    p.add_argument("--target", type=float, default=0.5, help="m, commanded stride length (default 0.5)")
+    p.add_argument("--strides", type=int, default=6, help="strides (default 6)")
+    p.add_argument("--tol", type=float, default=0.02, help="m, allowed error per stride (default 0.02)")
+    p.add_argument("--tune", default="alpha0,nu0,omega", help="schedule entries set per stride (default %(default)s)")
+    _common(p)
+    p.set_defaults(func=_stride, restarts=12, iterations=6)
+    return parser
+
+
+def _print(report: dict, text: str, as_json: bool) -> None:
+    print(json.dumps(report) if as_json else text)
+
+
+def _sweep(args) -> int:
+    init = None
+    if args.init is not None:
+        try:
+            with open(args.init) as fh:
+                init = json.load(fh)
+        except (OSError, ValueError) as err:
+            raise InputError(f"--init={args.init!r}: cannot read a sweep report ({err})") from None
+    report = sweep(parse_slopes(args.slopes), controller=args.controller, u_max=args.umax, strides=args.strides,
+                   duration=args.duration, dt=args.dt, stages=args.stages, restarts=args.restarts,
+                   iterations=args.iterations, lr=args.lr, robust=args.robust, seed=args.seed, out=args.out, init=init,
+                   progress=not args.quiet)
+    _print(report, table(report), args.json)
+    return 0
+
+
+def _stride(args) -> int:
+    report = stride_control(args.slope, args.target, strides=args.strides, tol=args.tol, controller=args.controller,
+                            u_max=args.umax, duration=args.duration, dt=args.dt, restarts=args.restarts,
+                            iterations=args.iterations, tuned=tuple(args.tune.split(",")), out=args.out,
+                            progress=not args.quiet)
+    _print(report, stride_table(report), args.json)
+    return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as err:
+        print(f"tuning: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("tuning: interrupted (rerun the same command to resume from the checkpoint)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,141 @@
+"""Bounded parameter spaces: an unconstrained vector ``z`` mapped into boxes by sigmoids.
+
+A :class:`Space` lists the tuned quantities (controller gains, and the oscillator's ``alpha0,
+nu0, omega`` per schedule entry), each with bounds; everything else keeps a fixed value. Every
+point of ``z``-space is a valid parameter set, so the optimiser needs no projection, and
+``z = 0`` sits at the middle of every box. Log-scaled entries (gains, ``omega``) move by
+factors rather than by increments.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxbrach as jb
+
+# controller name -> (scenario replayed by `jaxbrach run`, gain names in the controller's order)
+CONTROLLERS = {"fl": ("climb-fl", ("lam1", "lam2")), "smc": ("climb-smc", ("lam1", "k0", "c2", "eps"))}
+SCHEDULE = ("alpha0", "nu0", "omega")
+
+# name -> (low, high, log scale); units: gains 1/s (lam), N m (k0), N m s^2 (c2), rad/s (eps),
+# rad (alpha0), rad/s (nu0, omega)
+BOUNDS = {
+    "lam1": (0.5, 30.0, True),
+    "lam2": (0.5, 30.0, True),
+    "k0": (0.2, 10.0, True),
+    "c2": (0.005, 2.0, True),
+    "eps": (0.001, 1.0, True),
+    "alpha0": (-math.pi, math.pi, False),
+    "nu0": (-10.0, 10.0, False),
+    "omega": (1.5, 8.0, True),
+}
+
+
+def seed_values(controller: str, stages: int) -> dict[str, np.ndarray]:
+    """The seed's hand-tuned climbing parameters (its experiments 6 and 7), schedule of ``stages``."""
+    name, gains = CONTROLLERS[controller]
+    sc = jb.scenario(name)
+    values = {g: np.asarray(getattr(sc.controller, g), float) for g in gains}
+    for key in SCHEDULE:
+        values[key] = np.broadcast_to(np.asarray(getattr(sc.oscillator, key), float)[-1], (stages,)).copy()
+    return values
+
+
+@dataclasses.dataclass(frozen=True)
+class Space:
+    """Which parameters are tuned, within which bounds; the rest are fixed.
+
+    Attributes:
+        controller: ``"fl"`` or ``"smc"``.
+        stages: length ``S`` of the oscillator schedule (stride ``k`` uses entry ``min(k, S-1)``;
+            ``S = 2`` separates the swing-up from the climbing strides).
+        tuned: names tuned (gains and/or ``alpha0, nu0, omega``; a schedule name tunes all its
+            ``S`` entries).
+        fixed: values of everything not tuned, as ``((name, value-tuple), ...)`` (hashable).
+    """
+
+    controller: str
+    stages: int
+    tuned: tuple[str, ...]
+    fixed: tuple[tuple[str, tuple[float, ...]], ...]
+
+    @property
+    def gains(self) -> tuple[str, ...]:
+        return CONTROLLERS[self.controller][1]
+
+    @property
+    def entries(self) -> tuple[tuple[str, int], ...]:
+        """``(name, schedule index)`` of each coordinate of ``z`` (index 0 for gains)."""
+        out = []
+        for name in self.tuned:
+            out += [(name, i) for i in range(self.stages if name in SCHEDULE else 1)]
+        return tuple(out)
+
+    @property
+    def dim(self) -> int:
+        return len(self.entries)
+
+    def _bounds(self):
+        lo, hi, log = (np.array([BOUNDS[n][i] for n, _ in self.entries]) for i in range(3))
+        log = log.astype(bool)
+        return np.where(log, np.log(np.abs(lo)), lo), np.where(log, np.log(np.abs(hi)), hi), log
+
+    def values(self, z) -> dict[str, jax.Array]:
+        """Parameter values (gains scalar, schedule entries shape ``(S,)``) at ``z`` (shape (dim,))."""
+        lo, hi, log = self._bounds()
+        lo, hi = jnp.asarray(lo, z.dtype), jnp.asarray(hi, z.dtype)
+        u = lo + (hi - lo) * jax.nn.sigmoid(z)
+        x = jnp.where(log, jnp.exp(u), u)
+        out = {name: jnp.asarray(v, x.dtype) for name, v in self.fixed}
+        out = {k: (v if k in SCHEDULE else v[0]) for k, v in out.items()}
+        for name in self.tuned:
+            idx = [j for j, (n, _) in enumerate(self.entries) if n == name]
+            out[name] = x[idx[0]] if name not in SCHEDULE else x[jnp.array(idx)]
+        return out
+
+    def inverse(self, values: dict) -> np.ndarray:
+        """The ``z`` that gives ``values`` (clipped just inside the bounds)."""
+        lo, hi, log = self._bounds()
+        x = np.array([np.broadcast_to(np.asarray(values[n], float), (self.stages,))[i] if n in SCHEDULE
+                      else float(values[n]) for n, i in self.entries])
+        u = np.where(log, np.log(np.abs(x)), x)
+        frac = np.clip((u - lo) / (hi - lo), 1e-4, 1 - 1e-4)
+        return np.log(frac / (1 - frac)).astype(np.float32)
+
+    def params(self, values: dict, slope, u_max) -> jb.SimParams:
+        """The rollout parameters for ``values`` on a member at ``slope`` rad, torque limit ``u_max``."""
+        gains = {g: values[g] for g in self.gains}
+        controller = jb.FeedbackLinearization(**gains) if self.controller == "fl" else jb.SlidingMode(**gains)
+        return jb.SimParams(
+            robot=jb.paper_robot(),
+            controller=controller,
+            world=jb.Member(slope=slope),
+            oscillator=jb.Oscillator(values["alpha0"], values["nu0"], values["omega"]),
+            u_max=u_max,
+        )
+
+
+def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = None) -> Space:
+    """A :class:`Space` for ``controller``; default: tune every gain and the whole schedule.
+
+    ``fixed`` gives the values of what is not tuned (default: the seed's hand-tuned ones).
+    """
+    if controller not in CONTROLLERS:
+        raise jb.InputError(f"controller={controller!r} is not one of: {', '.join(CONTROLLERS)}")
+    if int(stages) != stages or stages < 1:
+        raise jb.InputError(f"stages={stages} must be an integer >= 1")
+    gains = CONTROLLERS[controller][1]
+    tuned = tuple(gains + SCHEDULE) if tuned is None else tuple(tuned)
+    for name in tuned:
+        if name not in gains + SCHEDULE:
+            raise jb.InputError(f"cannot tune {name!r} for {controller}; choose from: {', '.join(gains + SCHEDULE)}")
+    base = seed_values(controller, stages)
+    if fixed:
+        base.update({k: np.broadcast_to(np.asarray(v, float), np.shape(base[k])) for k, v in fixed.items()})
+    frozen = tuple((k, tuple(float(x) for x in np.atleast_1d(v))) for k, v in base.items() if k not in tuned)
+    return Space(controller=controller, stages=int(stages), tuned=tuned, fixed=frozen)

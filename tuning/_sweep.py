@@ -1,0 +1,205 @@
+"""Tune per slope, all slopes and restarts at once, and measure what the gradients buy.
+
+Per slope the budget is ``2 R N`` rollouts (``R`` restarts, ``N`` iterations):
+
+* **gradient** (the tuner): ``R N`` random points around the seed's hand-tuned parameters
+  (exploration), then Adam from the best ``R`` of them for ``N`` iterations (``R N`` rollouts
+  with forward-mode gradients), all slopes x restarts in one ``vmap``;
+* **random** (the baseline): the same ``R N`` exploration points plus ``R N`` more random ones.
+
+So the comparison is what the second half of the budget buys: gradient steps, or more samples.
+(A gradient rollout costs about 5x a plain one in compute; wall times are reported.)
+Every reported result is replayed through its ``jaxbrach run`` command (:mod:`._replay`).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+
+import numpy as np
+
+from . import _checkpoint
+from ._objective import Task, perturbations
+from ._optimize import Settings, fingerprint, gradient_tune, random_search, values
+from ._replay import plain, record, rounded
+from ._space import seed_values, space
+
+FIELDS = ("slope", "strides", "success", "mean_stride", "climb_rate", "max_abs_torque", "objective",
+          "random_objective", "seed_objective", "success_rate")
+
+
+def _atomic_text(path: str, text: str) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def _cached_random(path, key, run):
+    """Run ``run()`` unless ``path`` holds its result for the same ``key`` (resume)."""
+    if os.path.exists(path):
+        arrays, _ = _checkpoint.load(path, key)
+        return arrays
+    result = run()
+    _checkpoint.save(path, key, result)
+    return result
+
+
+def centers(space, slopes, previous: dict | None, seed: np.ndarray) -> np.ndarray:
+    """Exploration centres (S, D): the seed's parameters, or with a ``previous`` sweep report
+    (continuation), per slope the previous result at a slope at most this one that made the
+    most strides (the steepest such one on ties); the seed where there is none."""
+    out = np.tile(seed, (len(slopes), 1))
+    if previous is None:
+        return out
+    done = sorted(previous["results"], key=lambda r: (r["strides"], r["slope"]))
+    for i, slope in enumerate(slopes):
+        below = [r for r in done if r["slope"] <= slope + 1e-6]
+        if below:
+            out[i] = space.inverse(below[-1]["params"])
+    return out
+
+
+def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=2e-3, stages=2,
+          restarts=8, iterations=30, lr=0.1, sigma=1.0, robust=0, seed=0, out=None, init=None,
+          progress=True) -> dict:
+    """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
+
+    ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.6 s`` per
+    stride). ``init``: a previous sweep report (dict) to continue from (see :func:`centers`).
+    With ``out`` (a folder), the optimiser state is checkpointed there and an interrupted sweep
+    resumes; results are written as ``sweep.json``, ``sweep.csv``, ``sweep.md`` and
+    ``sweep.png``.
+    """
+    slopes = np.asarray(slopes, np.float32)
+    duration = float(1.6 * strides if duration is None else duration)
+    task = Task(space=space(controller, stages), strides=strides, duration=duration, u_max=u_max, dt=dt,
+                robust=robust).validate()
+    settings = Settings(iterations=iterations, lr=lr)
+    pert = perturbations(robust, seed) if robust else None
+    n_slopes, dim = len(slopes), task.space.dim
+    seed_z = task.space.inverse(seed_values(controller, stages))
+    center = centers(task.space, slopes, init, seed_z)
+    key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), sigma=sigma, seed=seed,
+                      center=center.tolist())
+    paths = {k: None if out is None else os.path.join(out, f"{k}.npz") for k in ("explore", "extra", "adam")}
+    if out is not None:
+        os.makedirs(out, exist_ok=True)
+
+    def explore(label, rng_seed, include):
+        def run():
+            r = random_search(task, slopes, center, restarts * iterations, restarts, keep=restarts, sigma=sigma,
+                              seed=rng_seed, include_center=include, pert=pert, progress=progress, label=label)
+            return {k: np.asarray(v) for k, v in r.items()}
+        return run() if out is None else _cached_random(paths[label], key, run)
+
+    first = explore("explore", seed, True)
+    extra = explore("extra", seed + 1, False)
+    z0 = first["top_z"].reshape(n_slopes * restarts, dim)
+    adam = gradient_tune(task, np.repeat(slopes, restarts), z0, settings, pert=pert, checkpoint=paths["adam"],
+                         fingerprint=key, progress=progress)
+    grad_value = adam["best_value"].reshape(n_slopes, restarts)
+    pick = np.argmax(grad_value, axis=1)
+    grad_z = adam["best_z"].reshape(n_slopes, restarts, dim)[np.arange(n_slopes), pick]
+    both = np.concatenate([first["top_z"][:, :1], extra["top_z"][:, :1]], axis=1)
+    both_value = np.stack([first["top_value"][:, 0], extra["top_value"][:, 0]], axis=1)
+    rand_z = both[np.arange(n_slopes), np.argmax(both_value, axis=1)]
+
+    results, baseline = [], []
+    for i, slope in enumerate(slopes):
+        rec = record(task, rounded(task.space, grad_z[i]), float(slope))
+        rnd = record(task, rounded(task.space, rand_z[i]), float(slope))
+        ref = record(task, plain(task.space, seed_values(controller, stages)), float(slope))
+        rec["random_objective"] = rnd["objective"]
+        rec["seed_objective"] = ref["objective"]
+        baseline.append({"slope": rnd["slope"], "strides": rnd["strides"], "objective": rnd["objective"],
+                         "params": rnd["params"], "replay": rnd["replay"]})
+        results.append(rec)
+    if robust:
+        rate = values(task, np.stack([grad_z[i] for i in range(n_slopes)]), slopes, pert=pert, smooth=False)[1]
+        for rec, r in zip(results, rate):
+            rec["success_rate"] = float(r)
+    reached = [r["slope"] for r in results if r["success"]]
+    wins = sum(r["objective"] > r["random_objective"] for r in results)
+    ties = sum(r["objective"] == r["random_objective"] for r in results)
+    report = {
+        "results": results,
+        "random_search": baseline,
+        "highest_slope": max(reached) if reached else None,
+        "gradient_beats_random": {"wins": int(wins), "ties": int(ties), "slopes": n_slopes},
+        "budget": {"rollouts_per_slope": int(2 * restarts * iterations), "restarts": restarts,
+                   "iterations": iterations, "adam_iterations_run": int(adam["iterations"]),
+                   "robust_samples": robust},
+        "wall_s": {"explore": float(first["wall"]), "random_extra": float(extra["wall"]), "adam": float(adam["wall"])},
+        "task": {"controller": controller, "u_max": u_max, "strides": strides, "duration": duration, "dt": dt,
+                 "stages": stages, "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)"},
+    }
+    if out is not None:
+        write(report, out)
+    return report
+
+
+def table(report: dict) -> str:
+    """Markdown table of a sweep report."""
+    k = report["task"]["strides"]
+    lines = [f"| slope (rad) | strides (of {k}) | mean stride (m) | climb rate (m/s) | peak torque (N m) "
+             "| J tuned | J random | J seed |", "|---|---|---|---|---|---|---|---|"]
+    for r in report["results"]:
+        lines.append(f"| {r['slope']:.3f} | {r['strides']} | {r['mean_stride']:.3f} | {r['climb_rate']:.3f} "
+                     f"| {r['max_abs_torque']:.2f} | {r['objective']:.3f} | {r['random_objective']:.3f} "
+                     f"| {r['seed_objective']:.3f} |")
+    best = report["highest_slope"]
+    g = report["gradient_beats_random"]
+    lines += ["", f"Highest slope with {k} strides: {'none' if best is None else f'{best:.3f} rad'}. "
+              f"Gradient tuning beats random search on {g['wins']} of {g['slopes']} slopes "
+              f"({g['ties']} ties) at {report['budget']['rollouts_per_slope']} rollouts per slope."]
+    return "\n".join(lines) + "\n"
+
+
+def write(report: dict, out: str) -> None:
+    """``sweep.json``, ``sweep.csv``, ``sweep.md`` and ``sweep.png`` in ``out`` (atomic writes)."""
+    _atomic_text(os.path.join(out, "sweep.json"), json.dumps(report, indent=1) + "\n")
+    buf = io.StringIO()
+    names = list(FIELDS) + [f"param_{k}" for k in report["results"][0]["params"]] + ["replay"]
+    w = csv.writer(buf)
+    w.writerow(names)
+    for r in report["results"]:
+        row = [r.get(f, "") for f in FIELDS]
+        row += [";".join(map(str, v)) if isinstance(v, list) else v for v in r["params"].values()]
+        w.writerow(row + [r["replay"]])
+    _atomic_text(os.path.join(out, "sweep.csv"), buf.getvalue())
+    _atomic_text(os.path.join(out, "sweep.md"), table(report))
+    figure(report, os.path.join(out, "sweep.png"))
+
+
+def figure(report: dict, path: str) -> None:
+    """Strides achieved and climb rate against slope; the highest reachable slope marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    res, rnd = report["results"], report["random_search"]
+    slopes = [r["slope"] for r in res]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+    a.plot(slopes, [r["strides"] for r in res], "o-", label="gradient-tuned")
+    a.plot(slopes, [r["strides"] for r in rnd], "s--", label="random search (same budget)")
+    a.set_xlabel("slope (rad)")
+    a.set_ylabel("strides achieved")
+    b.plot(slopes, [r["climb_rate"] if r["success"] else np.nan for r in res], "o-")
+    b.set_xlabel("slope (rad)")
+    b.set_ylabel("climb rate (m/s), successes")
+    best = report["highest_slope"]
+    if best is not None:
+        for ax in (a, b):
+            ax.axvline(best, color="k", lw=0.8, ls=":")
+        a.set_title(f"highest slope with {report['task']['strides']} strides: {best:.2f} rad")
+    a.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    tmp = f"{path}.tmp{os.getpid()}.png"
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
