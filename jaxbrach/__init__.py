@@ -20,6 +20,7 @@ from ._dynamics import (
     swap_coordinates,
 )
 from ._errors import InputError
+from ._montecarlo import Study, StudyResult, run_study, study_controllers, wilson
 from ._oscillator import Oscillator, oscillator
 from ._plot import animate_rollout, link_positions, plot_configurations, plot_panels
 from ._robot import Chain, Link, Robot, chain, paper_robot, validate_robot
@@ -57,6 +58,8 @@ __all__ = [
     "SimParams",
     "SlidingMode",
     "State",
+    "Study",
+    "StudyResult",
     "Summary",
     "TargetDynamics",
     "Trace",
@@ -79,10 +82,13 @@ __all__ = [
     "plot_panels",
     "points",
     "rollout",
+    "run_study",
     "scenario",
     "simulate",
     "step",
+    "study_controllers",
     "swap_coordinates",
     "validate",
     "validate_robot",
+    "wilson",
 ]

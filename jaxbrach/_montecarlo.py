@@ -1,0 +1,772 @@
+"""Monte-Carlo robustness studies: perturbation protocol, scores, a chunked and sharded runner.
+
+A :class:`Study` names a scenario, the controllers to compare (``fl``, ``smc``, ``td``), a
+design and its perturbation axes (:data:`AXES`). Rollout ``i`` of a study draws its
+perturbation from ``jax.random.fold_in(PRNGKey(seed), i)`` (:func:`draw`, a pure function of
+the key, the study and the point's sizes), so every controller sees the same draws and nothing
+depends on the chunk size, the number of devices or hosts.
+
+Designs:
+    ``grid``: one axis at a time. Point 0 is the nominal study; then each axis alone at each of
+        its sizes. ``n`` rollouts per point, rollout ``i`` belongs to point ``i // n``.
+    ``random``: all listed axes at once, each within its size; ``n`` rollouts in one point.
+
+Axes (``size`` s; s = 0 is the nominal scenario). "+-" axes draw uniformly within +-s in both
+designs; magnitude axes use exactly s in the grid design and a uniform draw in [0, s] in the
+random design:
+    ``q0``       +- s*pi on theta1 and theta2 around the scenario's q0, restricted to the
+                 reachable range (elbow and gripper >= 2 cm below the member, |theta2| <= 0.9 pi:
+                 the first of 32 candidates inside it, else the scenario's q0); from rest.
+    ``mass``, ``inertia``, ``com``: relative error +- s of each link's value, each link drawn
+                 independently, in the simulated plant; the controller keeps the nominal model.
+    ``friction`` relative error +- s of each of the four friction coefficients (plant only).
+    ``torque``   motor limit reduced to ``u_max (1 - s)`` (needs a limited scenario).
+    ``noise``    measurement noise, std s rad on q and s rad/s on dq; ``q_noise`` (rad) and
+                 ``dq_noise`` (rad/s) set one of them (variances add).
+    ``torque_noise`` std s N m of additive torque noise, drawn every step.
+    ``delay``    sensing delay s seconds (rounded to whole steps).
+    ``impulse``  a joint-velocity jump of norm s rad/s, random direction, at a random time in
+                 ``Study.impulse_window`` (default the first half of the horizon).
+    ``slope``    slope error +- s rad of the member.
+    ``capture``  grasp capture tolerance reduced to ``capture_tol (1 - s)``.
+
+Any of ``noise, q_noise, dq_noise, torque_noise, delay, impulse`` in a study makes every rollout
+of it (nominal point included) use the sampled-data controller of :class:`Disturbance` (torque
+computed once per 1 ms step from the measurement and held).
+
+Controllers for a scenario (:func:`study_controllers`): the scenario's own controller serves its
+own kind; the other kinds come from the reference scenario of its family, each with that
+scenario's oscillator schedule: climbing (``climb-*``) uses ``climb-fl`` for ``fl`` and
+``climb-smc`` for ``smc``; swing-up uses ``swing-up-fl`` and ``swing-up-smc``. ``td`` is the
+target-dynamics baseline with the ``fl`` gains. Plant, start, world, motor limit, horizon and
+stride target are the study's scenario's for all of them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import sys
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import PartitionSpec
+
+from . import _dynamics as dyn
+from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics
+from ._disturbance import Disturbance
+from ._errors import InputError
+from ._robot import Link, Robot, chain, validate_robot
+from ._rollout import FAILURES, RUNNING, SimConfig, SimParams, initial_state, step, summarize
+from ._scenarios import SCENARIOS, scenario
+from ._world import Member
+
+# --- axes ------------------------------------------------------------------------------------
+
+AXES = (
+    "q0", "mass", "inertia", "com", "friction", "torque", "noise", "q_noise", "dq_noise",
+    "torque_noise", "delay", "impulse", "slope", "capture",
+)  # fixed order: axis k draws from fold_in(rollout key, k) whatever else the study perturbs
+_MODEL_AXES = ("mass", "inertia", "com", "friction")
+_DISTURBANCE_AXES = ("noise", "q_noise", "dq_noise", "torque_noise", "delay", "impulse")
+_MAGNITUDE_AXES = ("torque", "noise", "q_noise", "dq_noise", "torque_noise", "delay", "impulse", "capture")
+_UNITS = {
+    "q0": "of the range", "mass": "relative", "inertia": "relative", "com": "relative",
+    "friction": "relative", "torque": "relative", "noise": "rad, rad/s", "q_noise": "rad",
+    "dq_noise": "rad/s", "torque_noise": "N m", "delay": "s", "impulse": "rad/s",
+    "slope": "rad", "capture": "relative",
+}
+Q0_CANDIDATES = 32
+Q0_MARGIN = 0.02  # m, how far below the member the elbow and gripper must start
+Q2_LIMIT = 0.9 * math.pi  # rad, largest |theta2| of a start
+CONTROLLERS = ("fl", "smc", "td")
+_FAMILIES = {"climb": ("climb-fl", "climb-smc"), "swing-up": ("swing-up-fl", "swing-up-smc")}
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """A Monte-Carlo study (hashable; see the module docstring for designs and axes).
+
+    Attributes:
+        scenario: name in :data:`~jaxbrach.SCENARIOS`.
+        n: rollouts per grid point (grid design) or in all (random design), per controller.
+        seed: integer in [0, 2**32).
+        design: ``"grid"`` or ``"random"``.
+        axes: ``((axis, (size, ...)), ...)``; one size per axis in the random design.
+        controllers: subset of ``("fl", "smc", "td")``, compared on the same draws.
+        duration: s, horizon (default: the scenario's).
+        target_strides: grasps that make a success (default: the scenario's).
+        impulse_window: s, ``(t0, t1)`` of the impulse time (default ``(0, duration/2)``).
+    """
+
+    scenario: str = "climb-fl"
+    n: int = 1000
+    seed: int = 0
+    design: str = "grid"
+    axes: tuple = ()
+    controllers: tuple = CONTROLLERS
+    duration: float | None = None
+    target_strides: int | None = None
+    impulse_window: tuple | None = None
+
+    @property
+    def config(self) -> SimConfig:
+        base = SCENARIOS[self.scenario].config
+        return dataclasses.replace(
+            base,
+            duration=base.duration if self.duration is None else float(self.duration),
+            target_strides=base.target_strides if self.target_strides is None else int(self.target_strides),
+            max_strides=None,
+            output="summary",
+            max_delay_steps=self._delay_buffer(),
+        )
+
+    def _delay_buffer(self) -> int:
+        dt = SCENARIOS[self.scenario].config.dt
+        largest = max([s for a, sizes in self.axes if a == "delay" for s in sizes], default=0.0)
+        return int(round(largest / dt)) + 1 if largest > 0 else 0  # +1: the current sample too
+
+    @property
+    def active(self) -> frozenset:
+        return frozenset(a for a, sizes in self.axes if any(s > 0 for s in sizes))
+
+    @property
+    def points(self) -> list[tuple[str, str, float]]:
+        """``(label, axis, size)`` of each point; the grid's point 0 is ``("nominal", "", 0)``."""
+        if self.design == "random":
+            return [("random", "random", 0.0)]
+        pts = [("nominal", "", 0.0)]
+        for axis, sizes in self.axes:
+            pts += [(f"{axis}={s:g}", axis, float(s)) for s in sizes]
+        return pts
+
+    def sizes_table(self) -> np.ndarray:
+        """(P, len(AXES)): the size of every axis at every point."""
+        table = np.zeros((len(self.points), len(AXES)))
+        if self.design == "random":
+            for axis, sizes in self.axes:
+                table[0, AXES.index(axis)] = sizes[0]
+        else:
+            for p, (_, axis, size) in enumerate(self.points[1:], start=1):
+                table[p, AXES.index(axis)] = size
+        return table
+
+    @property
+    def total(self) -> int:
+        return self.n * len(self.points)
+
+    def validate(self) -> "Study":
+        validate_study(self)
+        return self
+
+
+def _integer(name, value, low, high=None):
+    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+    if not ok or value < low or (high is not None and value >= high):
+        span = f"in [{low}, {high})" if high is not None else f">= {low}"
+        raise InputError(f"{name}={value!r} must be an integer {span}")
+    return int(value)
+
+
+def validate_study(study: Study) -> None:
+    """Check a study eagerly (nothing is compiled); raise :class:`InputError` on the first fault."""
+    if study.scenario not in SCENARIOS:
+        scenario(study.scenario)  # raises with the list of names
+    _integer("n", study.n, 1)
+    _integer("seed", study.seed, 0, 2**32)
+    if study.design not in ("grid", "random"):
+        raise InputError(f"design={study.design!r} is not one of: grid, random")
+    ctrls = tuple(study.controllers)
+    if not ctrls or len(set(ctrls)) != len(ctrls) or any(c not in CONTROLLERS for c in ctrls):
+        raise InputError(f"controllers={','.join(ctrls) or '(none)'} must be distinct names from: fl, smc, td")
+    seen = set()
+    for item in study.axes:
+        if not (isinstance(item, tuple) and len(item) == 2 and isinstance(item[1], tuple)):
+            raise InputError(f"axes entry {item!r} must be (axis, (size, ...))")
+        axis, sizes = item
+        if axis not in AXES:
+            raise InputError(f"unknown axis {axis!r}; choose from: {', '.join(AXES)}")
+        if axis in seen:
+            raise InputError(f"axis {axis!r} is given twice")
+        seen.add(axis)
+        if not sizes:
+            raise InputError(f"axis {axis!r} has no sizes")
+        if study.design == "random" and len(sizes) != 1:
+            raise InputError(f"axis {axis!r}: the random design takes one size (range) per axis, got {len(sizes)}")
+        if len(set(sizes)) != len(sizes):
+            raise InputError(f"axis {axis!r} repeats a size: {sizes}")
+        for s in sizes:
+            _check_size(study, axis, s)
+    try:
+        study.config.validate()
+    except InputError as err:
+        raise InputError(f"study horizon/strides: {err}") from None
+    if study.impulse_window is not None:
+        t0, t1 = study.impulse_window
+        if not (0 <= t0 <= t1 <= study.config.duration):
+            raise InputError(f"impulse_window={study.impulse_window} must satisfy 0 <= t0 <= t1 <= duration")
+    sc = SCENARIOS[study.scenario]
+    for p, row in enumerate(study.sizes_table()):
+        if any(row[AXES.index(a)] > 0 for a in _MODEL_AXES):
+            validate_robot(_corner_robots(sc.robot, row), f"plant at {study.points[p][0]} (worst case)")
+
+
+def _check_size(study: Study, axis: str, s) -> None:
+    sc = SCENARIOS[study.scenario]
+    if not isinstance(s, (int, float, np.floating, np.integer)) or not math.isfinite(s) or s < 0:
+        raise InputError(f"{axis}={s!r} must be a finite size >= 0 ({_UNITS[axis]})")
+    limits = {"mass": 1.0, "inertia": 1.0, "torque": 1.0, "capture": 1.0}
+    if axis in limits and s >= limits[axis]:
+        raise InputError(f"{axis}={s:g} must be < 1 (a {s:.0%} error makes the value <= 0)")
+    if axis in ("friction", "q0") and s > 1.0:
+        raise InputError(f"{axis}={s:g} must be <= 1")
+    if axis == "torque" and not math.isfinite(sc.u_max):
+        raise InputError(f"torque={s:g}: scenario {sc.name} has no torque limit to reduce; use a limited scenario")
+    if axis == "com":
+        for k, link in enumerate(sc.robot.links):
+            top = float(link.com) * (1 + s)
+            if s >= 1 or top > float(link.length):
+                raise InputError(
+                    f"com={s:g} puts link {k}'s COM at {top:.4g} m, off the {float(link.length):g} m link; "
+                    f"use com <= {float(link.length) / float(link.com) - 1:.3g}"
+                )
+    if axis == "slope" and abs(sc.slope) + s >= math.pi / 2:
+        raise InputError(f"slope={s:g} rad makes the member slope reach +-pi/2; use < {math.pi / 2 - abs(sc.slope):.3g}")
+    if axis == "delay" and s > 1.0:
+        raise InputError(f"delay={s:g} s must be <= 1 s")
+
+
+def _corner_robots(robot: Robot, row: np.ndarray) -> Robot:
+    """Every corner of the model-error box at ``row`` as one batched robot (for validation)."""
+    links_axes = [(a, row[AXES.index(a)]) for a in ("mass", "inertia", "com")]
+    factors = []  # 6 factors: (mass, inertia, com) x 2 links, each at 1 - s or 1 + s
+    for _, s in links_axes:
+        factors += [(1 - s, 1 + s)] * 2
+    grid = np.array(np.meshgrid(*factors, indexing="ij")).reshape(6, -1)
+    f = row[AXES.index("friction")]
+    links = tuple(
+        Link(
+            mass=float(link.mass) * grid[0 + k],
+            inertia=float(link.inertia) * grid[2 + k],
+            length=np.full(grid.shape[1], float(link.length)),
+            com=float(link.com) * grid[4 + k],
+        )
+        for k, link in enumerate(robot.links)
+    )
+    lo = 1 - f
+    return dataclasses.replace(
+        robot,
+        links=links,
+        wrist_viscous=float(robot.wrist_viscous) * lo,
+        wrist_coulomb=float(robot.wrist_coulomb) * lo,
+        elbow_viscous=float(robot.elbow_viscous) * lo,
+        elbow_coulomb=float(robot.elbow_coulomb) * lo,
+    )
+
+
+# --- controllers -----------------------------------------------------------------------------
+
+
+def study_controllers(name: str) -> dict:
+    """``{kind: (controller, oscillator)}`` for the study of scenario ``name`` (see module doc)."""
+    sc = scenario(name)
+    family = "climb" if name.startswith("climb") else "swing-up"
+    fl_ref, smc_ref = (SCENARIOS[r] for r in _FAMILIES[family])
+    fl = sc if type(sc.controller) is FeedbackLinearization else fl_ref
+    smc = sc if isinstance(sc.controller, SlidingMode) else smc_ref
+    td = TargetDynamics(fl.controller.lam1, fl.controller.lam2)
+    return {"fl": (fl.controller, fl.oscillator), "smc": (smc.controller, smc.oscillator), "td": (td, fl.oscillator)}
+
+
+# --- perturbation protocol -------------------------------------------------------------------
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Draw:
+    """One rollout's perturbation: start (rad, from rest), plant, motor limit, world, disturbance."""
+
+    q0: jax.Array
+    robot: Robot
+    u_max: jax.Array
+    world: Member
+    disturbance: Disturbance | None
+
+
+def rollout_key(seed: int, index):
+    """The PRNG key of rollout ``index`` (global, over the whole study)."""
+    return jax.random.fold_in(jax.random.PRNGKey(seed), index)
+
+
+def draw(study: Study, key, sizes) -> Draw:
+    """The perturbation of one rollout: a pure function of its key and its point's ``sizes``.
+
+    ``sizes``: (len(AXES),) sizes of every axis at the rollout's point. Traceable (vmap it).
+    """
+    sc = SCENARIOS[study.scenario]
+    config = study.config
+    grid = study.design == "grid"
+    dtype = jnp.result_type(float)
+
+    def size(axis):
+        return sizes[AXES.index(axis)].astype(dtype)
+
+    def uniform(axis, shape):
+        return jax.random.uniform(jax.random.fold_in(key, AXES.index(axis)), shape, dtype)
+
+    def magnitude(axis, extra=0):
+        u = uniform(axis, (1 + extra,))
+        return (size(axis) if grid else size(axis) * u[0]), u[1:]
+
+    def spread(axis, shape):
+        return 1.0 + size(axis) * (2.0 * uniform(axis, shape) - 1.0)
+
+    nominal = sc.robot
+    fm, fi, fc, ff = spread("mass", (2,)), spread("inertia", (2,)), spread("com", (2,)), spread("friction", (4,))
+    links = tuple(
+        Link(mass=link.mass * fm[k], inertia=link.inertia * fi[k], length=jnp.asarray(link.length, dtype),
+             com=link.com * fc[k])
+        for k, link in enumerate(nominal.links)
+    )
+    robot = dataclasses.replace(
+        nominal,
+        links=links,
+        wrist_viscous=nominal.wrist_viscous * ff[0],
+        wrist_coulomb=nominal.wrist_coulomb * ff[1],
+        elbow_viscous=nominal.elbow_viscous * ff[2],
+        elbow_coulomb=nominal.elbow_coulomb * ff[3],
+    )
+    robot = jax.tree.map(lambda x: jnp.asarray(x, dtype), robot)
+
+    torque_cut, _ = magnitude("torque")
+    u_max = jnp.asarray(sc.u_max, dtype) * (1.0 - torque_cut)
+    capture_cut, _ = magnitude("capture")
+    base_world = sc.params().world
+    world = Member(
+        slope=jnp.asarray(sc.slope, dtype) + size("slope") * (2.0 * uniform("slope", ()) - 1.0),
+        capture_tol=jnp.asarray(base_world.capture_tol, dtype) * (1.0 - capture_cut),
+        min_stride=jnp.asarray(base_world.min_stride, dtype),
+        start=jnp.asarray(base_world.start, dtype),
+    )
+    q0 = _start(study, world, size("q0"), uniform("q0", (Q0_CANDIDATES, 2)))
+
+    disturbance = None
+    if study.active & set(_DISTURBANCE_AXES):
+        noise, _ = magnitude("noise")
+        qn, _ = magnitude("q_noise")
+        dqn, _ = magnitude("dq_noise")
+        tau_std, _ = magnitude("torque_noise")
+        steps = jnp.round(size("delay") / config.dt)
+        delay = steps if grid else jnp.floor(uniform("delay", ()) * (steps + 1.0))
+        strength, (u_dir, u_time) = magnitude("impulse", 2)
+        t0, t1 = study.impulse_window or (0.0, 0.5 * config.duration)
+        angle = 2.0 * jnp.pi * u_dir
+        disturbance = Disturbance(
+            key=jax.random.fold_in(key, len(AXES)),
+            q_std=jnp.sqrt(noise**2 + qn**2),
+            dq_std=jnp.sqrt(noise**2 + dqn**2),
+            tau_std=tau_std,
+            delay_steps=jnp.minimum(delay, steps).astype(jnp.int32),
+            impulse_time=jnp.where(strength > 0, t0 + (t1 - t0) * u_time, jnp.inf),
+            impulse_dq=strength * jnp.stack([jnp.cos(angle), jnp.sin(angle)]),
+        )
+    return Draw(q0=q0, robot=robot, u_max=u_max, world=world, disturbance=disturbance)
+
+
+def _start(study: Study, world: Member, s, u) -> jax.Array:
+    """First reachable candidate of ``q0 + s pi (2u - 1)`` (u: (C, 2)), else the scenario's q0."""
+    sc = SCENARIOS[study.scenario]
+    nominal_q0 = jnp.asarray(sc.q0, u.dtype)
+    candidates = dyn.wrap_angle(nominal_q0 + s * jnp.pi * (2.0 * u - 1.0))
+    c = chain(sc.robot, 0)
+    pts = jax.vmap(lambda q: dyn.points(c, q))(candidates)
+    below = jax.vmap(lambda e, g: (world.height(e) <= -Q0_MARGIN) & (world.height(g) <= -Q0_MARGIN))(
+        pts.elbow, pts.gripper
+    )
+    ok = below & (jnp.abs(candidates[:, 1]) <= Q2_LIMIT)
+    return jnp.where(jnp.any(ok), candidates[jnp.argmax(ok)], nominal_q0)
+
+
+def draws(study: Study, indices) -> Draw:
+    """The perturbations of global rollouts ``indices`` (shape (B,)), batched (for inspection)."""
+    validate_study(study)
+    table = jnp.asarray(study.sizes_table())
+    indices = jnp.asarray(indices, jnp.int32)
+    return _draws(dataclasses.replace(study, controllers=CONTROLLERS), table, indices)  # one compile
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _draws(study: Study, table, indices):
+    point = _point_of(study, indices)
+    return jax.vmap(lambda i, p: draw(study, rollout_key(study.seed, i), table[p]))(indices, point)
+
+
+def _point_of(study: Study, indices):
+    return jnp.minimum(indices // study.n, len(study.points) - 1) if study.design == "grid" else 0 * indices
+
+
+def sim_params(study: Study, kind: str, d: Draw) -> SimParams:
+    """The :class:`SimParams` of controller ``kind`` on draw ``d`` (nominal model for FL/TD)."""
+    ctrl, osc = study_controllers(study.scenario)[kind]
+    with_model = bool(study.active & set(_MODEL_AXES)) and ctrl.uses_model
+    return SimParams(
+        robot=d.robot,
+        controller=ctrl,
+        world=d.world,
+        oscillator=osc,
+        u_max=d.u_max,
+        model=SCENARIOS[study.scenario].robot if with_model else None,
+        disturbance=d.disturbance,
+    )
+
+
+# --- runner ----------------------------------------------------------------------------------
+
+
+class Record(NamedTuple):
+    """Per-rollout outcome returned by the device (batched)."""
+
+    success: jax.Array
+    failure: jax.Array
+    strides: jax.Array
+    end_time: jax.Array  # s
+    first_grasp: jax.Array  # s, nan without a grasp
+    peak_torque: jax.Array  # N m
+    stride_lengths: jax.Array  # (K,) m
+    q0: jax.Array  # (2,) rad
+
+
+def _record(config, params, s, q0) -> Record:
+    sm = summarize(config, params, s)
+    return Record(sm.success, sm.failure, sm.strides, sm.end_time, sm.grasp_times[0], sm.max_abs_torque,
+                  sm.stride_lengths, q0)
+
+
+def _select(mask, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)
+
+
+def _pool(study: Study, kind: str, table, base, local: int, lanes: int, block: int):
+    """Run global rollouts ``base + [0, local)`` through ``lanes`` vmapped lanes.
+
+    A lane whose rollout has ended (success, failure or horizon) is refilled with the next
+    rollout after each block of ``block`` steps, so lanes stay busy whatever the spread of
+    rollout lengths; the scan stops when every rollout has ended.
+    """
+    config = study.config
+
+    def params_of(d):
+        return sim_params(study, kind, d)
+
+    def start(pos):
+        index = base + pos
+        d = jax.vmap(lambda i, p: draw(study, rollout_key(study.seed, i), table[p]))(index, _point_of(study, index))
+        state = jax.vmap(lambda dd: initial_state(config, params_of(dd), dd.q0, jnp.zeros_like(dd.q0)))(d)
+        return d, state
+
+    def records(d, state):
+        return jax.vmap(lambda dd, s: _record(config, params_of(dd), s, dd.q0))(d, state)
+
+    def ended(s):
+        return (s.status != RUNNING) | (s.step >= config.n_steps)
+
+    d, state = start(jnp.arange(lanes, dtype=jnp.int32))
+    out = jax.tree.map(lambda x: jnp.zeros((local,) + x.shape[1:], x.dtype), records(d, state))
+    carry = (d, state, jnp.arange(lanes, dtype=jnp.int32), jnp.int32(lanes), out)
+
+    def cond(c):
+        return jnp.any(c[2] >= 0)
+
+    def body(c):
+        d, state, pos, next_pos, out = c
+
+        def inner(s, _):
+            return jax.vmap(lambda dd, x: step(config, params_of(dd), x))(d, s), None
+
+        state, _ = jax.lax.scan(inner, state, None, length=block)
+        done = (pos >= 0) & jax.vmap(ended)(state)
+        where = jnp.where(done, pos, local)
+        out = jax.tree.map(lambda o, r: o.at[where].set(r, mode="drop"), out, records(d, state))
+        new_pos = next_pos + jnp.cumsum(done, dtype=jnp.int32) - 1
+        take = done & (new_pos < local)
+        fresh = jax.lax.cond(jnp.any(take), lambda: start(jnp.where(take, new_pos, 0)), lambda: (d, state))
+        d, state = _select(take, fresh, (d, state))
+        pos = jnp.where(done, jnp.where(take, new_pos, -1), pos)
+        next_pos = jnp.minimum(next_pos + jnp.sum(done, dtype=jnp.int32), local)
+        return d, state, pos, next_pos, out
+
+    return jax.lax.while_loop(cond, body, carry)[4]
+
+
+_RUNNERS: dict = {}
+
+
+def _runner(study: Study, kind: str, devices: tuple, local: int, lanes: int, block: int):
+    key = (study, kind, devices, local, lanes, block)
+    if key not in _RUNNERS:
+        mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
+
+        def per_device(table, start):
+            base = start + jax.lax.axis_index("batch").astype(jnp.int32) * local
+            return _pool(study, kind, table, base, local, lanes, block)
+
+        # no collective inside: each device runs its slice to the end on its own
+        fn = jax.jit(jax.shard_map(per_device, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec()),
+                                   out_specs=PartitionSpec("batch"), check_vma=False))
+
+        def gathered(table, start):
+            out = fn(table, start)
+            if jax.process_count() > 1:  # the other hosts' slices
+                out = multihost_utils.process_allgather(out, tiled=True)
+            return jax.device_get(out)
+
+        _RUNNERS[key] = gathered
+    return _RUNNERS[key]
+
+
+# --- scores ----------------------------------------------------------------------------------
+
+
+def wilson(successes, n, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (default 95 %); ``(0, 1)`` for ``n = 0``."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+_FIXED = 1_000_000  # sums are kept as integers of 1e-6 units, so they do not depend on order
+Q0_BINS = 24
+
+
+@dataclasses.dataclass
+class Tally:
+    """Exact running statistics of one (controller, point): integer counts and fixed-point sums.
+
+    Histograms: first-grasp time over [0, duration] s, stride length over [0, 1] m, peak torque
+    over [0, 2 u_max] (or [0, 20]) N m, 40 bins each (values beyond go to the last bin); the map
+    of starts over theta1 in [phi - pi/2, phi + pi/2], theta2 in [-pi, pi] rad.
+    """
+
+    strides_target: int
+    duration: float
+    torque_top: float
+    slope: float
+    n: int = 0
+    successes: int = 0
+    failures: np.ndarray = None
+    strides: np.ndarray = None
+    grasp_hist: np.ndarray = None
+    length_hist: np.ndarray = None
+    torque_hist: np.ndarray = None
+    q0_tries: np.ndarray = None
+    q0_wins: np.ndarray = None
+    sums: dict = None
+    counts: dict = None
+    peak_max: float = 0.0
+
+    BINS = 40
+
+    def __post_init__(self):
+        z = np.zeros
+        self.failures = z(len(FAILURES), np.int64)
+        self.strides = z(self.strides_target + 1, np.int64)
+        self.grasp_hist, self.length_hist, self.torque_hist = (z(self.BINS, np.int64) for _ in range(3))
+        self.q0_tries, self.q0_wins = z((Q0_BINS, Q0_BINS), np.int64), z((Q0_BINS, Q0_BINS), np.int64)
+        self.sums = {"first_grasp": 0, "stride_length": 0, "peak_torque": 0}
+        self.counts = {"first_grasp": 0, "stride_length": 0, "peak_torque": 0}
+
+    def edges(self, what: str) -> np.ndarray:
+        top = {"first_grasp": self.duration, "stride_length": 1.0, "peak_torque": self.torque_top}[what]
+        return np.linspace(0.0, top, self.BINS + 1)
+
+    def q0_edges(self):
+        return (np.linspace(self.slope - np.pi / 2, self.slope + np.pi / 2, Q0_BINS + 1),
+                np.linspace(-np.pi, np.pi, Q0_BINS + 1))
+
+    def _hist(self, what, values):
+        values = values[np.isfinite(values)]
+        edges = self.edges(what)
+        idx = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, self.BINS - 1)
+        self.sums[what] += int(np.sum(np.rint(values.astype(np.float64) * _FIXED).astype(np.int64)))
+        self.counts[what] += int(values.size)
+        return np.bincount(idx, minlength=self.BINS)
+
+    def add(self, r: dict) -> None:
+        """Add a batch of records (numpy arrays, leading axis the rollouts)."""
+        success = r["success"].astype(bool)
+        self.n += int(success.size)
+        self.successes += int(success.sum())
+        self.failures += np.bincount(r["failure"], minlength=len(FAILURES))
+        self.strides += np.bincount(np.minimum(r["strides"], self.strides_target), minlength=self.strides_target + 1)
+        self.grasp_hist += self._hist("first_grasp", r["first_grasp"])
+        self.length_hist += self._hist("stride_length", r["stride_lengths"].ravel())
+        self.torque_hist += self._hist("peak_torque", r["peak_torque"])
+        if success.size:
+            self.peak_max = max(self.peak_max, float(np.max(r["peak_torque"])))
+        e1, e2 = self.q0_edges()
+        i = np.clip(np.searchsorted(e1, r["q0"][:, 0], side="right") - 1, 0, Q0_BINS - 1)
+        j = np.clip(np.searchsorted(e2, r["q0"][:, 1], side="right") - 1, 0, Q0_BINS - 1)
+        np.add.at(self.q0_tries, (i, j), 1)
+        np.add.at(self.q0_wins, (i, j), success.astype(np.int64))
+
+    def mean(self, what):
+        c = self.counts[what]
+        return self.sums[what] / _FIXED / c if c else None
+
+    def stats(self, *, q0_map: bool = False) -> dict:
+        low, high = wilson(self.successes, self.n)
+        out = {
+            "n": self.n,
+            "successes": self.successes,
+            "rate": self.successes / self.n if self.n else None,
+            "ci_low": low,
+            "ci_high": high,
+            "failures": {name: int(c) for name, c in zip(FAILURES, self.failures) if name != "none"},
+            "strides_made": [int(c) for c in self.strides],
+            "first_grasp_s": self._dist("first_grasp", self.grasp_hist),
+            "stride_length_m": self._dist("stride_length", self.length_hist),
+            "peak_torque_Nm": dict(self._dist("peak_torque", self.torque_hist), max=self.peak_max),
+        }
+        if q0_map:
+            e1, e2 = self.q0_edges()
+            out["q0_map"] = {"theta1_edges": e1.tolist(), "theta2_edges": e2.tolist(),
+                             "tries": self.q0_tries.tolist(), "successes": self.q0_wins.tolist()}
+        return out
+
+    def _dist(self, what, hist):
+        return {"count": self.counts[what], "mean": self.mean(what), "edges": self.edges(what).tolist(),
+                "hist": [int(c) for c in hist]}
+
+
+@dataclasses.dataclass
+class StudyResult:
+    """Statistics per controller and point, and how the run went (``run``: varies between runs).
+
+    ``results()["paired"][point]`` counts the draws by the set of controllers that succeeded on
+    them (``"fl,smc"``: FL and SMC succeeded, TD failed; ``"none"``: all failed).
+    """
+
+    study: Study
+    tallies: dict  # kind -> list[Tally], one per point
+    paired: list  # per point: {"fl,smc": count, ...}, which controllers succeeded on each draw
+    run: dict
+
+    def results(self) -> dict:
+        q0_map = "q0" in self.study.active
+        out = {
+            kind: {
+                label: dict(axis=axis, size=size, **t.stats(q0_map=q0_map))
+                for (label, axis, size), t in zip(self.study.points, tallies)
+            }
+            for kind, tallies in self.tallies.items()
+        }
+        out["paired"] = {label: dict(sorted(c.items())) for (label, _, _), c in zip(self.study.points, self.paired)}
+        return out
+
+    def to_json(self) -> dict:
+        s = self.study
+        ctrls = study_controllers(s.scenario)
+        return {
+            "study": {
+                "scenario": s.scenario, "n": s.n, "seed": s.seed, "design": s.design,
+                "axes": {a: list(sizes) for a, sizes in s.axes}, "controllers": list(s.controllers),
+                "duration_s": s.config.duration, "dt_s": s.config.dt, "target_strides": s.config.target_strides,
+                "controller_params": {k: {"type": type(ctrls[k][0]).__name__,
+                                          **{f.name: float(getattr(ctrls[k][0], f.name))
+                                             for f in dataclasses.fields(ctrls[k][0])},
+                                          "alpha0": np.asarray(ctrls[k][1].alpha0).tolist(),
+                                          "nu0": np.asarray(ctrls[k][1].nu0).tolist(),
+                                          "omega": np.asarray(ctrls[k][1].omega).tolist()}
+                                      for k in s.controllers},
+            },
+            "results": self.results(),
+            "run": self.run,
+        }
+
+
+def _progress(label: str, done: int, total: int, t0: float, stream) -> None:
+    if stream is None:
+        return
+    frac = done / total
+    rate = done / max(time.perf_counter() - t0, 1e-9)
+    eta = (total - done) / rate if rate > 0 else float("inf")
+    bar = "#" * int(30 * frac)
+    stream.write(f"\r{label:>4} [{bar:<30}] {done}/{total} rollouts, {rate:,.0f}/s, ETA {eta:,.0f} s ")
+    if done >= total:
+        stream.write("\n")
+    stream.flush()
+
+
+def run_study(study: Study, *, chunk: int = 4096, lanes: int = 256, block: int = 100,
+              devices=None, progress=True) -> StudyResult:
+    """Run every controller of ``study`` on the same draws; return the exact statistics.
+
+    Args:
+        chunk: rollouts per device call (rounded up to a multiple of the device count); memory
+            is O(chunk), independent of ``study.n``. The last chunk is padded and masked.
+        lanes: rollouts simulated at once per device (vmap width); finished lanes are refilled.
+        block: steps between refills.
+        devices: JAX devices to shard over (default all, on every host after
+            ``jax.distributed.initialize``).
+        progress: a progress bar on stderr (or a text stream, or False).
+    """
+    validate_study(study)
+    for name, value in (("chunk", chunk), ("lanes", lanes), ("block", block)):
+        _integer(name, value, 1)
+    devices = tuple(jax.devices() if devices is None else devices)
+    if not devices:
+        raise InputError("devices must name at least one JAX device")
+    ndev = len(devices)
+    local = -(-chunk // ndev)
+    width = min(lanes, local)
+    chunk = local * ndev
+    stream = (sys.stderr if progress is True else progress) or None
+    table = jnp.asarray(study.sizes_table())
+    total = study.total
+    config = study.config
+    u_max = SCENARIOS[study.scenario].u_max
+    torque_top = 2 * u_max if math.isfinite(u_max) else 20.0
+    tallies = {k: [Tally(config.target_strides, config.duration, torque_top, SCENARIOS[study.scenario].slope)
+                   for _ in study.points] for k in study.controllers}
+    paired = [dict() for _ in study.points]
+    fns = {k: _runner(study, k, devices, local, width, block) for k in study.controllers}
+    timing = {k: {"wall_s": 0.0, "first_call_s": None, "rollout_steps": 0} for k in study.controllers}
+    t_all = time.perf_counter()
+    for start in range(0, total, chunk):
+        m = min(chunk, total - start)
+        point = np.asarray(_point_of(study, np.arange(start, start + m)))
+        wins = []
+        for kind in study.controllers:
+            t0 = time.perf_counter()
+            rec = fns[kind](table, jnp.int32(start))
+            rec = {k: np.asarray(v)[:m] for k, v in rec._asdict().items()}
+            lap = time.perf_counter() - t0
+            info = timing[kind]
+            info["wall_s"] += lap
+            info["first_call_s"] = info["first_call_s"] or lap
+            info["rollout_steps"] += int(np.rint(np.sum(rec["end_time"].astype(np.float64)) / config.dt))
+            for p in np.unique(point):
+                sel = point == p
+                tallies[kind][p].add({k: v[sel] for k, v in rec.items()})
+            wins.append(rec["success"].astype(bool))
+        for p, pattern in zip(point, zip(*wins)):  # which controllers succeed on the same draw
+            key = ",".join(k for k, w in zip(study.controllers, pattern) if w) or "none"
+            paired[p][key] = paired[p].get(key, 0) + 1
+        _progress(",".join(study.controllers), start + m, total, t_all, stream)
+    for info in timing.values():
+        info["rollouts_per_s"] = total / info["wall_s"]
+        info["rollout_steps_per_s"] = info["rollout_steps"] / info["wall_s"]
+    run = {"wall_s": time.perf_counter() - t_all, "devices": ndev, "processes": jax.process_count(),
+           "platform": devices[0].platform, "chunk": chunk, "lanes": width, "block": block,
+           "per_controller": timing, "jax": jax.__version__}
+    return StudyResult(study, tallies, paired, run)

@@ -1,0 +1,272 @@
+"""``jaxbrach montecarlo``: robustness studies from the command line (table, JSON, plots).
+
+Examples::
+
+    jaxbrach montecarlo --scenario climb-fl --n 1000 --grid mass=0.1/0.25,noise=0.02
+    jaxbrach montecarlo --scenario climb-fl --n 5000 --random q0=1,mass=0.25 --json out.json
+    jaxbrach montecarlo --scenario climb-fl --n 100000 --controllers fl --duration 10 --devices 2
+
+``--grid`` takes ``axis=size[/size...]`` items (each axis alone at each size, plus the nominal
+point); ``--random`` takes ``axis=size`` items sampled jointly. Axes and their units are listed
+in :mod:`jaxbrach._montecarlo`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+
+from ._errors import InputError
+from ._montecarlo import AXES, CONTROLLERS, Study, run_study, validate_study
+from ._plot import atomic_output
+
+_REEXEC = "JAXBRACH_MONTECARLO_DEVICES"
+
+
+def parse_axes(spec: str, design: str) -> tuple:
+    """``"mass=0.1/0.25,noise=0.02"`` -> ``(("mass", (0.1, 0.25)), ("noise", (0.02,)))``."""
+    items = []
+    for part in filter(None, (p.strip() for p in spec.split(","))):
+        name, eq, values = part.partition("=")
+        if not eq or not values:
+            raise InputError(f"--{design} item {part!r} must look like axis=size" + ("[/size...]" if design == "grid" else ""))
+        if name not in AXES:
+            raise InputError(f"unknown axis {name!r}; choose from: {', '.join(AXES)}")
+        try:
+            sizes = tuple(float(v) for v in values.split("/"))
+        except ValueError:
+            raise InputError(f"--{design} {name}={values!r}: sizes must be numbers") from None
+        items.append((name, sizes))
+    if not items:
+        raise InputError(f"--{design} needs at least one axis=size item")
+    return tuple(items)
+
+
+def study_from_args(args) -> Study:
+    if args.grid is not None and args.random is not None:
+        raise InputError("give either --grid or --random, not both")
+    design = "random" if args.random is not None else "grid"
+    spec = args.random if design == "random" else args.grid
+    controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+    study = Study(
+        scenario=args.scenario,
+        n=args.n,
+        seed=args.seed,
+        design=design,
+        axes=parse_axes(spec, design) if spec is not None else (),
+        controllers=controllers,
+        duration=args.duration,
+        target_strides=args.strides,
+    )
+    validate_study(study)
+    return study
+
+
+def _argv(args) -> list[str]:
+    """The options of ``args`` as a command line (for the re-exec that sets the device count)."""
+    out = ["montecarlo", "--scenario", args.scenario, "--n", str(args.n), "--seed", str(args.seed),
+           "--controllers", args.controllers, "--chunk", str(args.chunk), "--lanes", str(args.lanes),
+           "--devices", str(args.devices)]
+    for flag in ("grid", "random", "duration", "strides", "plot"):
+        if getattr(args, flag) is not None:
+            out += [f"--{flag}", str(getattr(args, flag))]
+    if args.json is not None:
+        out += ["--json", args.json]
+    if args.quiet:
+        out.append("--quiet")
+    return out
+
+
+def _devices(n):
+    """The first ``n`` JAX devices; on CPU with too few, re-run this command with ``n`` forced.
+
+    ``--xla_force_host_platform_device_count`` only acts before JAX starts its backend, and
+    importing jaxbrach starts it, so the command re-executes itself once with ``XLA_FLAGS`` set.
+    """
+    import jax
+
+    have = jax.devices()
+    if n is None:
+        return have
+    if n < 1:
+        raise InputError(f"--devices={n} must be >= 1")
+    if n <= len(have):
+        return have[:n]
+    if have[0].platform != "cpu" or os.environ.get(_REEXEC) == str(n):
+        raise InputError(f"--devices={n}: only {len(have)} {have[0].platform} device(s) available")
+    return None  # caller re-executes
+
+
+def _reexec(args):
+    env = dict(os.environ)
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if "xla_force_host_platform_device_count" not in f]
+    env["XLA_FLAGS"] = " ".join(flags + [f"--xla_force_host_platform_device_count={args.devices}"])
+    env[_REEXEC] = str(args.devices)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execve(sys.executable, [sys.executable, "-m", "jaxbrach", *_argv(args)], env)
+
+
+def table(doc: dict) -> str:
+    """A text table of the study's results (one row per point and controller)."""
+    head = (f"{'point':<16} {'ctrl':<4} {'n':>7} {'succ':>7} {'rate':>6} {'95% CI':>15} "
+            f"{'g-strk':>7} {'e-strk':>7} {'nonfin':>6} {'timeout':>7} {'t_grasp':>8} {'stride':>7} {'peak':>6}")
+    lines = [head, "-" * len(head)]
+    results = doc["results"]
+    kinds = doc["study"]["controllers"]
+    labels = list(results[kinds[0]])
+
+    def fmt(x, spec):
+        return "-" if x is None else format(x, spec)
+
+    for label in labels:
+        for kind in kinds:
+            r = results[kind][label]
+            f = r["failures"]
+            lines.append(
+                f"{label:<16} {kind:<4} {r['n']:>7} {r['successes']:>7} {r['rate']:>6.3f} "
+                f"{'[' + format(r['ci_low'], '.3f') + ', ' + format(r['ci_high'], '.3f') + ']':>15} "
+                f"{f['gripper_strike']:>7} {f['elbow_strike']:>7} {f['non_finite']:>6} {f['timeout']:>7} "
+                f"{fmt(r['first_grasp_s']['mean'], '8.3f'):>8} {fmt(r['stride_length_m']['mean'], '7.3f'):>7} "
+                f"{fmt(r['peak_torque_Nm']['mean'], '6.2f'):>6}"
+            )
+    lines.append("t_grasp: mean time to the first grasp (s); stride: mean stride length (m); "
+                 "peak: mean peak |tau| (N m)")
+    if len(kinds) > 1:
+        lines.append("same draws, by the controllers that succeeded on them:")
+        for label, counts in results["paired"].items():
+            lines.append(f"  {label:<16} " + "  ".join(f"{k}: {c}" for k, c in counts.items()))
+    return "\n".join(lines)
+
+
+def write_json(doc: dict, path: str) -> None:
+    """Write the study's JSON atomically (temporary file, then rename)."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with atomic_output(path) as tmp, open(tmp, "w") as fh:
+        json.dump(doc, fh, indent=1)
+        fh.write("\n")
+
+
+def plots(doc: dict, folder: str) -> list[str]:
+    """Success against size per axis, grasp-time and stride-length histograms, the start map."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    results = doc["results"]
+    kinds = doc["study"]["controllers"]
+    written = []
+
+    os.makedirs(folder, exist_ok=True)
+
+    def save(fig, name):
+        path = os.path.join(folder, name)
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, dpi=110, format="png")
+        plt.close(fig)
+        written.append(path)
+
+    axes = [a for a in doc["study"]["axes"]] if doc["study"]["design"] == "grid" else []
+    if axes:
+        fig, grid = plt.subplots(1, len(axes), figsize=(4 * len(axes), 3.4), squeeze=False)
+        for ax, axis in zip(grid[0], axes):
+            for kind in kinds:
+                pts = [r for r in results[kind].values() if r["axis"] in ("", axis)]
+                x = np.array([r["size"] for r in pts])
+                y = np.array([r["rate"] for r in pts])
+                lo = np.array([r["ci_low"] for r in pts])
+                hi = np.array([r["ci_high"] for r in pts])
+                ax.errorbar(x, y, yerr=[np.maximum(y - lo, 0), np.maximum(hi - y, 0)], marker="o", capsize=3, label=kind)
+            ax.set_xlabel(f"{axis} size")
+            ax.set_ylim(-0.03, 1.03)
+            ax.grid(alpha=0.3)
+        grid[0][0].set_ylabel("success rate (95 % Wilson CI)")
+        grid[0][-1].legend()
+        fig.suptitle(f"{doc['study']['scenario']}: success against perturbation size")
+        fig.tight_layout()
+        save(fig, "success_vs_size.png")
+
+    for what, xlabel, name in (("first_grasp_s", "time to first grasp (s)", "grasp_times.png"),
+                               ("stride_length_m", "stride length (m)", "stride_lengths.png")):
+        fig, ax = plt.subplots(figsize=(5.5, 3.4))
+        for kind in kinds:
+            rs = list(results[kind].values())
+            hist = np.sum([r[what]["hist"] for r in rs], axis=0)
+            edges = np.asarray(rs[0][what]["edges"])
+            ax.stairs(hist, edges, label=f"{kind} ({int(hist.sum())})")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("count (all points)")
+        ax.legend()
+        fig.tight_layout()
+        save(fig, name)
+
+    first = next(iter(results[kinds[0]].values()))
+    if "q0_map" in first:
+        fig, grid = plt.subplots(1, len(kinds), figsize=(4 * len(kinds), 3.6), squeeze=False)
+        for ax, kind in zip(grid[0], kinds):
+            rs = list(results[kind].values())
+            tries = np.sum([r["q0_map"]["tries"] for r in rs], axis=0).astype(float)
+            wins = np.sum([r["q0_map"]["successes"] for r in rs], axis=0)
+            rate = np.where(tries > 0, wins / np.maximum(tries, 1), np.nan)
+            e1, e2 = first["q0_map"]["theta1_edges"], first["q0_map"]["theta2_edges"]
+            im = ax.pcolormesh(e1, e2, rate.T, vmin=0, vmax=1, cmap="viridis")
+            ax.set_title(kind)
+            ax.set_xlabel("theta1(0) (rad)")
+        grid[0][0].set_ylabel("theta2(0) (rad)")
+        fig.colorbar(im, ax=grid[0].tolist(), label="success rate")
+        fig.suptitle("success over initial configurations (from rest)")
+        save(fig, "q0_map.png")
+    return written
+
+
+def run(args) -> int:
+    study = study_from_args(args)  # every check before jax compiles anything
+    for name in ("chunk", "lanes"):
+        if getattr(args, name) < 1:
+            raise InputError(f"--{name}={getattr(args, name)} must be >= 1")
+    devices = _devices(args.devices)
+    if devices is None:
+        _reexec(args)
+    result = run_study(study, chunk=args.chunk, lanes=args.lanes, devices=devices, progress=not args.quiet)
+    doc = result.to_json()
+    if args.json == "-":
+        json.dump(doc, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        print(table(doc))
+        if args.json is not None:
+            write_json(doc, args.json)
+            print(f"wrote {args.json}")
+        run_info = doc["run"]
+        print(f"{study.total} rollouts x {len(study.controllers)} controllers in {run_info['wall_s']:.1f} s "
+              f"on {run_info['devices']} {run_info['platform']} device(s), chunk {run_info['chunk']}")
+    if args.plot is not None:
+        for path in plots(doc, args.plot):
+            print(f"wrote {path}", file=sys.stderr if args.json == "-" else sys.stdout)
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("montecarlo", help="Monte-Carlo robustness study (success rates, CIs, plots)",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="climb-fl", help="scenario name (default climb-fl)")
+    p.add_argument("--n", type=int, default=1000, help="rollouts per grid point, or in all with --random")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--grid", metavar="SPEC", help="one-at-a-time grid, e.g. mass=0.1/0.25,noise=0.02")
+    p.add_argument("--random", metavar="SPEC", help="joint random sampling, e.g. q0=1,mass=0.25")
+    p.add_argument("--controllers", default=",".join(CONTROLLERS), help="subset of fl,smc,td")
+    p.add_argument("--duration", type=float, help="horizon in s (default: the scenario's)")
+    p.add_argument("--strides", type=int, help="grasps that make a success (default: the scenario's)")
+    p.add_argument("--devices", type=int, help="JAX devices to shard over (CPU: forces N host devices)")
+    p.add_argument("--chunk", type=int, default=4096, help="rollouts per device call (memory bound)")
+    p.add_argument("--lanes", type=int, default=256, help="rollouts simulated at once per device")
+    p.add_argument("--json", nargs="?", const="-", metavar="PATH", help="write JSON (stdout without PATH)")
+    p.add_argument("--plot", metavar="DIR", help="write PNG plots into DIR")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+

@@ -1,0 +1,184 @@
+"""Monte-Carlo studies: protocol determinism, chunk/device invariance, Wilson CI, validation, CLI.
+
+One small study (climb-fl, one stride in 3 s, 4 grid points x 16 rollouts, FL only) is compiled
+once for the module; a subprocess with two forced CPU devices runs the same study with another
+chunk size and lane count, concurrently with the other tests.
+"""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+import jaxbrach as jb
+from jaxbrach import _montecarlo as mc
+from jaxbrach.cli import main
+
+STUDY = mc.Study(
+    scenario="climb-fl",
+    n=16,
+    seed=7,
+    axes=(("mass", (0.25,)), ("noise", (0.01,)), ("q0", (1.0,))),
+    controllers=("fl",),
+    duration=3.0,
+    target_strides=1,
+)
+CHUNK, LANES = 40, 32  # 64 rollouts: two calls, the last one padded; lanes refilled
+
+_TWO_DEVICES = f"""
+import json, jax
+jax.config.update("jax_enable_x64", True)
+from jaxbrach._montecarlo import Study, run_study
+assert len(jax.devices()) == 2, jax.devices()
+r = run_study({STUDY!r}, chunk=64, lanes=16, progress=False)
+print(json.dumps({{"devices": r.run["devices"], "results": r.results()}}))
+"""
+
+
+@pytest.fixture(scope="module")
+def two_devices():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen([sys.executable, "-c", _TWO_DEVICES], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    yield proc
+    if proc.poll() is None:
+        proc.kill()
+
+
+@pytest.fixture(scope="module")
+def result(two_devices):  # start the subprocess first, so it runs alongside
+    return mc.run_study(STUDY, chunk=CHUNK, lanes=LANES, progress=False)
+
+
+def test_wilson_against_published_values():
+    # Wilson 95 % intervals (z = 1.96) as tabulated in Newcombe (1998), Stat. Med. 17:857, table I
+    low, high = mc.wilson(81, 263, z=1.96)
+    assert low == pytest.approx(0.2553, abs=5e-5) and high == pytest.approx(0.3662, abs=5e-5)
+    low, high = mc.wilson(0, 20, z=1.96)
+    assert low == 0.0 and high == pytest.approx(0.1611, abs=5e-5)
+    low, high = mc.wilson(15, 148, z=1.96)
+    assert low == pytest.approx(0.0624, abs=5e-5) and high == pytest.approx(0.1605, abs=5e-5)
+
+
+def test_protocol_is_a_pure_function_of_key_and_study():
+    idx = np.arange(64)
+    a, b = mc.draws(STUDY, idx), mc.draws(STUDY, idx)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(x, y)
+    part = mc.draws(STUDY, idx[37:45])  # any subset, in any call, gives the same rows
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(part)):
+        np.testing.assert_array_equal(np.asarray(x)[37:45], y)
+    reseeded = mc.draws(dataclasses.replace(STUDY, seed=8), idx)
+    assert not np.array_equal(a.robot.links[0].mass, reseeded.robot.links[0].mass)
+
+
+def test_protocol_ranges():
+    d = mc.draws(STUDY, np.arange(64))
+    heavy, light = (np.asarray(link.mass) for link in d.robot.links)
+    nominal, mass_pt, noise_pt, q0_pt = (slice(16 * k, 16 * k + 16) for k in range(4))
+    np.testing.assert_array_equal(heavy[nominal], np.float64(3.499))
+    assert np.all(np.abs(heavy[mass_pt] / 3.499 - 1) <= 0.25) and np.std(heavy[mass_pt] / 3.499) > 0.05
+    assert np.all(np.abs(light[mass_pt] / 1.232 - 1) <= 0.25)
+    assert not np.array_equal(heavy[mass_pt], light[mass_pt] * 3.499 / 1.232)  # links independent
+    std = np.asarray(d.disturbance.q_std)
+    np.testing.assert_array_equal(std[noise_pt], 0.01)
+    np.testing.assert_array_equal(std[nominal], 0.0)
+    q0 = np.asarray(d.q0)
+    np.testing.assert_array_equal(q0[nominal], 0.0)
+    q = q0[q0_pt]
+    assert np.std(q[:, 0]) > 0.3 and np.std(q[:, 1]) > 0.5
+    # independent geometry: elbow and gripper below the 0.1 rad member, 0.5 m links
+    phi = 0.1
+    elbow = 0.5 * np.stack([np.sin(q[:, 0]), -np.cos(q[:, 0])], -1)
+    grip = elbow + 0.5 * np.stack([np.sin(q[:, 0] + q[:, 1]), -np.cos(q[:, 0] + q[:, 1])], -1)
+    normal = np.array([-np.sin(phi), np.cos(phi)])
+    assert np.all(elbow @ normal <= -0.02 + 1e-9) and np.all(grip @ normal <= -0.02 + 1e-9)
+    assert np.all(np.abs(q[:, 1]) <= 0.9 * np.pi)
+
+
+def test_runner_matches_core_rollouts(result):
+    d = mc.draws(STUDY, np.arange(STUDY.total))
+    params = jax.vmap(lambda dd: mc.sim_params(STUDY, "fl", dd))(d)
+    s = jb.simulate(STUDY.config, params, d.q0, params_batched=True)
+    success, failure = np.asarray(s.success), np.asarray(s.failure)
+    for p, tally in enumerate(result.tallies["fl"]):
+        sel = slice(16 * p, 16 * p + 16)
+        assert tally.n == 16
+        assert tally.successes == int(success[sel].sum())
+        np.testing.assert_array_equal(tally.failures, np.bincount(failure[sel], minlength=len(jb.FAILURES)))
+        t = np.asarray(s.grasp_times)[sel, 0]
+        t = t[np.isfinite(t)]
+        assert tally.counts["first_grasp"] == t.size
+        if t.size:
+            assert tally.mean("first_grasp") == pytest.approx(t.mean(), abs=1e-6)
+    nominal = result.tallies["fl"][0]
+    assert nominal.successes == 16  # the scenario itself grasps (at about 2.6 s)
+    assert sum(t.n - t.successes for t in result.tallies["fl"]) > 0  # the perturbations matter
+
+
+def test_same_counts_for_other_chunk_size_lanes_and_two_devices(result, two_devices):
+    out, err = two_devices.communicate(timeout=300)
+    assert two_devices.returncode == 0, err[-2000:]
+    other = json.loads(out.strip().splitlines()[-1])
+    assert other["devices"] == 2
+    assert other["results"] == json.loads(json.dumps(result.results()))
+
+
+def test_bad_studies_fail_before_compiling(monkeypatch):
+    def no_compile(*args, **kwargs):
+        raise AssertionError("compiled before validating")
+
+    monkeypatch.setattr(mc, "_runner", no_compile)
+    bad = [
+        dict(n=-5),
+        dict(n=0),
+        dict(axes=(("gravity", (0.1,)),)),
+        dict(axes=(("mass", (1.0,)),)),
+        dict(axes=(("mass", (-0.1,)),)),
+        dict(axes=(("com", (0.25,)),)),  # the heavy link's COM would leave the 0.5 m link
+        dict(axes=(("slope", (1.6,)),)),
+        dict(design="random", axes=(("mass", (0.1, 0.2)),)),
+        dict(controllers=("fl", "pid")),
+        dict(scenario="nope"),
+        dict(duration=-1.0),
+    ]
+    for change in bad:
+        with pytest.raises(jb.InputError):
+            mc.run_study(dataclasses.replace(STUDY, **change), progress=False)
+    with pytest.raises(jb.InputError, match="no torque limit"):
+        mc.run_study(mc.Study(scenario="swing-up-fl", axes=(("torque", (0.5,)),)), progress=False)
+    with pytest.raises(jb.InputError, match="chunk"):
+        mc.run_study(STUDY, chunk=0, progress=False)
+
+
+def test_cli_errors_are_one_line(capsys):
+    assert main(["montecarlo", "--n", "-3"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "n=-3" in err
+    assert main(["montecarlo", "--grid", "mass=1.5"]) == 2
+    assert "mass=1.5" in capsys.readouterr().err
+
+
+def test_cli_json_shape(result, tmp_path):
+    path = tmp_path / "mc.json"
+    argv = ["montecarlo", "--scenario", "climb-fl", "--n", "16", "--seed", "7", "--controllers", "fl",
+            "--grid", "mass=0.25,noise=0.01,q0=1", "--duration", "3", "--strides", "1",
+            "--chunk", str(CHUNK), "--lanes", str(LANES), "--quiet", "--json", str(path)]
+    assert main(argv) == 0
+    doc = json.loads(path.read_text())
+    assert set(doc) == {"study", "results", "run"}
+    assert {"wall_s", "devices", "chunk"} <= set(doc["run"])
+    assert list(doc["results"]) == ["fl", "paired"]
+    assert list(doc["results"]["fl"]) == ["nominal", "mass=0.25", "noise=0.01", "q0=1"]
+    for r in doc["results"]["fl"].values():
+        assert {"n", "successes", "rate", "ci_low", "ci_high", "failures"} <= set(r)
+        assert r["ci_low"] <= r["rate"] <= r["ci_high"]
+        assert set(r["failures"]) == {"gripper_strike", "elbow_strike", "non_finite", "timeout"}
+    flat = json.dumps(doc["results"])
+    assert "wall" not in flat and "chunk" not in flat and "devices" not in flat
+    assert doc["results"] == json.loads(json.dumps(result.results()))  # same seed, same numbers
