@@ -201,7 +201,7 @@ def plastic_impact(c_old: Chain, c_new: Chain, q, dq):
     lever2 = c_new.m2 * c_new.lc2
     d_theta2 = lever2 * jnp.stack([t.cos12, t.sin12])
     d_theta1 = lever1 * jnp.stack([t.cos1, t.sin1]) + d_theta2
-    p1 = d_theta1 @ v_g
-    p2 = d_theta2 @ v_g
+    p1 = d_theta1[0] * v_g[0] + d_theta1[1] * v_g[1]  # written out: fuses under vmap
+    p2 = d_theta2[0] * v_g[0] + d_theta2[1] * v_g[1]
     dq_plus = dq_minus + jnp.stack([t.inv11 * p1 + t.inv12 * p2, t.inv12 * p1 + t.inv22 * p2])
     return q_new, dq_plus

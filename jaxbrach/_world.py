@@ -15,6 +15,12 @@ import numpy as np
 from ._errors import InputError, check_interval, check_positive, is_concrete
 
 
+def _dot(u, p):
+    """``u . p`` for 2-vectors, written out: under ``vmap`` a ``@`` becomes a matrix product
+    that XLA cannot fuse with the elementwise rollout step."""
+    return u[0] * p[0] + u[1] * p[1]
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Member:
@@ -41,28 +47,28 @@ class Member:
     def height(self, p):
         """Signed distance (m) of point ``p`` above the member."""
         _, normal = self.frame()
-        return normal @ p
+        return _dot(normal, p)
 
     def guard(self, gripper, handhold, stride):
         """Zero-crossing upwards at a grasp; ``valid`` says the gripper is far enough ahead."""
         along, normal = self.frame()
-        valid = along @ (gripper - handhold) >= self.min_stride
-        return normal @ gripper + self.capture_tol, valid
+        valid = _dot(along, gripper - handhold) >= self.min_stride
+        return _dot(normal, gripper) + self.capture_tol, valid
 
     def margin(self, gripper, handhold, stride):
         """How far inside the grasp region the gripper is (m): ``>= 0`` where a grasp can happen."""
         along, normal = self.frame()
-        return jnp.minimum(normal @ gripper + self.capture_tol, along @ (gripper - handhold) - self.min_stride)
+        return jnp.minimum(_dot(normal, gripper) + self.capture_tol, _dot(along, gripper - handhold) - self.min_stride)
 
     def strike(self, elbow, gripper, handhold):
         along, normal = self.frame()
 
         def through(p):
-            return (normal @ p > 0.0) & (along @ p >= self.start)
+            return (_dot(normal, p) > 0.0) & (_dot(along, p) >= self.start)
 
         # Behind the handhold the gripper is the trailing end that has just let go, starting on
         # the member; only ahead of the handhold does rising through the member hit the bar.
-        ahead = along @ (gripper - handhold) > 0.0
+        ahead = _dot(along, gripper - handhold) > 0.0
         return through(elbow), through(gripper) & ahead
 
 
@@ -81,7 +87,7 @@ class Ladder:
     def guard(self, gripper, handhold, stride):
         target = self.rungs[jnp.minimum(stride + 1, self.rungs.shape[-2] - 1)]
         gap = gripper - target
-        return self.capture_radius - jnp.sqrt(gap @ gap), stride + 1 < self.rungs.shape[-2]
+        return self.capture_radius - jnp.sqrt(_dot(gap, gap)), stride + 1 < self.rungs.shape[-2]
 
     def margin(self, gripper, handhold, stride):
         value, valid = self.guard(gripper, handhold, stride)
