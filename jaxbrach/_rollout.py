@@ -353,7 +353,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         support=jnp.where(grasp, new_support, s.support),
         handhold=jnp.where(grasp, s.handhold + grip_hit, s.handhold),
         stride=jnp.where(grasp, new_stride, s.stride),
-        step=jnp.where(running, s.step + 1, s.step),
+        step=jnp.where(grasp | advance, s.step + 1, s.step),  # a failure freezes at the last good state
         lag=pick((1.0 - frac) * h, jnp.zeros_like(h), s.lag),
         reset_step=jnp.where(grasp, s.step + 1, s.reset_step),
         reset_lag=jnp.where(grasp, (1.0 - frac) * h, s.reset_lag),

@@ -1,0 +1,56 @@
+"""Shared test set-up for the jaxbrach suite.
+
+Precision policy (whole suite): float64 is enabled globally, here, at import time, before any
+test module creates a JAX array, so physics checks can use tolerances such as 1e-10 and the
+rollout tests compare results to 1e-12. Tests that check float32 behaviour do so explicitly:
+``jaxbrach.cast(params, jnp.float32)`` and a float32 ``q0`` (the rollout state follows q0's dtype).
+
+Hypothesis runs without a deadline (the first example of a property compiles) and with a fixed
+example budget so the suite's run time is predictable.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import dataclasses  # noqa: E402
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+import jaxbrach as jb  # noqa: E402
+
+settings.register_profile("jaxbrach", deadline=None, max_examples=40, derandomize=True)
+settings.load_profile("jaxbrach")
+
+CLIMB_OMEGAS = (2.5, 3.0, 3.25, 3.5, 3.75, 4.0)  # rad/s; the seed gives no omega for climbing
+
+
+@pytest.fixture(scope="session")
+def climb_fl_runs():
+    """``get(impact, swap, dtype)``: one batched run, under climb-fl's config, of the swing-up-fl
+    scenario and of climb-fl with each omega in ``CLIMB_OMEGAS``; a dict of per-run summaries
+    (numpy) keyed ``"swing-up-fl"`` and by omega. Shared by test_rollout and test_scenarios so
+    each (impact, swap, dtype) compiles once per session."""
+    cache = {}
+    swing, climb = jb.scenario("swing-up-fl"), jb.scenario("climb-fl")
+
+    def get(impact="plastic", swap="physical", dtype="float64"):
+        key = (impact, swap, dtype)
+        if key not in cache:
+            members = [swing.params()] + [
+                dataclasses.replace(climb.params(), oscillator=dataclasses.replace(
+                    climb.oscillator, omega=jnp.full_like(climb.oscillator.omega, omega)))
+                for omega in CLIMB_OMEGAS
+            ]
+            params = jb.cast(jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *members), dtype)
+            q0 = np.array([swing.q0] + [climb.q0] * len(CLIMB_OMEGAS), dtype=dtype)
+            config = dataclasses.replace(climb.config, impact=impact, swap=swap)
+            batch = jax.tree.map(np.asarray, jb.simulate(config, params, q0, params_batched=True))
+            labels = ["swing-up-fl", *CLIMB_OMEGAS]
+            cache[key] = {label: jax.tree.map(lambda x, i=i: x[i], batch) for i, label in enumerate(labels)}
+        return cache[key]
+
+    return get
