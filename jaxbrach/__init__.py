@@ -38,6 +38,16 @@ from ._rollout import (
     validate,
 )
 from ._scenarios import SCENARIOS, Scenario, scenario
+from ._sensitivity import (
+    Quantities,
+    Sensitivity,
+    get_parameters,
+    jacobian,
+    parameter_names,
+    quantities,
+    sensitivity_function,
+    with_parameters,
+)
 from ._world import Ladder, Member, ladder
 
 __all__ = [
@@ -51,9 +61,11 @@ __all__ = [
     "Member",
     "ModelTerms",
     "Oscillator",
+    "Quantities",
     "Robot",
     "SCENARIOS",
     "Scenario",
+    "Sensitivity",
     "SimConfig",
     "SimParams",
     "SlidingMode",
@@ -70,6 +82,8 @@ __all__ = [
     "chain",
     "energy",
     "forward_dynamics",
+    "get_parameters",
+    "jacobian",
     "ladder",
     "limit_torque",
     "link_positions",
@@ -77,13 +91,16 @@ __all__ = [
     "model_terms",
     "oscillator",
     "paper_robot",
+    "parameter_names",
     "plastic_impact",
     "plot_configurations",
     "plot_panels",
     "points",
+    "quantities",
     "rollout",
     "run_study",
     "scenario",
+    "sensitivity_function",
     "simulate",
     "step",
     "study_controllers",
@@ -91,4 +108,5 @@ __all__ = [
     "validate",
     "validate_robot",
     "wilson",
+    "with_parameters",
 ]

@@ -377,8 +377,11 @@ def summarize(config: SimConfig, params: SimParams, s: State) -> Summary:
     timed_out = s.status == RUNNING
     start = start_handhold(params.world).astype(s.handhold.dtype)
     previous = jnp.concatenate([start[None], s.grasp_points[:-1]], axis=0)
-    gap = s.grasp_points - previous
-    lengths = jnp.sqrt(jnp.sum(gap * gap, axis=-1))  # nan beyond the strides made
+    made = jnp.arange(config.slots) < s.stride
+    # double where: the nan of a slot not made must not reach reverse-mode gradients of the
+    # previous slot's grasp point through sqrt's derivative
+    gap = jnp.where(made[:, None], s.grasp_points - previous, 1.0)
+    lengths = jnp.where(made, jnp.sqrt(jnp.sum(gap * gap, axis=-1)), jnp.nan)  # nan beyond the strides made
     horizon = jnp.asarray(config.n_steps * config.dt, s.lag.dtype)
     return Summary(
         strides=s.stride,
