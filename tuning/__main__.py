@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tol", type=float, default=0.02, help="m, allowed error per stride (default 0.02)")
     p.add_argument("--tune", default="alpha0,nu0,omega", help="schedule entries set per stride (default %(default)s)")
     _common(p)
-    p.set_defaults(func=_stride, restarts=12, iterations=6)
+    p.set_defaults(func=_stride, restarts=12, iterations=8)
     return parser
 
 

@@ -55,7 +55,7 @@ def _length_fn(task: Task):
 
 
 def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max=5.0, duration=None, dt=2e-3,
-                   restarts=12, iterations=6, tuned=("alpha0", "nu0", "omega"), out=None,
+                   restarts=12, iterations=8, tuned=("alpha0", "nu0", "omega"), out=None,
                    progress=True) -> dict:
     """A per-stride schedule making each of ``strides`` strides on ``slope`` (rad) ``target`` m.
 
@@ -64,7 +64,7 @@ def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max
     (``stride_lengths``, ``max_error`` m, ``within_tol``), the schedule and its ``replay``
     command, the rollouts used and the wall time.
     """
-    duration = float(1.6 * strides if duration is None else duration)
+    duration = float(2.0 * strides if duration is None else duration)
     for name in tuned:
         if name not in RANGES:
             raise jb.InputError(f"cannot set {name!r} per stride; choose from: {', '.join(RANGES)}")

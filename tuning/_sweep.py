@@ -7,6 +7,9 @@ Per slope the budget is ``2 R N`` rollouts (``R`` restarts, ``N`` iterations):
   with forward-mode gradients), all slopes x restarts in one ``vmap``;
 * **random** (the baseline): the same ``R N`` exploration points plus ``R N`` more random ones.
 
+Each method's ``2 R`` best candidates (the best ``R`` of each half of its budget) per slope are
+replayed one by one and its best replay is reported.
+
 So the comparison is what the second half of the budget buys: gradient steps, or more samples.
 (A gradient rollout costs about 5x a plain one in compute; wall times are reported.)
 Every reported result is replayed through its ``jaxbrach run`` command (:mod:`._replay`).
@@ -101,25 +104,29 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=2e
     z0 = first["top_z"].reshape(n_slopes * restarts, dim)
     adam = gradient_tune(task, np.repeat(slopes, restarts), z0, settings, pert=pert, checkpoint=paths["adam"],
                          fingerprint=key, progress=progress)
-    grad_value = adam["best_value"].reshape(n_slopes, restarts)
-    pick = np.argmax(grad_value, axis=1)
-    grad_z = adam["best_z"].reshape(n_slopes, restarts, dim)[np.arange(n_slopes), pick]
-    both = np.concatenate([first["top_z"][:, :1], extra["top_z"][:, :1]], axis=1)
-    both_value = np.stack([first["top_value"][:, 0], extra["top_value"][:, 0]], axis=1)
-    rand_z = both[np.arange(n_slopes), np.argmax(both_value, axis=1)]
+    # Each method replays 2R candidates per slope, the best of each half of its budget, and
+    # reports its best replay: a batched and a single float32 rollout (and the eagerly computed
+    # parameter values) can differ in the last bits, which flips marginal grasps.
+    grad_cand = np.concatenate([adam["best_z"].reshape(n_slopes, restarts, dim), first["top_z"]], axis=1)
+    rand_cand = np.concatenate([first["top_z"], extra["top_z"]], axis=1)
 
-    results, baseline = [], []
+    def best_replay(cands, slope):
+        recs = [record(task, rounded(task.space, z), slope) for z in cands]
+        return max(recs, key=lambda r: r["objective"])
+
+    results, baseline, grad_z = [], [], []
     for i, slope in enumerate(slopes):
-        rec = record(task, rounded(task.space, grad_z[i]), float(slope))
-        rnd = record(task, rounded(task.space, rand_z[i]), float(slope))
+        rec = best_replay(grad_cand[i], float(slope))
+        rnd = best_replay(rand_cand[i], float(slope))
         ref = record(task, plain(task.space, seed_values(controller, stages)), float(slope))
         rec["random_objective"] = rnd["objective"]
         rec["seed_objective"] = ref["objective"]
         baseline.append({"slope": rnd["slope"], "strides": rnd["strides"], "objective": rnd["objective"],
                          "params": rnd["params"], "replay": rnd["replay"]})
         results.append(rec)
+        grad_z.append(task.space.inverse(rec["params"]))
     if robust:
-        rate = values(task, np.stack([grad_z[i] for i in range(n_slopes)]), slopes, pert=pert, smooth=False)[1]
+        rate = values(task, np.stack(grad_z), slopes, pert=pert, smooth=False)[1]
         for rec, r in zip(results, rate):
             rec["success_rate"] = float(r)
     reached = [r["slope"] for r in results if r["success"]]
