@@ -67,10 +67,15 @@ def locate_crossing(g0, g1, dg0, dg1, found, iterations: int = 3):
     sg = jax.lax.stop_gradient
     g0s, g1s, d0s, d1s = sg(g0), sg(g1), sg(dg0), sg(dg1)
     theta = sg(jnp.clip(theta, 0.0, 1.0))
-    for _ in range(iterations):
+
+    def newton(_, theta):
         value, slope = hermite(g0s, g1s, d0s, d1s, theta)
         ok = found & (slope > 0)
-        theta = jnp.clip(theta - jnp.where(ok, value / jnp.where(ok, slope, 1.0), 0.0), 0.0, 1.0)
+        return jnp.clip(theta - jnp.where(ok, value / jnp.where(ok, slope, 1.0), 0.0), 0.0, 1.0)
+
+    # a loop, not unrolled: XLA's CPU backend then evaluates the guard values once per step
+    # instead of again inside each unrolled iteration and each later use of the result
+    theta = jax.lax.fori_loop(0, iterations, newton, theta)
     value, slope = hermite(g0, g1, dg0, dg1, theta)
     ok = found & (slope > 0)
     theta = theta - jnp.where(ok, value / jnp.where(ok, slope, 1.0), 0.0)

@@ -309,7 +309,9 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     )
     running = (s.status == RUNNING) & (s.step < config.n_steps)
     finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(dq1))
-    grasp = running & finite & (g0 < 0) & (g1 >= 0) & valid
+    # as reductions over stacked flags, each predicate is computed once per step: XLA's CPU
+    # backend would otherwise re-evaluate the guard inside every masked update that reads it
+    grasp = jnp.all(jnp.stack([running, finite, g0 < 0, g1 >= 0, valid]))
 
     if config.event == "locate":
         frac = locate_crossing(g0, g1, h * dg0, h * dg1, grasp)
@@ -335,11 +337,11 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     done = new_stride >= config.target_strides
 
     peak = jnp.maximum(s.peak_torque, jnp.max(jnp.abs(jnp.stack(taus))))
-    failure = jnp.where(
-        ~finite,
-        NON_FINITE,
-        jnp.where(strike_elbow, ELBOW_STRIKE, jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE)),
-    )
+    # the most severe failure (the codes are ordered so)
+    failure = jnp.max(
+        jnp.stack([jnp.where(~finite, NON_FINITE, NO_FAILURE), jnp.where(strike_elbow, ELBOW_STRIKE, NO_FAILURE),
+                   jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE)])
+    ).astype(s.failure.dtype)
     failed = running & ~grasp & (failure != NO_FAILURE)
     advance = running & ~grasp & ~failed
     t1 = (s.step + 1).astype(h.dtype) * dt

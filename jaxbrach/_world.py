@@ -16,9 +16,10 @@ from ._errors import InputError, check_interval, check_positive, is_concrete
 
 
 def _dot(u, p):
-    """``u . p`` for 2-vectors, written out: under ``vmap`` a ``@`` becomes a matrix product
-    that XLA cannot fuse with the elementwise rollout step."""
-    return u[0] * p[0] + u[1] * p[1]
+    """``u . p`` for 2-vectors as a reduction: under ``vmap`` a ``@`` becomes a matrix product that
+    XLA's CPU backend runs as a separate slow kernel, and written-out products are re-evaluated
+    inside every later computation that reads them; a reduction is evaluated once, in the step."""
+    return jnp.sum(u * p, axis=-1)
 
 
 @jax.tree_util.register_dataclass
