@@ -414,6 +414,25 @@ def test_arrest_impact_stops_the_robot(climbs):
     assert abs(float(arrest.grasp_times[1]) - float(plastic.grasp_times[1])) > 1e-3
 
 
+def test_resets_at_each_grasp_in_a_traced_climb():
+    """Two climb-fl strides traced: at each located grasp the support swaps, the handhold jumps to
+    the grasp point and the oscillator restarts its clock at the grasp time (seed eq. 2)."""
+    config = dataclasses.replace(CLIMB.config, duration=3.6, target_strides=2, output="trace", decimate=10)
+    summary, trace = to_numpy(jb.simulate(config, strong(CLIMB.params()), np.zeros(2)))
+    assert int(summary.strides) == 2 and bool(summary.success)
+    t1, t2 = summary.grasp_times
+    stride = np.searchsorted([t1, t2], trace.t, side="right")  # 0, 1, 2 by the grasp times
+    np.testing.assert_array_equal(trace.stride, stride)
+    np.testing.assert_array_equal(trace.support, stride % 2)
+    expected_handhold = np.concatenate([np.zeros((1, 2)), summary.grasp_points])[stride]
+    np.testing.assert_allclose(trace.handhold, expected_handhold, atol=1e-15)
+    alpha0, nu0, omega = -1.8, 1.3, 3.5
+    clock = trace.t - np.array([0.0, t1, t2])[stride]
+    want = alpha0 * np.cos(omega * clock) + nu0 / omega * np.sin(omega * clock)
+    np.testing.assert_allclose(trace.alpha, want, atol=1e-12)
+    assert (stride == 1).sum() > 50  # the second stride is really sampled
+
+
 # --------------------------------------------------------------------------- target dynamics
 
 
