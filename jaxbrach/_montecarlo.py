@@ -38,7 +38,9 @@ Controllers for a scenario (:func:`study_controllers`): the scenario's own contr
 own kind; the other kinds come from the reference scenario of its family, each with that
 scenario's oscillator schedule: climbing (``climb-*``) uses ``climb-fl`` for ``fl`` and
 ``climb-smc`` for ``smc``; swing-up uses ``swing-up-fl`` and ``swing-up-smc``. ``td`` is the
-target-dynamics baseline with the ``fl`` gains. Plant, start, world, motor limit, horizon and
+target-dynamics baseline with the ``fl`` gains. ``fl_exact`` (not in the default comparison) is
+FL computing with the perturbed plant's exact model: an oracle that shows how much of FL's loss
+under model error comes from the error itself rather than from the changed plant. Plant, start, world, motor limit, horizon and
 stride target are the study's scenario's for all of them.
 """
 
@@ -84,7 +86,8 @@ _UNITS = {
 Q0_CANDIDATES = 32
 Q0_MARGIN = 0.02  # m, how far below the member the elbow and gripper must start
 Q2_LIMIT = 0.9 * math.pi  # rad, largest |theta2| of a start
-CONTROLLERS = ("fl", "smc", "td")
+CONTROLLERS = ("fl", "smc", "td")  # the default comparison
+KINDS = CONTROLLERS + ("fl_exact",)  # fl_exact: FL told the perturbed plant (an oracle)
 _FAMILIES = {"climb": ("climb-fl", "climb-smc"), "swing-up": ("swing-up-fl", "swing-up-smc")}
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 
@@ -183,8 +186,8 @@ def validate_study(study: Study) -> None:
     if study.design not in ("grid", "random"):
         raise InputError(f"design={study.design!r} is not one of: grid, random")
     ctrls = tuple(study.controllers)
-    if not ctrls or len(set(ctrls)) != len(ctrls) or any(c not in CONTROLLERS for c in ctrls):
-        raise InputError(f"controllers={','.join(ctrls) or '(none)'} must be distinct names from: fl, smc, td")
+    if not ctrls or len(set(ctrls)) != len(ctrls) or any(c not in KINDS for c in ctrls):
+        raise InputError(f"controllers={','.join(ctrls) or '(none)'} must be distinct names from: {', '.join(KINDS)}")
     seen = set()
     for item in study.axes:
         if not (isinstance(item, tuple) and len(item) == 2 and isinstance(item[1], tuple)):
@@ -281,7 +284,8 @@ def study_controllers(name: str) -> dict:
     fl = sc if type(sc.controller) is FeedbackLinearization else fl_ref
     smc = sc if isinstance(sc.controller, SlidingMode) else smc_ref
     td = TargetDynamics(fl.controller.lam1, fl.controller.lam2)
-    return {"fl": (fl.controller, fl.oscillator), "smc": (smc.controller, smc.oscillator), "td": (td, fl.oscillator)}
+    return {"fl": (fl.controller, fl.oscillator), "fl_exact": (fl.controller, fl.oscillator),
+            "smc": (smc.controller, smc.oscillator), "td": (td, fl.oscillator)}
 
 
 # --- perturbation protocol -------------------------------------------------------------------
@@ -412,9 +416,13 @@ def _point_of(study: Study, indices):
 
 
 def sim_params(study: Study, kind: str, d: Draw) -> SimParams:
-    """The :class:`SimParams` of controller ``kind`` on draw ``d`` (nominal model for FL/TD)."""
+    """The :class:`SimParams` of controller ``kind`` on draw ``d``.
+
+    FL and TD compute with the nominal model; ``fl_exact`` with the perturbed plant itself, which
+    separates what the model error costs from what the changed plant costs.
+    """
     ctrl, osc = study_controllers(study.scenario)[kind]
-    with_model = bool(study.active & set(_MODEL_AXES)) and ctrl.uses_model
+    with_model = bool(study.active & set(_MODEL_AXES)) and ctrl.uses_model and kind != "fl_exact"
     return SimParams(
         robot=d.robot,
         controller=ctrl,

@@ -112,7 +112,7 @@ def _reexec(args):
 
 def table(doc: dict) -> str:
     """A text table of the study's results (one row per point and controller)."""
-    head = (f"{'point':<16} {'ctrl':<4} {'n':>7} {'succ':>7} {'rate':>6} {'95% CI':>15} "
+    head = (f"{'point':<16} {'ctrl':<8} {'n':>7} {'succ':>7} {'rate':>6} {'95% CI':>15} "
             f"{'g-strk':>7} {'e-strk':>7} {'nonfin':>6} {'timeout':>7} {'t_grasp':>8} {'stride':>7} {'peak':>6}")
     lines = [head, "-" * len(head)]
     results = doc["results"]
@@ -127,7 +127,7 @@ def table(doc: dict) -> str:
             r = results[kind][label]
             f = r["failures"]
             lines.append(
-                f"{label:<16} {kind:<4} {r['n']:>7} {r['successes']:>7} {r['rate']:>6.3f} "
+                f"{label:<16} {kind:<8} {r['n']:>7} {r['successes']:>7} {r['rate']:>6.3f} "
                 f"{'[' + format(r['ci_low'], '.3f') + ', ' + format(r['ci_high'], '.3f') + ']':>15} "
                 f"{f['gripper_strike']:>7} {f['elbow_strike']:>7} {f['non_finite']:>6} {f['timeout']:>7} "
                 f"{fmt(r['first_grasp_s']['mean'], '8.3f'):>8} {fmt(r['stride_length_m']['mean'], '7.3f'):>7} "
@@ -258,7 +258,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--grid", metavar="SPEC", help="one-at-a-time grid, e.g. mass=0.1/0.25,noise=0.02")
     p.add_argument("--random", metavar="SPEC", help="joint random sampling, e.g. q0=1,mass=0.25")
-    p.add_argument("--controllers", default=",".join(CONTROLLERS), help="subset of fl,smc,td")
+    p.add_argument("--controllers", default=",".join(CONTROLLERS), help="subset of fl,smc,td (and fl_exact: FL with the exact plant model)")
     p.add_argument("--duration", type=float, help="horizon in s (default: the scenario's)")
     p.add_argument("--strides", type=int, help="grasps that make a success (default: the scenario's)")
     p.add_argument("--devices", type=int, help="JAX devices to shard over (CPU: forces N host devices)")
