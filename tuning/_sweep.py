@@ -30,6 +30,7 @@ from ._optimize import Settings, fingerprint, gradient_tune, random_search, valu
 from ._replay import plain, record, rounded
 from ._space import seed_values, space
 
+REACH = 0.1  # rad, how far down the slope a continuation looks for a starting point
 FIELDS = ("slope", "strides", "success", "mean_stride", "climb_rate", "max_abs_torque", "objective",
           "random_objective", "seed_objective", "success_rate")
 
@@ -53,14 +54,15 @@ def _cached_random(path, key, run):
 
 def centers(space, slopes, previous: dict | None, seed: np.ndarray) -> np.ndarray:
     """Exploration centres (S, D): the seed's parameters, or with a ``previous`` sweep report
-    (continuation), per slope the previous result at a slope at most this one that made the
-    most strides (the steepest such one on ties); the seed where there is none."""
+    (continuation), per slope the previous result at a slope in ``[slope - reach, slope]``
+    (``reach`` = :data:`REACH` rad) with the highest objective (the steepest on ties); the seed
+    where there is none."""
     out = np.tile(seed, (len(slopes), 1))
     if previous is None:
         return out
-    done = sorted(previous["results"], key=lambda r: (r["strides"], r["slope"]))
+    done = sorted(previous["results"], key=lambda r: (r["objective"], r["slope"]))
     for i, slope in enumerate(slopes):
-        below = [r for r in done if r["slope"] <= slope + 1e-6]
+        below = [r for r in done if slope - REACH - 1e-6 <= r["slope"] <= slope + 1e-6]
         if below:
             out[i] = space.inverse(below[-1]["params"])
     return out
