@@ -49,8 +49,8 @@ def parse_slopes(text: str) -> list[float]:
 def _common(p):
     p.add_argument("--controller", default="fl", help="fl (feedback linearization) or smc (sliding mode)")
     p.add_argument("--umax", type=float, default=5.0, help="N m, elbow torque limit (default 5)")
-    p.add_argument("--dt", type=float, default=2e-3, help="s, RK4 step (default 0.002)")
-    p.add_argument("--duration", type=float, default=None, help="s, time budget (default 1.6 s per stride)")
+    p.add_argument("--dt", type=float, default=2e-3, help="s, RK4 step (default: sweep 0.004, stride 0.002)")
+    p.add_argument("--duration", type=float, default=None, help="s, time budget (default: sweep 1.5 s, stride 2 s per stride)")
     p.add_argument("--restarts", type=int, default=8, help="restarts per slope (sweep) or Newton candidates per stride (stride); default %(default)s")
     p.add_argument("--iterations", type=int, default=30, help="Adam iterations (sweep) or Newton steps per stride (stride); default %(default)s")
     p.add_argument("--lr", type=float, default=0.1, help="sweep: peak Adam learning rate in z space (default %(default)s)")
@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--init", metavar="SWEEP.json", help="continue from a previous sweep: explore around its results")
     _common(p)
-    p.set_defaults(func=_sweep)
+    p.set_defaults(func=_sweep, restarts=4, iterations=25, lr=0.03, dt=0.004)
     p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")
     p.add_argument("--slope", type=float, default=0.1, help="rad (default 0.1)")
     p.add_argument("--target", type=float, default=0.5, help="m, commanded stride length (default 0.5)")
@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tol", type=float, default=0.02, help="m, allowed error per stride (default 0.02)")
     p.add_argument("--tune", default="alpha0,nu0,omega", help="schedule entries set per stride (default %(default)s)")
     _common(p)
-    p.set_defaults(func=_stride, restarts=12, iterations=8)
+    p.set_defaults(func=_stride, restarts=12, iterations=8, dt=0.002)
     return parser
 
 
@@ -103,7 +103,8 @@ def _sweep(args) -> int:
 
 
 def _stride(args) -> int:
-    report = stride_control(args.slope, args.target, strides=args.strides, tol=args.tol, controller=args.controller,
+    slope = parse_slopes(repr(args.slope))[0]
+    report = stride_control(slope, args.target, strides=args.strides, tol=args.tol, controller=args.controller,
                             u_max=args.umax, duration=args.duration, dt=args.dt, restarts=args.restarts,
                             iterations=args.iterations, tuned=tuple(args.tune.split(",")), out=args.out,
                             progress=not args.quiet)

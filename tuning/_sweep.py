@@ -68,19 +68,19 @@ def centers(space, slopes, previous: dict | None, seed: np.ndarray) -> np.ndarra
     return out
 
 
-def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=2e-3, stages=2,
-          restarts=8, iterations=30, lr=0.1, sigma=1.0, robust=0, seed=0, out=None, init=None,
+def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e-3, stages=2,
+          restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=0, seed=0, out=None, init=None,
           progress=True) -> dict:
     """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
 
-    ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.6 s`` per
+    ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.5 s`` per
     stride). ``init``: a previous sweep report (dict) to continue from (see :func:`centers`).
     With ``out`` (a folder), the optimiser state is checkpointed there and an interrupted sweep
     resumes; results are written as ``sweep.json``, ``sweep.csv``, ``sweep.md`` and
     ``sweep.png``.
     """
     slopes = np.asarray(slopes, np.float32)
-    duration = float(1.6 * strides if duration is None else duration)
+    duration = float(1.5 * strides if duration is None else duration)
     task = Task(space=space(controller, stages), strides=strides, duration=duration, u_max=u_max, dt=dt,
                 robust=robust).validate()
     settings = Settings(iterations=iterations, lr=lr)
