@@ -127,3 +127,18 @@ def test_cli_input_errors(capsys):
     assert "tuning: error: --slopes" in capsys.readouterr().err
     assert tuning_main(["sweep", "--slopes", "0.1", "--controller", "pid"]) == 2
     assert "controller='pid'" in capsys.readouterr().err
+
+
+def test_continuation_centres_come_from_the_best_result_just_below():
+    from tuning._sweep import centers
+
+    sp = TASK.space
+    seed = SEED_Z
+    a = {**tuning.seed_values("fl", 2), "lam1": 2.0}
+    b = {**tuning.seed_values("fl", 2), "lam1": 9.0}
+    previous = {"results": [{"slope": 0.1, "objective": 6.5, "params": a}, {"slope": 0.3, "objective": 3.0, "params": b}]}
+    out = centers(sp, [0.05, 0.15, 0.3, 0.35, 0.5], previous, seed)
+    lam1 = [float(sp.values(jnp.asarray(z))["lam1"]) for z in out]
+    # 0.05: nothing below -> seed; 0.15: 0.1 within reach; 0.3 and 0.35: 0.1 is out of reach,
+    # 0.3 is the best left; 0.5: nothing within 0.1 rad below -> seed
+    np.testing.assert_allclose(lam1, [5.0, 2.0, 9.0, 9.0, 5.0], rtol=1e-4)
