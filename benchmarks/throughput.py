@@ -609,7 +609,8 @@ def plot(report: dict, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.set_prop_cycle(color=plt.cm.tab20.colors)
     keys = sorted({(r["system"], r["dtype"]) for r in report["results"]})
     for system, dtype in keys:
         batches = sorted({r["batch"] for r in report["results"] if (r["system"], r["dtype"]) == (system, dtype)})
@@ -621,7 +622,7 @@ def plot(report: dict, path: str) -> None:
     ax.set_ylabel("rollout-steps per second")
     ax.set_title(f"{SCENARIO}, 1 ms steps, {report['machine']['cores']} cores ({report['machine']['backend']})")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     directory = os.path.dirname(os.path.abspath(path))
     with tempfile.NamedTemporaryFile(dir=directory, suffix=os.path.splitext(path)[1], delete=False) as tmp:
