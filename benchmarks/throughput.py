@@ -559,6 +559,9 @@ def ratios(results) -> dict:
         theirs = best_of(results, r["system"], r["dtype"], r["batch"])
         if ours and theirs:
             out[f"jaxbrach/{r['system']} {r['dtype']} B={r['batch']}"] = ours / theirs
+        ours32 = best_of(results, "jaxbrach", "float32", r["batch"])
+        if r["system"] == "scipy" and ours32 and theirs:  # scipy runs float64 only, as scripts do
+            out[f"jaxbrach float32/scipy float64 B={r['batch']}"] = ours32 / theirs
     return out
 
 
