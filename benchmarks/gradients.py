@@ -8,7 +8,8 @@ Studies (each prints one line per measurement to stderr and a JSON record to std
                parameters (lam1, lam2, alpha0, nu0, omega), and reverse-mode per-rollout gradients
                of a scalar (the sum of the stride lengths made) without and with
                ``SimConfig(checkpoint=True)``; wall time (best of ``--repeats`` after a warm-up)
-               and XLA's peak-memory figure of the compiled program (``memory_analysis``). Cases
+               and XLA's memory figure of the compiled program (``memory_analysis``, see
+               :func:`memory_bytes`). Cases
                whose compiled peak exceeds ``--max-gb`` are compiled but not run. Also counts the
                rollouts whose derivatives (for the strides made) are not all finite.
 ``event``      cost per step of the located grasp (``event="locate"``) against the plain masked
@@ -48,14 +49,24 @@ def random_q0(batch: int, seed: int = 0) -> np.ndarray:
     return np.stack([rng.uniform(-1.0, 1.0, batch), rng.uniform(-1.5, 1.5, batch)], axis=-1)
 
 
-def timed(compiled, args, repeats: int) -> float:
+def timed(compiled, args, repeats: int) -> tuple[float, float]:
+    """Best wall time and best process CPU time (s, all threads) over ``repeats`` runs after a
+    warm-up; on a shared machine the CPU time is the steadier of the two."""
     jax.block_until_ready(compiled(*args))  # warm-up
-    best = float("inf")
+    wall = cpu = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t0)
-    return best
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    return wall, cpu
+
+
+def memory_bytes(compiled) -> int:
+    """XLA's buffer assignment for the compiled program: arguments + outputs + temporaries (the
+    temporaries hold everything reverse mode stores for the backward pass). The backends'
+    ``peak_memory_in_bytes`` is not used: on CPU it omits the temporaries."""
+    m = compiled.memory_analysis()
+    return m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes
 
 
 def shifted(jb, config, params, dtype):
@@ -98,24 +109,26 @@ def cost(args) -> dict:
             t0 = time.perf_counter()
             compiled = jax.jit(jax.vmap(fn)).lower(q0).compile()
             compile_s = time.perf_counter() - t0
-            peak = compiled.memory_analysis().peak_memory_in_bytes
+            peak = memory_bytes(compiled)
             rec = {"case": name, "batch": batch, "duration_s": args.duration, "steps": config.n_steps,
                    "checkpoint": config.checkpoint, "decimate": config.decimate,
                    "compile_s": round(compile_s, 2), "peak_memory_mb": round(peak / 2**20, 2)}
             if peak > args.max_gb * 2**30:
-                rec["time_s"] = None
+                rec["time_s"] = rec["cpu_s"] = None
                 rec["note"] = f"not run: compiled peak {peak / 2**30:.1f} GB > --max-gb {args.max_gb}"
             else:
-                rec["time_s"] = round(timed(compiled, (q0,), args.repeats), 4)
+                wall, cpu = timed(compiled, (q0,), args.repeats)
+                rec["time_s"], rec["cpu_s"] = round(wall, 4), round(cpu, 4)
                 if name != "rollout":
                     rec.update(finiteness(jax.tree.map(np.asarray, compiled(q0)), name))
             cases[name] = rec
             records.append(rec)
             log(json.dumps(rec))
         if cases["rollout"]["time_s"] and cases["jacfwd"]["time_s"]:
-            ratio = cases["jacfwd"]["time_s"] / cases["rollout"]["time_s"]
-            records.append({"case": "jacfwd_over_rollout", "batch": batch, "ratio": round(ratio, 2)})
-            log(f"batch {batch}: forward-mode Jacobian over {len(WRT)} parameters = {ratio:.2f} x the rollout")
+            ratio = {k: round(cases["jacfwd"][k] / cases["rollout"][k], 2) for k in ("time_s", "cpu_s")}
+            records.append({"case": "jacfwd_over_rollout", "batch": batch, "ratio_wall": ratio["time_s"],
+                            "ratio_cpu": ratio["cpu_s"]})
+            log(f"batch {batch}: forward-mode Jacobian over {len(WRT)} parameters = {ratio} x the rollout")
     return {"study": "cost", "scenario": "climb-fl", "dtype": "float32", "device": str(jax.devices()[0]),
             "records": records}
 
@@ -142,17 +155,21 @@ def event(args) -> dict:
         config = dataclasses.replace(sc.config, duration=args.duration, event=ev)
         compiled[ev] = (config, jax.jit(jax.vmap(lambda q, c=config: jb.rollout(c, params, q))).lower(q0).compile())
         jax.block_until_ready(compiled[ev][1](q0))
-    best = {ev: float("inf") for ev in compiled}
-    for _ in range(args.repeats):
+    wall = {ev: float("inf") for ev in compiled}
+    cpu = dict(wall)
+    for _ in range(args.repeats):  # interleaved, so both see the same machine load
         for ev, (config, fn) in compiled.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             jax.block_until_ready(fn(q0))
-            best[ev] = min(best[ev], time.perf_counter() - t0)
+            wall[ev] = min(wall[ev], time.perf_counter() - t0)
+            cpu[ev] = min(cpu[ev], time.process_time() - c0)
     steps = compiled["locate"][0].n_steps * args.batch[0]
     rec = {"study": "event", "scenario": "climb-fl", "batch": args.batch[0], "duration_s": args.duration,
            "device": str(jax.devices()[0]),
-           "ns_per_rollout_step": {ev: round(1e9 * t / steps, 2) for ev, t in best.items()},
-           "ratio_locate_over_step_end": round(best["locate"] / best["step_end"], 3)}
+           "wall_ns_per_rollout_step": {ev: round(1e9 * t / steps, 2) for ev, t in wall.items()},
+           "cpu_ns_per_rollout_step": {ev: round(1e9 * t / steps, 2) for ev, t in cpu.items()},
+           "ratio_wall": round(wall["locate"] / wall["step_end"], 3),
+           "ratio_cpu": round(cpu["locate"] / cpu["step_end"], 3)}
     log(json.dumps(rec))
     return rec
 
@@ -191,7 +208,7 @@ def nonsmooth(args) -> dict:
     q0 = jnp.zeros(2)
     limit = {}
     for smooth in (False, True):
-        config = dataclasses.replace(sc.config, duration=2.3, smooth_limit=smooth)
+        config = dataclasses.replace(sc.config, duration=8.0, smooth_limit=smooth)  # smooth: one more swing
         trace_cfg = dataclasses.replace(config, output="trace", decimate=1)
         _, trace = jb.simulate(trace_cfg, sc.params(), q0)
         tau = np.asarray(trace.tau)[np.asarray(trace.stride) == 0]
@@ -225,7 +242,7 @@ def main(argv=None) -> int:
     parser.add_argument("--batch", type=int, nargs="+", default=None, help="batch sizes (cost: 1 1024; event: 1024)")
     parser.add_argument("--duration", type=float, default=None, help="s, horizon (cost: 10; event: 2)")
     parser.add_argument("--decimate", type=int, default=10, help="steps per checkpointed chunk (cost)")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--max-gb", type=float, default=6.0, help="do not run cases whose compiled peak exceeds this")
     parser.add_argument("--out", help="write the JSON record here (atomically)")
     args = parser.parse_args(argv)
