@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from ._errors import InputError
@@ -48,6 +49,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("jaxbrach: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `jaxbrach list | head`: stop quietly, as other tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":
