@@ -78,6 +78,11 @@ class SimConfig:
         return -(-self.n_steps // self.decimate)
 
     @property
+    def delay_buffer(self) -> int:
+        """Samples kept for the sensing delay: the current one and ``max_delay_steps`` before it."""
+        return self.max_delay_steps + 1 if self.max_delay_steps > 0 else 0
+
+    @property
     def slots(self) -> int:
         return max(self.max_strides or self.target_strides, self.target_strides, 1)
 
@@ -254,7 +259,7 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
         grasp_points=jnp.full((k, 2), jnp.nan, q0.dtype),
         best_margin=jnp.full((), -jnp.inf, q0.dtype),
         history=jnp.broadcast_to(
-            jnp.concatenate([q0, dq0]), (config.max_delay_steps if params.disturbance is not None else 0, 4)
+            jnp.concatenate([q0, dq0]), (config.delay_buffer if params.disturbance is not None else 0, 4)
         ),
     )
 
@@ -286,7 +291,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         d = params.disturbance
         q_m, dq_m, tau_noise = measure(d, s.step, s.q, s.dq)
         if config.max_delay_steps > 0:
-            size = config.max_delay_steps
+            size = config.delay_buffer
             history = history.at[s.step % size].set(jnp.concatenate([q_m, dq_m]))
             delayed = history[(s.step - jnp.minimum(d.delay_steps, s.step)) % size]
             q_m, dq_m = delayed[:2], delayed[2:]

@@ -462,3 +462,21 @@ def test_target_dynamics_swings_to_the_mirror_point_and_never_grasps():
     # the gripper never enters the capture band (1 cm below the member)
     _, gripper = elbow_and_gripper(trace.q[0])
     assert member_height(0.0, gripper).max() < -0.01
+
+
+def test_sensing_delay_of_the_buffers_full_length_acts():
+    """A delay of exactly ``max_delay_steps`` must read the oldest sample, not the newest."""
+    sc = jb.scenario("swing-up-fl")
+    delays = jnp.array([3, 0], jnp.int32)
+    keys = jnp.stack([jax.random.PRNGKey(0)] * 2)
+    batch = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * 2), sc.params())
+    batch = dataclasses.replace(batch, disturbance=jb.Disturbance(
+        key=keys, q_std=jnp.zeros(2), dq_std=jnp.zeros(2), tau_std=jnp.zeros(2), delay_steps=delays,
+        impulse_time=jnp.full(2, jnp.inf), impulse_dq=jnp.zeros((2, 2))))
+    q0 = jnp.zeros((2, 2))
+    short = dataclasses.replace(sc.config, duration=0.3, max_delay_steps=3)
+    roomy = dataclasses.replace(short, max_delay_steps=10)
+    tight = jb.simulate(short, batch, q0, params_batched=True)
+    wide = jb.simulate(roomy, batch, q0, params_batched=True)
+    np.testing.assert_array_equal(np.asarray(tight.final_q), np.asarray(wide.final_q))
+    assert not np.allclose(np.asarray(tight.final_q[0]), np.asarray(tight.final_q[1]))
