@@ -38,20 +38,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def dispatch(prog: str, args: argparse.Namespace, interrupted: str = "interrupted") -> int:
+    """Run ``args.func(args)``: bad input is one line and exit 2, Ctrl-C exit 130, no traceback."""
     try:
         return int(args.func(args) or 0)
     except InputError as err:
-        print(f"jaxbrach: error: {err}", file=sys.stderr)
+        print(f"{prog}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("jaxbrach: interrupted", file=sys.stderr)
+        print(f"{prog}: {interrupted}", file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `jaxbrach list | head`: stop quietly, as other tools do
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+
+
+def main(argv=None) -> int:
+    return dispatch("jaxbrach", build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ import json
 import sys
 
 from jaxbrach import InputError
+from jaxbrach.cli import dispatch
 
 from ._stride import stride_control, stride_table
 from ._sweep import sweep, table
@@ -113,15 +114,8 @@ def _stride(args) -> int:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except InputError as err:
-        print(f"tuning: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("tuning: interrupted (rerun the same command to resume from the checkpoint)", file=sys.stderr)
-        return 130
+    return dispatch("tuning", build_parser().parse_args(argv),
+                    interrupted="interrupted (rerun the same command to resume from the checkpoint)")
 
 
 if __name__ == "__main__":
