@@ -45,6 +45,7 @@ OVERRIDES = (
     ("--impact", "plastic | arrest"),
     ("--swap", "physical | relabel"),
     ("--strides", "grasps that count as success"),
+    ("--max-swings", "forward swings allowed per stride (1: single-swing strides; default no limit)"),
 )
 
 
@@ -94,6 +95,16 @@ def _numbers(option: str, text: str) -> list[float]:
     if not all(parts):
         raise InputError(f"{option}={text!r} must be comma-separated numbers, e.g. 1.57,-1.8")
     return [_number(option, s) for s in parts]
+
+
+def _count(option: str, text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise InputError(f"{option}={text!r} must be an integer >= 1")
+    return n
 
 
 def _pad(values: list[float], length: int) -> list[float]:
@@ -146,14 +157,10 @@ def build_run(args: argparse.Namespace) -> Scenario:
         text = getattr(args, option)
         if text is not None:
             changes[option] = float(check_positive(f"--{option}", _number(f"--{option}", text)))
-    if args.strides is not None:
-        try:
-            n = int(args.strides)
-        except ValueError:
-            n = 0
-        if n < 1:
-            raise InputError(f"--strides={args.strides!r} must be an integer >= 1")
-        changes["target_strides"] = n
+    for option, field in (("strides", "target_strides"), ("max_swings", "max_swings")):
+        text = getattr(args, option)
+        if text is not None:
+            changes[field] = _count(f"--{option.replace('_', '-')}", text)
     for option in ("impact", "swap"):
         text = getattr(args, option)
         if text is not None:
@@ -196,6 +203,7 @@ def summary_record(name: str, summary) -> dict:
         "grasp_times": times,
         "grasp_points": [[float(x), float(y)] for x, y in s.grasp_points[:k]],
         "stride_lengths": [float(v) for v in s.stride_lengths[:k]],
+        "swings": [int(v) for v in s.swings[:k]],
         "first_grasp_time": times[0] if times else None,
         "max_abs_torque": float(s.max_abs_torque),
         "success": bool(s.success),
@@ -214,9 +222,11 @@ def _report(sc: Scenario, rec: dict) -> str:
         f"  peak |tau| {rec['max_abs_torque']:.2f} N m (limit {limit}); climbed {rec['climb']:.3f} m",
     ]
     if rec["strides"]:
-        lines.append("  stride  grasp t [s]  grasp point x, y [m]  length [m]")
-        for k, (t, (x, y), d) in enumerate(zip(rec["grasp_times"], rec["grasp_points"], rec["stride_lengths"])):
-            lines.append(f"  {k + 1:>6}  {t:>11.3f}  {x:>9.3f}, {y:>7.3f}  {d:>10.3f}")
+        lines.append("  stride  grasp t [s]  grasp point x, y [m]  length [m]  swings")
+        for k, (t, (x, y), d, n) in enumerate(
+            zip(rec["grasp_times"], rec["grasp_points"], rec["stride_lengths"], rec["swings"])
+        ):
+            lines.append(f"  {k + 1:>6}  {t:>11.3f}  {x:>9.3f}, {y:>7.3f}  {d:>10.3f}  {n:>6}")
     return "\n".join(lines)
 
 

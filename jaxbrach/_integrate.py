@@ -54,24 +54,59 @@ def hermite(g0, g1, dg0, dg1, theta):
     return value, slope
 
 
-def locate_crossing(g0, g1, dg0, dg1, found, iterations: int = 3):
-    """Fraction ``theta`` in [0, 1] where the guard's Hermite interpolant crosses zero.
+def hermite_peak(g0, g1, dg0, dg1):
+    """Interior maximum of the cubic Hermite on [0, 1] when it rises at 0 and falls at 1.
 
-    Newton iterations under ``stop_gradient`` from the secant guess, then one differentiable
-    Newton step, so gradients equal those of the exact root (implicit function theorem):
-    ``dtheta = -dg / g'``. Where ``found`` is false the result is 1 and every division is made
-    safe first, so no NaN reaches gradients through the branch not taken.
+    Returns ``(theta, value)``: where the maximum is and the interpolant's value there, or
+    ``(1, -inf)`` where ``dg0 <= 0`` or ``dg1 >= 0`` (no interior maximum). A guard negative at
+    both ends of a step but positive at this peak was crossed twice inside the step.
+    """
+    rising = (dg0 > 0) & (dg1 < 0)
+    gap = g0 - g1
+    # the derivative a theta^2 + b theta + c changes sign exactly once in (0, 1) when rising
+    a = 6 * gap + 3 * dg0 + 3 * dg1
+    b = -6 * gap - 4 * dg0 - 2 * dg1
+    c = dg0
+    disc = jnp.maximum(b * b - 4 * a * c, 0.0)
+    q = -0.5 * (b + jnp.where(b >= 0, 1.0, -1.0) * jnp.sqrt(disc))  # no cancellation
+    safe_q = jnp.where(q == 0, 1.0, q)
+    r1 = c / safe_q  # the root of the two whose product is c / a, sum -b / a
+    r2 = q / jnp.where(a == 0, 1.0, a)
+    inside = lambda r: (r > 0) & (r < 1)  # noqa: E731
+    theta = jnp.where(inside(r1) & (q != 0), r1, jnp.where(inside(r2) & (a != 0), r2, 0.5))
+    theta = jnp.where(rising, jnp.clip(theta, 0.0, 1.0), 1.0)
+    value, _ = hermite(g0, g1, dg0, dg1, theta)
+    return theta, jnp.where(rising, value, -jnp.inf)
+
+
+def locate_crossing(g0, g1, dg0, dg1, found, iterations: int = 3, peak=None):
+    """Fraction ``theta`` in [0, 1] where the guard's Hermite interpolant first crosses zero upwards.
+
+    ``peak``: ``(graze, theta_p, value_p)`` from :func:`hermite_peak`; where ``graze`` the guard
+    is negative at both ends and crosses twice, and the root is sought in ``[0, theta_p]`` from
+    the guess of a parabola through the peak. Otherwise from the secant guess in ``[0, 1]``.
+    Newton iterations under ``stop_gradient``, then one differentiable Newton step, so
+    gradients equal those of the exact root (implicit function theorem): ``dtheta = -dg / g'``.
+    Where ``found`` is false the result is 1 and every division is made safe first, so no NaN
+    reaches gradients through the branch not taken.
     """
     safe_gap = jnp.where(found, g0 - g1, 1.0)
     theta = jnp.where(found, g0 / safe_gap, 1.0)
+    end = 1.0
+    if peak is not None:
+        graze, theta_p, value_p = peak
+        rise = jnp.where(found & graze, value_p - g0, 1.0)
+        guess = theta_p * (1.0 - jnp.sqrt(jnp.clip(jnp.where(found & graze, value_p, 0.0) / rise, 0.0, 1.0)))
+        theta = jnp.where(graze, guess, theta)
+        end = jnp.where(graze, theta_p, 1.0)
     sg = jax.lax.stop_gradient
-    g0s, g1s, d0s, d1s = sg(g0), sg(g1), sg(dg0), sg(dg1)
-    theta = sg(jnp.clip(theta, 0.0, 1.0))
+    g0s, g1s, d0s, d1s, ends = sg(g0), sg(g1), sg(dg0), sg(dg1), sg(jnp.asarray(end))
+    theta = sg(jnp.clip(theta, 0.0, ends))
 
     def newton(_, theta):
         value, slope = hermite(g0s, g1s, d0s, d1s, theta)
         ok = found & (slope > 0)
-        return jnp.clip(theta - jnp.where(ok, value / jnp.where(ok, slope, 1.0), 0.0), 0.0, 1.0)
+        return jnp.clip(theta - jnp.where(ok, value / jnp.where(ok, slope, 1.0), 0.0), 0.0, ends)
 
     # a loop, not unrolled: XLA's CPU backend then evaluates the guard values once per step
     # instead of again inside each unrolled iteration and each later use of the result

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import _dynamics as dyn
 from ._controllers import Controller, limit_torque, validate_controller
-from ._integrate import dense_state, locate_crossing, rk4_stages
+from ._integrate import dense_state, hermite_peak, locate_crossing, rk4_stages
 from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
 from ._oscillator import Oscillator, Stride, evaluate, stride_setting, validate_oscillator
 from ._disturbance import Disturbance, impulse, measure, validate_disturbance
@@ -29,8 +29,10 @@ from ._robot import Robot, chain, validate_robot
 from ._world import Ladder, Member, start_handhold, validate_world
 
 RUNNING, SUCCESS, FAILED = 0, 1, 2
-FAILURES = ("none", "gripper_strike", "elbow_strike", "non_finite", "timeout")
-NO_FAILURE, GRIPPER_STRIKE, ELBOW_STRIKE, NON_FINITE, TIMEOUT = range(5)
+FAILURES = ("none", "gripper_strike", "elbow_strike", "non_finite", "timeout", "multi_swing")
+NO_FAILURE, GRIPPER_STRIKE, ELBOW_STRIKE, NON_FINITE, TIMEOUT, MULTI_SWING = range(6)
+# rad/s: hysteresis of the swing counter, so that a gripper at rest does not count swings
+SWING_RATE = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +56,12 @@ class SimConfig:
         checkpoint: rematerialise each chunk of ``decimate`` steps in reverse mode, so memory
             grows with ``duration / (dt decimate)`` instead of ``duration / dt``.
         max_delay_steps: size of the sensing-delay buffer (with a :class:`Disturbance`).
+        max_swings: forward swings allowed per stride (``None``: any number). A forward swing
+            begins whenever the gripper's polar angle ``theta = theta1 + theta2/2`` starts to
+            increase (``dtheta/dt`` rises above :data:`SWING_RATE` after being below
+            ``-SWING_RATE``, or at the start of the stride); a stride that begins a forward swing
+            more than ``max_swings`` times fails with ``multi_swing``. ``max_swings=1`` demands
+            single-swing strides: at most one back-swing, then one forward swing to the grasp.
     """
 
     dt: float = 1e-3
@@ -68,6 +76,7 @@ class SimConfig:
     smooth_limit: bool = False
     checkpoint: bool = False
     max_delay_steps: int = 0
+    max_swings: int | None = None
 
     @property
     def n_steps(self) -> int:
@@ -99,6 +108,8 @@ class SimConfig:
             raise InputError(f"max_strides={self.max_strides} must be an integer >= 1")
         if int(self.max_delay_steps) != self.max_delay_steps or self.max_delay_steps < 0:
             raise InputError(f"max_delay_steps={self.max_delay_steps} must be an integer >= 0")
+        if self.max_swings is not None and (int(self.max_swings) != self.max_swings or self.max_swings < 1):
+            raise InputError(f"max_swings={self.max_swings} must be an integer >= 1 (or None: no limit)")
         if int(self.decimate) != self.decimate or self.decimate < 1:
             raise InputError(f"decimate={self.decimate} must be an integer >= 1")
         check_choice("impact", self.impact, ("plastic", "arrest"))
@@ -156,6 +167,9 @@ class State(NamedTuple):
     grasp_times: jax.Array  # (K,) s
     grasp_points: jax.Array  # (K, 2) m
     best_margin: jax.Array  # m, best grasp margin of the current stride (see Summary)
+    forward: jax.Array  # bool, the gripper's polar angle is increasing (with hysteresis)
+    swings: jax.Array  # int, forward swings begun in the current stride
+    stride_swings: jax.Array  # (K,) int, forward swings of each stride made
     history: jax.Array  # (D, 4) past (q, dq) for the sensing delay; D = 0 without one
 
 
@@ -166,8 +180,8 @@ class Summary(NamedTuple):
     the previous handhold) have ``K = config.slots`` entries, ``nan`` beyond ``strides``.
     ``failure`` indexes :data:`FAILURES`; ``end_time`` is when the rollout succeeded or failed.
     ``climb`` (m) is the height of the last handhold above the first; ``max_abs_torque`` (N m).
-    ``best_margin`` (m) is the largest grasp margin (world's ``margin``: >= 0 exactly where a
-    grasp is possible) reached during the stride in progress at the end, ``-inf`` right after a
+    ``best_margin`` (m) is the largest grasp margin (world's ``margin``: 0 where a grasp happens,
+    negative elsewhere) reached during the stride in progress at the end, ``-inf`` right after a
     grasp: a smooth measure of how close a failed stride came, for optimisation.
     """
 
@@ -181,6 +195,7 @@ class Summary(NamedTuple):
     climb: jax.Array
     max_abs_torque: jax.Array
     best_margin: jax.Array
+    swings: jax.Array
     final_q: jax.Array
     final_dq: jax.Array
 
@@ -258,6 +273,9 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
         grasp_times=jnp.full((k,), jnp.nan, q0.dtype),
         grasp_points=jnp.full((k, 2), jnp.nan, q0.dtype),
         best_margin=jnp.full((), -jnp.inf, q0.dtype),
+        forward=jnp.zeros((), bool),
+        swings=izero,
+        stride_swings=jnp.zeros((k,), jnp.int32),
         history=jnp.broadcast_to(
             jnp.concatenate([q0, dq0]), (config.delay_buffer if params.disturbance is not None else 0, 4)
         ),
@@ -316,10 +334,14 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(dq1))
     # as reductions over stacked flags, each predicate is computed once per step: XLA's CPU
     # backend would otherwise re-evaluate the guard inside every masked update that reads it
-    grasp = jnp.all(jnp.stack([running, finite, g0 < 0, g1 >= 0, valid]))
+    # a guard negative at both step ends can still have been crossed twice inside the step
+    # (a gripper grazing into the capture band): its Hermite interpolant's peak tells
+    peak_frac, guard_peak = hermite_peak(g0, g1, h * dg0, h * dg1)
+    graze = (g1 < 0) & (guard_peak >= 0)
+    grasp = jnp.all(jnp.stack([running, finite, g0 < 0, (g1 >= 0) | graze, valid]))
 
     if config.event == "locate":
-        frac = locate_crossing(g0, g1, h * dg0, h * dg1, grasp)
+        frac = locate_crossing(g0, g1, h * dg0, h * dg1, grasp, peak=(graze, peak_frac, guard_peak))
     else:
         frac = jnp.ones_like(h)
     q_hit, dq_hit = dense_state(y0, ks, h, frac)
@@ -347,7 +369,15 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         jnp.stack([jnp.where(~finite, NON_FINITE, NO_FAILURE), jnp.where(strike_elbow, ELBOW_STRIKE, NO_FAILURE),
                    jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE)])
     ).astype(s.failure.dtype)
+    # swings: a forward swing begins when theta's rate turns positive (hysteresis SWING_RATE)
+    rate = dq1[0] + 0.5 * dq1[1]
+    forward = jnp.where(rate > SWING_RATE, True, jnp.where(rate < -SWING_RATE, False, s.forward))
+    swings = s.swings + (forward & ~s.forward).astype(s.swings.dtype)
+    if config.max_swings is not None:
+        failure = jnp.where((failure == NO_FAILURE) & (swings > config.max_swings), MULTI_SWING, failure)
     failed = running & ~grasp & (failure != NO_FAILURE)
+    # the margin's best inside the step: the guard's peak, where valid (the guard is the margin then)
+    step_margin = jnp.maximum(margin1, jnp.where(valid & (g0 < 0), jnp.minimum(guard_peak, 0.0), -jnp.inf))
     advance = running & ~grasp & ~failed
     t1 = (s.step + 1).astype(h.dtype) * dt
 
@@ -373,8 +403,11 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         grasp_times=jnp.where(grasp & slot, t_hit, s.grasp_times),
         grasp_points=jnp.where((grasp & slot)[:, None], s.handhold + grip_hit, s.grasp_points),
         best_margin=jnp.where(
-            grasp, -jnp.inf, jnp.where(advance, jnp.maximum(s.best_margin, margin1), s.best_margin)
+            grasp, -jnp.inf, jnp.where(advance, jnp.maximum(s.best_margin, step_margin), s.best_margin)
         ),
+        forward=jnp.where(grasp, False, jnp.where(advance, forward, s.forward)),
+        swings=jnp.where(grasp, 0, jnp.where(advance, swings, s.swings)),
+        stride_swings=jnp.where(grasp & slot, swings, s.stride_swings),
         history=jnp.where(running, history, s.history),
     )
 
@@ -401,6 +434,7 @@ def summarize(config: SimConfig, params: SimParams, s: State) -> Summary:
         climb=s.handhold[1] - start[1],
         max_abs_torque=s.peak_torque,
         best_margin=s.best_margin,
+        swings=s.stride_swings,
         final_q=s.q,
         final_dq=s.dq,
     )

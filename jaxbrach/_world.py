@@ -57,9 +57,15 @@ class Member:
         return _dot(normal, gripper) + self.capture_tol, valid
 
     def margin(self, gripper, handhold, stride):
-        """How far inside the grasp region the gripper is (m): ``>= 0`` where a grasp can happen."""
+        """How close the gripper is to a grasp (m): ``<= 0``, and ``0`` only on the capture band's
+        lower edge at least ``min_stride`` ahead, where a grasp from below happens.
+
+        Inside the band (or above the member) the gripper cannot grasp without first leaving it
+        downwards, so the depth counts against it too: the margin peaks where grasps happen.
+        """
         along, normal = self.frame()
-        return jnp.minimum(_dot(normal, gripper) + self.capture_tol, _dot(along, gripper - handhold) - self.min_stride)
+        depth = _dot(normal, gripper) + self.capture_tol  # the guard: < 0 below the band
+        return jnp.minimum(-jnp.abs(depth), _dot(along, gripper - handhold) - self.min_stride)
 
     def strike(self, elbow, gripper, handhold):
         along, normal = self.frame()

@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import jaxbrach as jb
 import jaxbrach._rollout as rollout_module
@@ -480,3 +482,71 @@ def test_sensing_delay_of_the_buffers_full_length_acts():
     wide = jb.simulate(roomy, batch, q0, params_batched=True)
     np.testing.assert_array_equal(np.asarray(tight.final_q), np.asarray(wide.final_q))
     assert not np.allclose(np.asarray(tight.final_q[0]), np.asarray(tight.final_q[1]))
+
+
+def _forward_swings(rate, threshold):
+    """Forward swings in a sequence of theta rates: starts of increase, with hysteresis."""
+    count, forward = 0, False
+    for r in rate:
+        if r > threshold and not forward:
+            count, forward = count + 1, True
+        elif r < -threshold:
+            forward = False
+    return count
+
+
+def test_swings_counted_per_stride_and_limited():
+    """Each stride's forward swings, counted offline from a step-by-step trace of climb-fl, match
+    ``Summary.swings``; with ``max_swings=1`` climb-fl's two-swing swing-up fails as
+    ``multi_swing`` when its second forward swing begins, having made no stride."""
+    config = jb.SimConfig(dt=DT, duration=4.0, target_strides=3, output="trace", decimate=1)
+    summary, trace = jb.simulate(config, CLIMB.params(), jnp.asarray(CLIMB.q0))
+    k = int(summary.strides)
+    assert k >= 2
+    rate = trace.dq[:, 0] + 0.5 * trace.dq[:, 1]
+    stride = np.asarray(trace.stride)
+    counts = [_forward_swings(rate[stride == i], rollout_module.SWING_RATE) for i in range(k)]
+    np.testing.assert_array_equal(np.asarray(summary.swings[:k]), counts)
+    assert counts[0] == 2 and counts[1] == 1  # a pumped swing-up, then single-swing strides
+
+    limited = jb.simulate(dataclasses.replace(config, max_swings=1), CLIMB.params(), jnp.asarray(CLIMB.q0))[0]
+    assert int(limited.strides) == 0 and jb.FAILURES[int(limited.failure)] == "multi_swing"
+    forward = np.flatnonzero(rate > rollout_module.SWING_RATE)
+    backward = np.flatnonzero(rate < -rollout_module.SWING_RATE)
+    second = forward[forward > backward[backward > forward[0]][0]][0]  # forward, back, forward again
+    assert float(limited.end_time) == pytest.approx(float(trace.t[second]), abs=1e-9)
+    with pytest.raises(jb.InputError, match="max_swings"):
+        jb.SimConfig(max_swings=0).validate()
+
+
+@settings(max_examples=60)
+@given(st.lists(st.floats(-2.0, 2.0, allow_subnormal=False), min_size=4, max_size=4))
+def test_hermite_peak_is_the_interpolants_maximum(coeffs):
+    """The closed-form interior maximum equals the maximum of the cubic sampled densely."""
+    from jaxbrach._integrate import hermite, hermite_peak
+
+    g0, g1, d0, d1 = coeffs
+    theta, value = (float(x) for x in hermite_peak(*map(jnp.float64, coeffs)))
+    grid = np.linspace(0.0, 1.0, 20001)
+    sampled = np.asarray(hermite(g0, g1, d0, d1, grid)[0])
+    if d0 > 0 and d1 < 0:
+        assert 0.0 <= theta <= 1.0
+        assert value == pytest.approx(sampled.max(), abs=1e-7)
+    else:
+        assert value == -np.inf
+
+
+def test_double_crossing_inside_a_step_is_located_at_the_first_root():
+    """A guard negative at both ends of the step but crossed twice inside it (here the quadratic
+    -(t - 0.3)(t - 0.7), which the cubic Hermite reproduces exactly): the crossing found is the
+    first root, in the peak's bracket; gradients follow the implicit function theorem."""
+    from jaxbrach._integrate import hermite_peak, locate_crossing
+
+    def root(shift):
+        g0 = g1 = -0.21 - shift  # g(t) = -(t - 0.3)(t - 0.7) - shift
+        theta, peak = hermite_peak(g0, g1, 1.0, -1.0)
+        return locate_crossing(g0, g1, 1.0, -1.0, peak >= 0, peak=(peak >= 0, theta, peak))
+
+    assert float(root(0.0)) == pytest.approx(0.3, abs=1e-12)
+    # d root / d shift = 1 / g'(root) = 1 / (1 - 2 root) at the first root
+    assert float(jax.grad(root)(0.0)) == pytest.approx(1.0 / (1.0 - 0.6), rel=1e-9)
