@@ -18,6 +18,7 @@ import jaxbrach as jb
 import tuning
 from jaxbrach import cli
 from tuning.__main__ import main as tuning_main, parse_slopes
+from tuning._curriculum import Beam, curriculum
 
 TASK = tuning.Task(space=tuning.space("fl", 2), strides=2, duration=3.2, u_max=5.0, dt=0.004)
 SEED_Z = TASK.space.inverse(tuning.seed_values("fl", 2))
@@ -29,7 +30,8 @@ def _summary(strides, success, failure, margin, k=2):
         strides=jnp.asarray(strides), grasp_times=nan, grasp_points=jnp.full((k, 2), jnp.nan),
         stride_lengths=nan, success=jnp.asarray(success), failure=jnp.asarray(failure),
         end_time=jnp.asarray(3.0), climb=jnp.asarray(0.0), max_abs_torque=jnp.asarray(5.0),
-        best_margin=jnp.asarray(margin), final_q=jnp.zeros(2), final_dq=jnp.zeros(2),
+        best_margin=jnp.asarray(margin), swings=jnp.zeros((k,), jnp.int32), final_q=jnp.zeros(2),
+        final_dq=jnp.zeros(2),
     )
 
 
@@ -90,10 +92,10 @@ def test_resume_gives_the_uninterrupted_result(tmp_path):
         tuning.gradient_tune(TASK, slopes, z0, settings, checkpoint=path, fingerprint="other", progress=False)
 
 
-def test_tiny_sweep_end_to_end_and_replay(tmp_path):
+def test_tiny_global_sweep_end_to_end_and_replay(tmp_path):
     out = str(tmp_path / "sweep")
-    argv = ["sweep", "--slopes", "0.1", "--strides", "2", "--restarts", "2", "--iterations", "3",
-            "--dt", "0.004", "--duration", "3.2", "--out", out, "--json", "--quiet"]
+    argv = ["sweep", "--search", "global", "--slopes", "0.1", "--strides", "2", "--restarts", "2",
+            "--iterations", "3", "--dt", "0.004", "--duration", "3.2", "--out", out, "--json", "--quiet"]
     buf = io.StringIO()
     with redirect_stdout(buf):
         assert tuning_main(argv) == 0
@@ -142,3 +144,51 @@ def test_continuation_centres_come_from_the_best_result_just_below():
     # 0.05: nothing below -> seed; 0.15: 0.1 within reach; 0.3 and 0.35: 0.1 is out of reach,
     # 0.3 is the best left; 0.5: nothing within 0.1 rad below -> seed
     np.testing.assert_allclose(lam1, [5.0, 2.0, 9.0, 9.0, 5.0], rtol=1e-4)
+
+
+def _sweep_json(argv):
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert tuning_main(argv) == 0
+    return json.loads(buf.getvalue())
+
+
+def test_tiny_curriculum_sweep_end_to_end_and_resume(tmp_path):
+    """The default search: a per-stride schedule tuned stride by stride (single-swing strides),
+    its report replayed through ``jaxbrach run``, and an interrupted curriculum resumed."""
+    out = str(tmp_path / "sweep")
+    argv = ["sweep", "--slopes", "0.1", "--strides", "2", "--beam", "2", "--fan", "4", "--restarts", "1",
+            "--iterations", "2", "--dt", "0.004", "--duration", "3.2", "--out", out, "--json", "--quiet"]
+    report = _sweep_json(argv)
+    for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png", "gradient.npz", "random.npz", "adam-1.npz"):
+        assert os.path.getsize(os.path.join(out, name)) > 0
+    assert report["task"]["max_swings"] == 1 and report["task"]["search"] == "curriculum"
+    assert report["budget"]["rollouts_per_slope"] == 2 * (2 * 4 + 1 * 2 + 2 * 2 * 2)  # K (B F + R N + 2 B CHECKS)
+    (res,) = report["results"]
+    assert len(res["params"]["nu0"]) == 2  # one oscillator setting per stride
+    assert "--max-swings=1" in res["replay"]
+    run = json.loads(_run_json(res["replay"]))
+    assert run["strides"] == res["strides"] and run["swings"] == res["swings"]
+    assert all(n == 1 for n in run["swings"])
+    assert _sweep_json(argv)["results"] == report["results"]  # finished checkpoints: same report
+
+    # interrupted after level 1, then resumed: the uninterrupted beam, bit for bit
+    task = tuning.Task(space=tuning.space("fl", 2), strides=2, duration=3.2, u_max=5.0, dt=0.004)
+    sizes, settings = Beam(2, 4, 1), tuning.Settings(iterations=2, lr=0.03)
+    slopes, center = np.array([0.1], np.float32), task.space.inverse(tuning.seed_values("fl", 2))
+    whole = curriculum(task, slopes, center, sizes, settings, progress=False)
+    folder = str(tmp_path / "cur")
+    os.makedirs(folder)
+    part = curriculum(task, slopes, center, sizes, settings, folder=folder, fingerprint="f", progress=False,
+                      stop_after=1)
+    assert part["levels"] == 1
+    resumed = curriculum(task, slopes, center, sizes, settings, folder=folder, fingerprint="f", progress=False)
+    np.testing.assert_array_equal(resumed["beam_z"], whole["beam_z"])
+    np.testing.assert_array_equal(resumed["beam_value"], whole["beam_value"])
+
+
+def _run_json(cmd):
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        assert cli.main(shlex.split(cmd)[1:] + ["--json"]) == 0
+    return buf.getvalue()

@@ -51,13 +51,15 @@ def _common(p):
     p.add_argument("--controller", default="fl", help="fl (feedback linearization) or smc (sliding mode)")
     p.add_argument("--umax", type=float, default=5.0, help="N m, elbow torque limit (default 5)")
     p.add_argument("--dt", type=float, default=2e-3, help="s, RK4 step (default: sweep 0.004, stride 0.002)")
-    p.add_argument("--duration", type=float, default=None, help="s, time budget (default: sweep 1.5 s, stride 2 s per stride)")
+    p.add_argument("--duration", type=float, default=None, help="s, time budget (default per stride: 2 s; sweep --search global 1.5 s)")
     p.add_argument("--restarts", type=int, default=8, help="restarts per slope (sweep) or Newton candidates per stride (stride); default %(default)s")
     p.add_argument("--iterations", type=int, default=30, help="Adam iterations (sweep) or Newton steps per stride (stride); default %(default)s")
     p.add_argument("--lr", type=float, default=0.1, help="sweep: peak Adam learning rate in z space (default %(default)s)")
     p.add_argument("--out", default=None, help="folder for results and the resumable checkpoint")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--max-swings", type=int, default=None,
+                   help="forward swings allowed per stride, 0 for no limit (default: sweep 1 = single-swing strides, stride 0)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -66,10 +68,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="tune per slope: K strides from rest, fastest climb")
     p.add_argument("--slopes", default="0.1:0.6:0.05", help="rad, START:STOP:STEP or A,B,C (default 0.1:0.6:0.05)")
     p.add_argument("--strides", type=int, default=5, help="consecutive strides from rest (default 5)")
-    p.add_argument("--stages", type=int, default=2, help="oscillator schedule length (2: swing-up, climbing)")
+    p.add_argument("--search", default="curriculum",
+                   help="curriculum (per-stride schedule, stride by stride; default) or global (all at once)")
+    p.add_argument("--stages", type=int, default=None, help="global search: oscillator schedule length (default 2: swing-up, climbing)")
+    p.add_argument("--beam", type=int, default=16, help="curriculum: beam members kept per stride (default %(default)s)")
+    p.add_argument("--fan", type=int, default=64, help="curriculum: random draws per beam member and stride (default %(default)s)")
     p.add_argument("--robust", type=int, default=0, help="perturbed rollouts averaged per evaluation (default 0)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--init", metavar="SWEEP.json", help="continue from a previous sweep: explore around its results")
+    p.add_argument("--init", metavar="SWEEP.json", help="global search: continue from a previous sweep, exploring around its results")
     _common(p)
     p.set_defaults(func=_sweep, restarts=4, iterations=25, lr=0.03, dt=0.004)
     p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")
@@ -87,6 +93,14 @@ def _print(report: dict, text: str, as_json: bool) -> None:
     print(json.dumps(report) if as_json else text)
 
 
+def _swings(value: int | None, default: int) -> int | None:
+    """``--max-swings``: ``None`` (no limit) for 0, the command's default when not given."""
+    value = default if value is None else value
+    if value < 0:
+        raise InputError(f"--max-swings={value} must be an integer >= 0 (0: no limit)")
+    return value or None
+
+
 def _sweep(args) -> int:
     init = None
     if args.init is not None:
@@ -98,6 +112,7 @@ def _sweep(args) -> int:
     report = sweep(parse_slopes(args.slopes), controller=args.controller, u_max=args.umax, strides=args.strides,
                    duration=args.duration, dt=args.dt, stages=args.stages, restarts=args.restarts,
                    iterations=args.iterations, lr=args.lr, robust=args.robust, seed=args.seed, out=args.out, init=init,
+                   max_swings=_swings(args.max_swings, 1), search=args.search, beam=args.beam, fan=args.fan,
                    progress=not args.quiet)
     _print(report, table(report), args.json)
     return 0
@@ -108,7 +123,7 @@ def _stride(args) -> int:
     report = stride_control(slope, args.target, strides=args.strides, tol=args.tol, controller=args.controller,
                             u_max=args.umax, duration=args.duration, dt=args.dt, restarts=args.restarts,
                             iterations=args.iterations, tuned=tuple(args.tune.split(",")), out=args.out,
-                            progress=not args.quiet)
+                            max_swings=_swings(args.max_swings, 0), progress=not args.quiet)
     _print(report, stride_table(report), args.json)
     return 0
 

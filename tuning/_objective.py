@@ -1,5 +1,9 @@
 """The tuning objective: K single-swing strides from rest, scored so that failures have gradients.
 
+A stride is single-swing when the gripper's polar angle makes at most one forward swing between
+grasps (``SimConfig.max_swings = 1``: a back-swing, then one forward swing to the member); a
+stride that begins a second forward swing fails with ``multi_swing``, so the tuner cannot pump.
+
 Score ``J`` (to maximise) of one rollout that made ``n`` of ``K`` strides:
 
 * success (``n = K`` grasps, no bar strike, within the horizon; ``|tau| <= u_max`` always
@@ -53,6 +57,7 @@ class Task:
         robust: number of perturbed rollouts averaged per evaluation (0: the nominal one only).
         smooth_limit: optimise with the smooth ``tanh`` torque limit (results are always
             re-evaluated with the hard limit that ``jaxbrach run`` uses).
+        max_swings: forward swings allowed per stride (1: single-swing strides; ``None``: any).
     """
 
     space: Space
@@ -64,6 +69,7 @@ class Task:
     dt: float = 1e-3
     robust: int = 0
     smooth_limit: bool = False
+    max_swings: int | None = 1
 
     def config(self, smooth: bool | None = None) -> jb.SimConfig:
         return jb.SimConfig(
@@ -71,6 +77,7 @@ class Task:
             duration=self.duration,
             target_strides=self.strides,
             smooth_limit=self.smooth_limit if smooth is None else smooth,
+            max_swings=self.max_swings,
         ).validate()
 
     def validate(self) -> "Task":
@@ -78,6 +85,8 @@ class Task:
             raise jb.InputError(f"mode={self.mode!r} is not one of: climb, stride")
         if int(self.strides) != self.strides or self.strides < 1:
             raise jb.InputError(f"strides={self.strides} must be an integer >= 1")
+        if self.max_swings is not None and (int(self.max_swings) != self.max_swings or self.max_swings < 1):
+            raise jb.InputError(f"max_swings={self.max_swings} must be an integer >= 1 (or None: no limit)")
         if int(self.robust) != self.robust or self.robust < 0:
             raise jb.InputError(f"robust={self.robust} must be an integer >= 0")
         for name in ("u_max", "target", "duration", "dt"):

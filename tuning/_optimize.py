@@ -49,16 +49,25 @@ class Settings:
 _COMPILED: dict = {}
 
 
-def _grad_fn(task: Task, robust: bool):
-    """``grads(z, slopes, pert) -> (dJ/dz, J, success rate)`` over a batch, compiled once per task."""
-    key = ("grad", task, robust)
-    if key not in _COMPILED:
+def _grad_fn(task: Task, robust: bool, free: tuple[int, ...] | None = None):
+    """``grads(z, slopes, pert) -> (dJ/dz, J, success rate)`` over a batch, compiled once per task.
 
-        def objective(z, slope, pert):
-            value, summary = evaluate(task, z, slope, pert if robust else None)
+    With ``free`` (coordinate indices) only those columns of ``dJ/dz`` are computed (forward
+    mode costs one tangent per column); the others are returned as 0.
+    """
+    key = ("grad", task, robust, free)
+    if key not in _COMPILED:
+        cols = jnp.arange(task.space.dim) if free is None else jnp.asarray(free)
+
+        def objective(w, z, slope, pert):
+            value, summary = evaluate(task, z.at[cols].set(w), slope, pert if robust else None)
             return value, (value, jnp.mean(summary.success.astype(value.dtype)))
 
-        grad = jax.vmap(jax.jacfwd(objective, has_aux=True), in_axes=(0, 0, None))
+        def one(z, slope, pert):
+            g, aux = jax.jacfwd(objective, has_aux=True)(z[cols], z, slope, pert)
+            return jnp.zeros_like(z).at[cols].set(g), aux
+
+        grad = jax.vmap(one, in_axes=(0, 0, None))
 
         def run(z, slopes, pert):
             g, (value, success) = grad(z, slopes, pert)
@@ -105,7 +114,7 @@ def _none_pert():
 
 def gradient_tune(task: Task, slopes, z0, settings: Settings, *, pert=None, checkpoint: str | None = None,
                   fingerprint: str = "", progress: bool = True, stop_after: int | None = None,
-                  label: str = "adam") -> dict:
+                  label: str = "adam", free: tuple[int, ...] | None = None) -> dict:
     """Tune every row of ``z0`` (shape (P, D)) on its slope (``slopes`` shape (P,), rad).
 
     Adam on ``-J`` with a cosine schedule, safeguarded by backtracking: each iteration evaluates
@@ -121,7 +130,7 @@ def gradient_tune(task: Task, slopes, z0, settings: Settings, *, pert=None, chec
     ``settings.checkpoint_every`` iterations and at the end, and a run finding that file
     resumes from it (same ``fingerprint`` required) and gives the same result as one that was
     never interrupted. ``stop_after`` stops after that many iterations in this call (as an
-    interruption would).
+    interruption would). ``free``: tune only these coordinates (indices into ``z``'s columns).
 
     Returns a dict: ``best_z`` (P, D), ``best_value`` (P,) the best ``J`` seen, ``best_success``
     (P,), ``history`` (iterations, P) of ``J``, ``iterations`` run, ``rollouts`` per row, ``wall`` s.
@@ -143,7 +152,7 @@ def gradient_tune(task: Task, slopes, z0, settings: Settings, *, pert=None, chec
         z, best_z, best_value, best_success, best_dir, scale, stall, history = (
             arrays[k] for k in ("z", "best_z", "best_value", "best_success", "best_dir", "scale", "stall", "history"))
         start, wall = int(arrays["iteration"]), float(arrays["wall"])
-    grads, adam = _grad_fn(task, robust), _adam_fn(settings)
+    grads, adam = _grad_fn(task, robust, None if free is None else tuple(int(i) for i in free)), _adam_fn(settings)
     bar = Progress(settings.iterations, label, enabled=progress)
     it = start
 

@@ -48,6 +48,8 @@ def command(task: Task, values: dict, slope: float) -> str:
     parts = ["jaxbrach", "run", name, f"--slope={_fmt(slope)}", f"--umax={_fmt(task.u_max)}",
              f"--strides={task.strides}", f"--duration={_fmt(task.duration)}", f"--dt={_fmt(task.dt)}",
              "--q0=0,0"]
+    if task.max_swings is not None:
+        parts.append(f"--max-swings={task.max_swings}")
     for gain in task.space.gains:
         parts.append(f"--{gain}={_fmt(values[gain])}")
     for key in SCHEDULE:
@@ -77,6 +79,7 @@ def record(task: Task, values: dict, slope: float) -> dict:
         "success": bool(s.success),
         "failure": jb.FAILURES[int(s.failure)],
         "stride_lengths": lengths,
+        "swings": [int(v) for v in s.swings[:k]],
         "mean_stride": float(np.mean(lengths)) if k else 0.0,
         "end_time": end,
         "climb": float(s.climb),

@@ -56,13 +56,14 @@ def _length_fn(task: Task):
 
 def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max=5.0, duration=None, dt=2e-3,
                    restarts=12, iterations=8, tuned=("alpha0", "nu0", "omega"), out=None,
-                   progress=True) -> dict:
+                   max_swings=None, progress=True) -> dict:
     """A per-stride schedule making each of ``strides`` strides on ``slope`` (rad) ``target`` m.
 
     ``restarts`` Gauss-Newton candidates per stride start spread over :data:`RANGES` (a
     stratified design over the names in ``tuned``) and take ``iterations`` steps each. Returns the JSON-ready report: the replayed result
     (``stride_lengths``, ``max_error`` m, ``within_tol``), the schedule and its ``replay``
-    command, the rollouts used and the wall time.
+    command, the rollouts used and the wall time. ``max_swings``: forward swings allowed per
+    stride (``None``: any number; 1: single-swing strides).
     """
     duration = float(2.0 * strides if duration is None else duration)
     for name in tuned:
@@ -70,7 +71,7 @@ def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max
             raise jb.InputError(f"cannot set {name!r} per stride; choose from: {', '.join(RANGES)}")
     sp = space(controller, stages=strides, tuned=tuned)
     task = Task(space=sp, strides=strides, duration=duration, u_max=u_max, mode="stride", target=target,
-                dt=dt).validate()
+                dt=dt, max_swings=max_swings).validate()
     if int(restarts) != restarts or restarts < 1 or int(iterations) != iterations or iterations < 1:
         raise jb.InputError(f"restarts={restarts} and iterations={iterations} must be integers >= 1")
     base = seed_values(controller, strides)

@@ -1,18 +1,21 @@
 """Tune per slope, all slopes and restarts at once, and measure what the gradients buy.
 
-Per slope the budget is ``2 R N`` rollouts (``R`` restarts, ``N`` iterations):
+Two searches, each against a random-search baseline at the same number of rollouts per slope:
 
-* **gradient** (the tuner): ``R N`` random points around the seed's hand-tuned parameters
-  (exploration), then Adam from the best ``R`` of them for ``N`` iterations (``R N`` rollouts
-  with forward-mode gradients), all slopes x restarts in one ``vmap``;
-* **random** (the baseline): the same ``R N`` exploration points plus ``R N`` more random ones.
+* ``"curriculum"`` (default; :mod:`._curriculum`): a per-stride oscillator schedule tuned
+  stride by stride, a beam search whose levels are refined by Adam (gradient arm) or by as many
+  extra random draws (random arm), finalists rerun from perturbed starts;
+  ``K (B F + R N + 4 B)`` rollouts per slope and arm.
+* ``"global"``: all parameters at once with a short schedule (swing-up, climbing); ``2 R N``
+  rollouts per slope: ``R N`` random points around the seed's hand-tuned parameters
+  (exploration), then Adam from the best ``R`` of them for ``N`` iterations (gradient arm), or
+  ``R N`` more random points (random arm).
 
-Each method's ``2 R`` best candidates (the best ``R`` of each half of its budget) per slope are
-replayed one by one and its best replay is reported.
-
-So the comparison is what the second half of the budget buys: gradient steps, or more samples.
-(A gradient rollout costs about 5x a plain one in compute; wall times are reported.)
-Every reported result is replayed through its ``jaxbrach run`` command (:mod:`._replay`).
+Each arm's candidates per slope (curriculum: its final beam; global: its ``2 R`` best) are
+replayed one by one through their
+``jaxbrach run`` command (:mod:`._replay`) and its best replay is reported. (A gradient rollout
+costs more compute than a plain one, by about the number of tuned coordinates in forward mode;
+wall times are reported.)
 """
 
 from __future__ import annotations
@@ -25,6 +28,9 @@ import os
 import numpy as np
 
 from . import _checkpoint
+from jaxbrach import InputError
+
+from ._curriculum import Beam, curriculum
 from ._objective import Task, perturbations
 from ._optimize import Settings, fingerprint, gradient_tune, random_search, values
 from ._replay import plain, record, rounded
@@ -68,49 +74,74 @@ def centers(space, slopes, previous: dict | None, seed: np.ndarray) -> np.ndarra
     return out
 
 
-def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e-3, stages=2,
+def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e-3, stages=None,
           restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=0, seed=0, out=None, init=None,
-          progress=True) -> dict:
+          max_swings=1, search="curriculum", beam=16, fan=64, progress=True) -> dict:
     """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
 
     ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.5 s`` per
-    stride). ``init``: a previous sweep report (dict) to continue from (see :func:`centers`).
-    With ``out`` (a folder), the optimiser state is checkpointed there and an interrupted sweep
-    resumes; results are written as ``sweep.json``, ``sweep.csv``, ``sweep.md`` and
-    ``sweep.png``.
+    stride, 2 s with the curriculum); ``max_swings`` forward swings are allowed per stride (1: single-swing strides,
+    ``None``: any number). ``search`` is ``"curriculum"`` (a per-stride schedule tuned stride by
+    stride: :mod:`._curriculum`, with ``beam`` members x ``fan`` draws per level and Adam from
+    ``restarts`` of them for ``iterations``) or ``"global"`` (all parameters at once, with
+    ``stages`` schedule entries, default 2: swing-up and climbing; ``init``: a previous sweep
+    report (dict) to continue from, see :func:`centers`). With ``out`` (a folder), the
+    optimiser state is checkpointed there and an interrupted sweep resumes; results are written
+    as ``sweep.json``, ``sweep.csv``, ``sweep.md`` and ``sweep.png``.
     """
+    if search not in ("curriculum", "global"):
+        raise InputError(f"search={search!r} is not one of: curriculum, global")
+    if search == "curriculum" and robust:
+        raise InputError("--robust needs --search global (the curriculum does not do robust tuning)")
     slopes = np.asarray(slopes, np.float32)
-    duration = float(1.5 * strides if duration is None else duration)
+    duration = float((2.0 if search == "curriculum" else 1.5) * strides if duration is None else duration)
+    stages = strides if search == "curriculum" else (2 if stages is None else stages)
     task = Task(space=space(controller, stages), strides=strides, duration=duration, u_max=u_max, dt=dt,
-                robust=robust).validate()
+                robust=robust, max_swings=max_swings).validate()
     settings = Settings(iterations=iterations, lr=lr)
     pert = perturbations(robust, seed) if robust else None
     n_slopes, dim = len(slopes), task.space.dim
     seed_z = task.space.inverse(seed_values(controller, stages))
-    center = centers(task.space, slopes, init, seed_z)
-    key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), sigma=sigma, seed=seed,
-                      center=center.tolist())
-    paths = {k: None if out is None else os.path.join(out, f"{k}.npz") for k in ("explore", "extra", "adam")}
     if out is not None:
         os.makedirs(out, exist_ok=True)
+    if search == "curriculum":
+        sizes = Beam(beam, fan, restarts).validate()
+        key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), beam=repr(sizes),
+                          seed=seed)
+        arms = {arm: curriculum(task, slopes, seed_z, sizes, settings, arm=arm, seed=seed, pert=pert, folder=out,
+                                fingerprint=key, progress=progress) for arm in ("gradient", "random")}
+        # replay each arm's whole final beam
+        grad_cand, rand_cand = (arms[a]["beam_z"] for a in ("gradient", "random"))
+        budget = {"rollouts_per_slope": int(arms["gradient"]["rollouts"]), "beam": beam, "fan": fan,
+                  "restarts": restarts, "iterations": iterations, "robust_samples": robust}
+        wall = {arm: float(r["wall"]) for arm, r in arms.items()}
+    else:
+        center = centers(task.space, slopes, init, seed_z)
+        key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), sigma=sigma, seed=seed,
+                          center=center.tolist())
+        paths = {k: None if out is None else os.path.join(out, f"{k}.npz") for k in ("explore", "extra", "adam")}
 
-    def explore(label, rng_seed, include):
-        def run():
-            r = random_search(task, slopes, center, restarts * iterations, restarts, keep=restarts, sigma=sigma,
-                              seed=rng_seed, include_center=include, pert=pert, progress=progress, label=label)
-            return {k: np.asarray(v) for k, v in r.items()}
-        return run() if out is None else _cached_random(paths[label], key, run)
+        def explore(label, rng_seed, include):
+            def run():
+                r = random_search(task, slopes, center, restarts * iterations, restarts, keep=restarts, sigma=sigma,
+                                  seed=rng_seed, include_center=include, pert=pert, progress=progress, label=label)
+                return {k: np.asarray(v) for k, v in r.items()}
+            return run() if out is None else _cached_random(paths[label], key, run)
 
-    first = explore("explore", seed, True)
-    extra = explore("extra", seed + 1, False)
-    z0 = first["top_z"].reshape(n_slopes * restarts, dim)
-    adam = gradient_tune(task, np.repeat(slopes, restarts), z0, settings, pert=pert, checkpoint=paths["adam"],
-                         fingerprint=key, progress=progress)
-    # Each method replays 2R candidates per slope, the best of each half of its budget, and
-    # reports its best replay: a batched and a single float32 rollout (and the eagerly computed
-    # parameter values) can differ in the last bits, which flips marginal grasps.
-    grad_cand = np.concatenate([adam["best_z"].reshape(n_slopes, restarts, dim), first["top_z"]], axis=1)
-    rand_cand = np.concatenate([first["top_z"], extra["top_z"]], axis=1)
+        first = explore("explore", seed, True)
+        extra = explore("extra", seed + 1, False)
+        z0 = first["top_z"].reshape(n_slopes * restarts, dim)
+        adam = gradient_tune(task, np.repeat(slopes, restarts), z0, settings, pert=pert, checkpoint=paths["adam"],
+                             fingerprint=key, progress=progress)
+        # Each method replays 2R candidates per slope, the best of each half of its budget, and
+        # reports its best replay: a batched and a single float32 rollout (and the eagerly computed
+        # parameter values) can differ in the last bits, which flips marginal grasps.
+        grad_cand = np.concatenate([adam["best_z"].reshape(n_slopes, restarts, dim), first["top_z"]], axis=1)
+        rand_cand = np.concatenate([first["top_z"], extra["top_z"]], axis=1)
+        budget = {"rollouts_per_slope": int(2 * restarts * iterations), "restarts": restarts,
+                  "iterations": iterations, "adam_iterations_run": int(adam["iterations"]),
+                  "robust_samples": robust}
+        wall = {"explore": float(first["wall"]), "random_extra": float(extra["wall"]), "adam": float(adam["wall"])}
 
     def best_replay(cands, slope):
         recs = [record(task, rounded(task.space, z), slope) for z in cands]
@@ -139,12 +170,10 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
         "random_search": baseline,
         "highest_slope": max(reached) if reached else None,
         "gradient_beats_random": {"wins": int(wins), "ties": int(ties), "slopes": n_slopes},
-        "budget": {"rollouts_per_slope": int(2 * restarts * iterations), "restarts": restarts,
-                   "iterations": iterations, "adam_iterations_run": int(adam["iterations"]),
-                   "robust_samples": robust},
-        "wall_s": {"explore": float(first["wall"]), "random_extra": float(extra["wall"]), "adam": float(adam["wall"])},
+        "budget": budget,
+        "wall_s": wall,
         "task": {"controller": controller, "u_max": u_max, "strides": strides, "duration": duration, "dt": dt,
-                 "stages": stages, "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)"},
+                 "stages": stages, "max_swings": max_swings, "search": search, "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)"},
     }
     if out is not None:
         write(report, out)
@@ -162,7 +191,9 @@ def table(report: dict) -> str:
                      f"| {r['seed_objective']:.3f} |")
     best = report["highest_slope"]
     g = report["gradient_beats_random"]
-    lines += ["", f"Highest slope with {k} strides: {'none' if best is None else f'{best:.3f} rad'}. "
+    swings = report["task"].get("max_swings")
+    kind = "single-swing strides" if swings == 1 else "strides" if swings is None else f"strides of <= {swings} swings"
+    lines += ["", f"Highest slope with {k} {kind}: {'none' if best is None else f'{best:.3f} rad'}. "
               f"Gradient tuning beats random search on {g['wins']} of {g['slopes']} slopes "
               f"({g['ties']} ties) at {report['budget']['rollouts_per_slope']} rollouts per slope."]
     return "\n".join(lines) + "\n"
