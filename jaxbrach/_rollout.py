@@ -180,9 +180,10 @@ class Summary(NamedTuple):
     the previous handhold) have ``K = config.slots`` entries, ``nan`` beyond ``strides``.
     ``failure`` indexes :data:`FAILURES`; ``end_time`` is when the rollout succeeded or failed.
     ``climb`` (m) is the height of the last handhold above the first; ``max_abs_torque`` (N m).
-    ``best_margin`` (m) is the largest grasp margin (world's ``margin``: 0 where a grasp happens,
-    negative elsewhere) reached during the stride in progress at the end, ``-inf`` right after a
-    grasp: a smooth measure of how close a failed stride came, for optimisation.
+    ``best_margin`` (m) is the largest grasp margin (world's ``margin``: negative, reaching 0
+    where a grasp happens) reached during the stride in progress at the end, inside steps too
+    (the guard's interpolated peak), ``-inf`` right after a grasp: a smooth measure of how close
+    a failed stride came, for optimisation.
     """
 
     strides: jax.Array

@@ -57,15 +57,16 @@ class Member:
         return _dot(normal, gripper) + self.capture_tol, valid
 
     def margin(self, gripper, handhold, stride):
-        """How close the gripper is to a grasp (m): ``<= 0``, and ``0`` only on the capture band's
-        lower edge at least ``min_stride`` ahead, where a grasp from below happens.
+        """How close the gripper is to a grasp from below (m): ``< 0`` below the capture band,
+        ``-inf`` inside it or above the member.
 
-        Inside the band (or above the member) the gripper cannot grasp without first leaving it
-        downwards, so the depth counts against it too: the margin peaks where grasps happen.
+        A grasp happens where the margin reaches 0: the band's lower edge at least
+        ``min_stride`` ahead. Inside the band the gripper cannot grasp without leaving it
+        downwards first (it entered sideways, too close to the handhold), so it earns nothing.
         """
         along, normal = self.frame()
-        depth = _dot(normal, gripper) + self.capture_tol  # the guard: < 0 below the band
-        return jnp.minimum(-jnp.abs(depth), _dot(along, gripper - handhold) - self.min_stride)
+        depth = _dot(normal, gripper) + self.capture_tol  # the guard
+        return jnp.where(depth < 0, jnp.minimum(depth, _dot(along, gripper - handhold) - self.min_stride), -jnp.inf)
 
     def strike(self, elbow, gripper, handhold):
         along, normal = self.frame()
