@@ -46,12 +46,40 @@ def smooth_coulomb(coefficient, velocity, scale):
     return coefficient * jnp.tanh(velocity / scale)
 
 
+def materialise(*xs):
+    """The values ``xs`` (same shape), computed once and stored, as a tuple.
+
+    XLA's CPU backend fuses cheap elementwise producers into every consumer, so under ``vmap``
+    a value read by several fused computations is recomputed in each (for ``sin``/``cos`` a
+    scalar libm call per element every time). A reduction is not fused into its consumers: the
+    sum over the values and a zero row is stored once and is exactly the values (``x + 0``)."""
+    x = jnp.stack(xs)
+    return tuple(jnp.sum(jnp.stack([x, jnp.zeros_like(x)]), axis=0))
+
+
+@jax.custom_jvp
+def _sincos(x):
+    return jnp.stack(materialise(jnp.sin(x), jnp.cos(x)))
+
+
+@_sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    t = _sincos(x)
+    return t, jnp.stack([t[1] * dx, -t[0] * dx])
+
+
+def sincos(*angles):
+    """``(sin a, ...), (cos a, ...)`` of the angles, computed once per state (see
+    :func:`materialise`); the derivative rule reuses the same stored values."""
+    t = _sincos(jnp.stack(angles))
+    return tuple(t[0]), tuple(t[1])
+
+
 def model_terms(c: Chain, q, dq) -> ModelTerms:
     """Mass matrix, its inverse and the bias ``N`` at one state. ``q, dq``: shape (2,)."""
-    th1, th2 = q[0], q[1]
     dth1, dth2 = dq[0], dq[1]
-    sin1, cos1 = jnp.sin(th1), jnp.cos(th1)
-    sin2, cos2 = jnp.sin(th2), jnp.cos(th2)
+    (sin1, sin2), (cos1, cos2) = sincos(q[0], q[1])
     sin12 = sin1 * cos2 + cos1 * sin2
     cos12 = cos1 * cos2 - sin1 * sin2
 
@@ -89,7 +117,9 @@ def acceleration(terms: ModelTerms, tau):
     """``qdd = M^-1 ((0, tau) - N)``, shape (2,)."""
     r1 = -terms.n1
     r2 = tau - terms.n2
-    return jnp.stack([terms.inv11 * r1 + terms.inv12 * r2, terms.inv12 * r1 + terms.inv22 * r2])
+    # stored once: the RK4 stages, the step's end state and the dense output at the event all
+    # read it, and then compile to the same arithmetic whatever else the program computes
+    return jnp.stack(materialise(terms.inv11 * r1 + terms.inv12 * r2, terms.inv12 * r1 + terms.inv22 * r2))
 
 
 def forward_dynamics(robot: Robot, q, dq, tau, support=0):
@@ -140,16 +170,15 @@ def points_from_trig(c: Chain, sin1, cos1, sin12, cos12) -> Points:
 
 def points(c: Chain, q) -> Points:
     """Elbow, free gripper and both centres of mass relative to the handhold."""
-    sin1, cos1 = jnp.sin(q[0]), jnp.cos(q[0])
-    sin12, cos12 = jnp.sin(q[0] + q[1]), jnp.cos(q[0] + q[1])
+    (sin1, sin12), (cos1, cos12) = sincos(q[0], q[0] + q[1])
     return points_from_trig(c, sin1, cos1, sin12, cos12)
 
 
 def gripper_velocity(c: Chain, q, dq):
     """Velocity (m/s, shape (2,)) of the free gripper."""
-    v1 = c.l1 * dq[0] * jnp.stack([jnp.cos(q[0]), jnp.sin(q[0])])
-    a12 = q[0] + q[1]
-    return v1 + c.l2 * (dq[0] + dq[1]) * jnp.stack([jnp.cos(a12), jnp.sin(a12)])
+    (sin1, sin12), (cos1, cos12) = sincos(q[0], q[0] + q[1])
+    v1 = c.l1 * dq[0] * jnp.stack([cos1, sin1])
+    return v1 + c.l2 * (dq[0] + dq[1]) * jnp.stack([cos12, sin12])
 
 
 def energy(robot: Robot, q, dq, support=0):

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._dynamics import sincos
 from ._errors import InputError, check_finite, check_positive, is_concrete
 
 
@@ -68,7 +69,7 @@ def stride_setting(osc: Oscillator, k) -> Stride:
 def evaluate(s: Stride, clock):
     """``(alpha, alpha', alpha'')`` at ``clock`` seconds after the last reset, closed form."""
     wt = s.omega * clock
-    sin_wt, cos_wt = jnp.sin(wt), jnp.cos(wt)
+    (sin_wt,), (cos_wt,) = sincos(wt)
     alpha = s.alpha0 * cos_wt + (s.nu0 / s.omega) * sin_wt
     dalpha = s.nu0 * cos_wt - s.alpha0 * s.omega * sin_wt
     return alpha, dalpha, -(s.omega**2) * alpha
