@@ -46,15 +46,26 @@ def smooth_coulomb(coefficient, velocity, scale):
     return coefficient * jnp.tanh(velocity / scale)
 
 
+@jax.custom_jvp
+def _stored(x):
+    # the bits as integers plus a zero row, summed: exactly x, and (as an integer reduction)
+    # neither fused into consumers nor handed to the YNNPACK reduction kernels
+    bits = jax.lax.bitcast_convert_type(x, jnp.dtype(f"int{8 * x.dtype.itemsize}"))
+    bits = jnp.sum(jnp.stack([bits, jnp.zeros_like(bits)]), axis=0, dtype=bits.dtype)
+    return jax.lax.bitcast_convert_type(bits, x.dtype)
+
+
+_stored.defjvp(lambda primals, tangents: (_stored(primals[0]), tangents[0]))
+
+
 def materialise(*xs):
     """The values ``xs`` (same shape), computed once and stored, as a tuple.
 
     XLA's CPU backend fuses cheap elementwise producers into every consumer, so under ``vmap``
     a value read by several fused computations is recomputed in each (for ``sin``/``cos`` a
-    scalar libm call per element every time). A reduction is not fused into its consumers: the
-    sum over the values and a zero row is stored once and is exactly the values (``x + 0``)."""
-    x = jnp.stack(xs)
-    return tuple(jnp.sum(jnp.stack([x, jnp.zeros_like(x)]), axis=0))
+    scalar libm call per element every time). A reduction is not fused into its consumers, so
+    the values go through one that returns them bit for bit."""
+    return tuple(_stored(jnp.stack(xs)))
 
 
 @jax.custom_jvp
