@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._robot import Chain, Robot, chain
 
@@ -46,15 +47,36 @@ def smooth_coulomb(coefficient, velocity, scale):
     return coefficient * jnp.tanh(velocity / scale)
 
 
-@jax.custom_jvp
-def _stored(x):
-    # the bits as integers plus a zero row, summed: exactly x, and (as an integer reduction)
-    # neither fused into consumers nor handed to the YNNPACK reduction kernels
+def _stored_bits(x, axis=0):
+    # the bits as integers plus a zero row, summed: exactly x; as an integer reduction it is
+    # neither fused into consumers nor handed to the YNNPACK reduction kernels (dtype kept, so
+    # x64 does not widen the bits)
     bits = jax.lax.bitcast_convert_type(x, jnp.dtype(f"int{8 * x.dtype.itemsize}"))
-    bits = jnp.sum(jnp.stack([bits, jnp.zeros_like(bits)]), axis=0, dtype=bits.dtype)
+    bits = jnp.sum(jnp.stack([bits, jnp.zeros_like(bits)], axis=axis), axis=axis, dtype=bits.dtype)
     return jax.lax.bitcast_convert_type(bits, x.dtype)
 
 
+@jax.custom_batching.custom_vmap
+def _stored_batchable(x):
+    return _stored_bits(x)
+
+
+@_stored_batchable.def_vmap
+def _stored_rule(axis_size, in_batched, x):
+    # under vmap: batch axis last and the zero row first, so the reduction runs over the major
+    # axis of contiguous rows and XLA vectorises it (with what it computes) along the batch
+    if not in_batched[0]:
+        return _stored_bits(x), False
+    return jnp.moveaxis(_stored_bits(jnp.moveaxis(x, 0, -1), axis=0), -1, 0), True
+
+
+@jax.custom_jvp
+def _stored(x):
+    return _stored_batchable(x)
+
+
+# identity: tangents pass through (and custom_vmap, which has no reverse mode, is only ever
+# evaluated on primals, so jvp, grad and their vmaps all work)
 _stored.defjvp(lambda primals, tangents: (_stored(primals[0]), tangents[0]))
 
 
@@ -68,8 +90,27 @@ def materialise(*xs):
     return tuple(_stored(jnp.stack(xs)))
 
 
+def _sincos_float32(x):
+    """``sin x, cos x`` in float32 sharing one range reduction, as plain arithmetic that XLA
+    vectorises (its ``sin``/``cos`` are scalar libm calls on CPU): Cody-Waite reduction by pi/2
+    in three parts and Cephes' ``sinf``/``cosf`` kernels on [-pi/4, pi/4]. Absolute error below
+    1e-7 (libm's float32: 6e-8) for |x| up to thousands of rad."""
+    f = np.float32
+    j = jnp.floor(x * f(2 / np.pi) + f(0.5))
+    r = x - j * f(1.5703125) - j * f(4.837512969970703125e-4) - j * f(7.54978995489188216e-8)
+    z = r * r
+    s = r + r * z * (f(-1.6666654611e-1) + z * (f(8.3321608736e-3) + z * f(-1.9515295891e-4)))
+    c = 1 - 0.5 * z + z * z * (f(4.166664568298827e-2) + z * (f(-1.388731625493765e-3) + z * f(2.443315711809948e-5)))
+    quadrant = j.astype(jnp.int32)
+    swap = (quadrant & 1) != 0
+    sin, cos = jnp.where(swap, c, s), jnp.where(swap, s, c)
+    return jnp.where((quadrant & 2) != 0, -sin, sin), jnp.where(((quadrant + 1) & 2) != 0, -cos, cos)
+
+
 @jax.custom_jvp
 def _sincos(x):
+    if x.dtype == jnp.float32:
+        return jnp.stack(materialise(*_sincos_float32(x)))
     return jnp.stack(materialise(jnp.sin(x), jnp.cos(x)))
 
 
