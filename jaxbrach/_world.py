@@ -12,14 +12,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._dynamics import materialise
 from ._errors import InputError, check_interval, check_positive, is_concrete
 
 
 def _dot(u, p):
-    """``u . p`` for 2-vectors as a reduction: under ``vmap`` a ``@`` becomes a matrix product that
-    XLA's CPU backend runs as a separate slow kernel, and written-out products are re-evaluated
-    inside every later computation that reads them; a reduction is evaluated once, in the step."""
-    return jnp.sum(u * p, axis=-1)
+    """``u . p`` for 2-vectors, written out and stored once: under ``vmap`` a ``@`` becomes a
+    matrix product that XLA's CPU backend runs as a separate slow kernel, written-out products
+    alone are re-evaluated inside every later computation that reads them, and a float
+    reduction (``jnp.sum``) is handed to a YNNPACK kernel call per dot product."""
+    return materialise(u[..., 0] * p[..., 0] + u[..., 1] * p[..., 1])[0]
 
 
 @jax.tree_util.register_dataclass
