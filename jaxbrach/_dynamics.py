@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._robot import Chain, Robot, chain
 
@@ -46,12 +47,93 @@ def smooth_coulomb(coefficient, velocity, scale):
     return coefficient * jnp.tanh(velocity / scale)
 
 
+def _stored_bits(x, axis=0):
+    # the bits as integers plus a zero row, summed: exactly x; as an integer reduction it is
+    # neither fused into consumers nor handed to the YNNPACK reduction kernels (dtype kept, so
+    # x64 does not widen the bits)
+    bits = jax.lax.bitcast_convert_type(x, jnp.dtype(f"int{8 * x.dtype.itemsize}"))
+    bits = jnp.sum(jnp.stack([bits, jnp.zeros_like(bits)], axis=axis), axis=axis, dtype=bits.dtype)
+    return jax.lax.bitcast_convert_type(bits, x.dtype)
+
+
+@jax.custom_batching.custom_vmap
+def _stored_batchable(x):
+    return _stored_bits(x)
+
+
+@_stored_batchable.def_vmap
+def _stored_rule(axis_size, in_batched, x):
+    # under vmap: batch axis last and the zero row first, so the reduction runs over the major
+    # axis of contiguous rows and XLA vectorises it (with what it computes) along the batch
+    if not in_batched[0]:
+        return _stored_bits(x), False
+    return jnp.moveaxis(_stored_bits(jnp.moveaxis(x, 0, -1), axis=0), -1, 0), True
+
+
+@jax.custom_jvp
+def _stored(x):
+    return _stored_batchable(x)
+
+
+# identity: tangents pass through (and custom_vmap, which has no reverse mode, is only ever
+# evaluated on primals, so jvp, grad and their vmaps all work)
+_stored.defjvp(lambda primals, tangents: (_stored(primals[0]), tangents[0]))
+
+
+def materialise(*xs):
+    """The values ``xs`` (same shape), computed once and stored, as a tuple.
+
+    XLA's CPU backend fuses cheap elementwise producers into every consumer, so under ``vmap``
+    a value read by several fused computations is recomputed in each (for ``sin``/``cos`` a
+    scalar libm call per element every time). A reduction is not fused into its consumers, so
+    the values go through one that returns them bit for bit."""
+    return tuple(_stored(jnp.stack(xs)))
+
+
+def _sincos_float32(x):
+    """``sin x, cos x`` in float32 sharing one range reduction, as plain arithmetic that XLA
+    vectorises (its ``sin``/``cos`` are scalar libm calls on CPU): Cody-Waite reduction by pi/2
+    in three parts and Cephes' ``sinf``/``cosf`` kernels on [-pi/4, pi/4]. Absolute error below
+    1e-7 (libm's float32: 6e-8) for |x| <= 1e5 rad; beyond, where the reduction is no longer
+    exact, the result is ``nan`` (a rollout then ends as ``non_finite``) rather than wrong."""
+    f = np.float32
+    j = jnp.floor(x * f(2 / np.pi) + f(0.5))
+    r = x - j * f(1.5703125) - j * f(4.837512969970703125e-4) - j * f(7.54978995489188216e-8)
+    r = jnp.where(jnp.abs(x) <= f(1e5), r, f(np.nan))
+    z = r * r
+    s = r + r * z * (f(-1.6666654611e-1) + z * (f(8.3321608736e-3) + z * f(-1.9515295891e-4)))
+    c = 1 - 0.5 * z + z * z * (f(4.166664568298827e-2) + z * (f(-1.388731625493765e-3) + z * f(2.443315711809948e-5)))
+    quadrant = j.astype(jnp.int32)
+    swap = (quadrant & 1) != 0
+    sin, cos = jnp.where(swap, c, s), jnp.where(swap, s, c)
+    return jnp.where((quadrant & 2) != 0, -sin, sin), jnp.where(((quadrant + 1) & 2) != 0, -cos, cos)
+
+
+@jax.custom_jvp
+def _sincos(x):
+    if x.dtype == jnp.float32:
+        return jnp.stack(materialise(*_sincos_float32(x)))
+    return jnp.stack(materialise(jnp.sin(x), jnp.cos(x)))
+
+
+@_sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    t = _sincos(x)
+    return t, jnp.stack([t[1] * dx, -t[0] * dx])
+
+
+def sincos(*angles):
+    """``(sin a, ...), (cos a, ...)`` of the angles, computed once per state (see
+    :func:`materialise`); the derivative rule reuses the same stored values."""
+    t = _sincos(jnp.stack(angles))
+    return tuple(t[0]), tuple(t[1])
+
+
 def model_terms(c: Chain, q, dq) -> ModelTerms:
     """Mass matrix, its inverse and the bias ``N`` at one state. ``q, dq``: shape (2,)."""
-    th1, th2 = q[0], q[1]
     dth1, dth2 = dq[0], dq[1]
-    sin1, cos1 = jnp.sin(th1), jnp.cos(th1)
-    sin2, cos2 = jnp.sin(th2), jnp.cos(th2)
+    (sin1, sin2), (cos1, cos2) = sincos(q[0], q[1])
     sin12 = sin1 * cos2 + cos1 * sin2
     cos12 = cos1 * cos2 - sin1 * sin2
 
@@ -89,7 +171,9 @@ def acceleration(terms: ModelTerms, tau):
     """``qdd = M^-1 ((0, tau) - N)``, shape (2,)."""
     r1 = -terms.n1
     r2 = tau - terms.n2
-    return jnp.stack([terms.inv11 * r1 + terms.inv12 * r2, terms.inv12 * r1 + terms.inv22 * r2])
+    # stored once: the RK4 stages, the step's end state and the dense output at the event all
+    # read it, and then compile to the same arithmetic whatever else the program computes
+    return jnp.stack(materialise(terms.inv11 * r1 + terms.inv12 * r2, terms.inv12 * r1 + terms.inv22 * r2))
 
 
 def forward_dynamics(robot: Robot, q, dq, tau, support=0):
@@ -140,16 +224,15 @@ def points_from_trig(c: Chain, sin1, cos1, sin12, cos12) -> Points:
 
 def points(c: Chain, q) -> Points:
     """Elbow, free gripper and both centres of mass relative to the handhold."""
-    sin1, cos1 = jnp.sin(q[0]), jnp.cos(q[0])
-    sin12, cos12 = jnp.sin(q[0] + q[1]), jnp.cos(q[0] + q[1])
+    (sin1, sin12), (cos1, cos12) = sincos(q[0], q[0] + q[1])
     return points_from_trig(c, sin1, cos1, sin12, cos12)
 
 
 def gripper_velocity(c: Chain, q, dq):
     """Velocity (m/s, shape (2,)) of the free gripper."""
-    v1 = c.l1 * dq[0] * jnp.stack([jnp.cos(q[0]), jnp.sin(q[0])])
-    a12 = q[0] + q[1]
-    return v1 + c.l2 * (dq[0] + dq[1]) * jnp.stack([jnp.cos(a12), jnp.sin(a12)])
+    (sin1, sin12), (cos1, cos12) = sincos(q[0], q[0] + q[1])
+    v1 = c.l1 * dq[0] * jnp.stack([cos1, sin1])
+    return v1 + c.l2 * (dq[0] + dq[1]) * jnp.stack([cos12, sin12])
 
 
 def energy(robot: Robot, q, dq, support=0):
