@@ -337,7 +337,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     # backend would otherwise re-evaluate the guard inside every masked update that reads it
     # a guard negative at both step ends can still have been crossed twice inside the step
     # (a gripper grazing into the capture band): its Hermite interpolant's peak tells
-    peak_frac, guard_peak = hermite_peak(g0, g1, h * dg0, h * dg1)
+    peak_frac, guard_peak = dyn.materialise(*hermite_peak(g0, g1, h * dg0, h * dg1))
     graze = (g1 < 0) & (guard_peak >= 0)
     grasp = jnp.all(jnp.stack([running, finite, g0 < 0, (g1 >= 0) | graze, valid]))
 

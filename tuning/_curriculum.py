@@ -13,8 +13,9 @@ also the controller gains; earlier entries stay as the beam member has them):
    :func:`gradient_tune`) from the ``R`` best of the pool for ``N`` iterations; the random arm
    instead draws ``R N`` more random entries: the same number of rollouts;
 3. **check**: the ``2 B`` best of everything are rerun from :data:`CHECKS` slightly perturbed
-   initial states (:data:`NUDGE`) and keep the worse of their ``J`` and the perturbed mean, so a
-   grasp that only grazes the capture band does not survive; the ``B`` best become the beam.
+   initial states (:data:`NUDGE`) and ranked by the mean of their ``J`` and the perturbed mean
+   ``J``, so a grasp that only grazes the capture band (and is lost to rounding in a rollout
+   compiled another way) ranks below robust ones; the ``B`` best become the beam.
 
 A failed stride still ranks by how close it came (``best_margin`` in ``J``), which is what Adam
 pushes on. Every level of each arm is checkpointed (``.npz``), so an interrupted run resumes at
@@ -146,9 +147,10 @@ def curriculum(task: Task, slopes, center, beam: Beam, settings: Settings, *, ar
         finalists, final_value = _best(np.concatenate([z, extra_z], axis=1),
                                        np.concatenate([value, extra_value], axis=1), n, 2 * beam.beam)
         # A grasp that only grazes the capture band is lost to rounding (a rollout compiled
-        # another way, e.g. the single replay, misses it): finalists keep the worse of their J
-        # and the mean J of CHECKS rollouts from slightly perturbed initial states.
-        final_value = np.minimum(final_value, score(finalists, checks))
+        # another way, e.g. the single replay, misses it): finalists are ranked by the mean of
+        # their J and the mean J of CHECKS rollouts from slightly perturbed initial states, so
+        # robust successes come first, then fragile ones, then near misses.
+        final_value = 0.5 * (final_value + score(finalists, checks))
         pop, pop_value = _best(finalists, final_value, n, beam.beam)
         rollouts += beam.rollouts(settings)
         wall += time.perf_counter() - t0
