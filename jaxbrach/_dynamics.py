@@ -70,12 +70,6 @@ def _stored_rule(axis_size, in_batched, x):
     return jnp.moveaxis(_stored_bits(jnp.moveaxis(x, 0, -1), axis=0), -1, 0), True
 
 
-def _stored_linear(t):
-    # tangents stored too (else forward mode re-evaluates them in every consumer), by a float
-    # sum with a zero row: linear, so reverse mode can transpose it
-    return jnp.sum(jnp.stack([t, jnp.zeros_like(t)]), axis=0)
-
-
 @jax.custom_jvp
 def _stored(x):
     return _stored_batchable(x)
@@ -83,7 +77,7 @@ def _stored(x):
 
 # identity: tangents pass through (and custom_vmap, which has no reverse mode, is only ever
 # evaluated on primals, so jvp, grad and their vmaps all work)
-_stored.defjvp(lambda primals, tangents: (_stored(primals[0]), _stored_linear(tangents[0])))
+_stored.defjvp(lambda primals, tangents: (_stored(primals[0]), tangents[0]))
 
 
 def materialise(*xs):
