@@ -85,15 +85,13 @@ class Task:
             raise jb.InputError(f"mode={self.mode!r} is not one of: climb, stride")
         if int(self.strides) != self.strides or self.strides < 1:
             raise jb.InputError(f"strides={self.strides} must be an integer >= 1")
-        if self.max_swings is not None and (int(self.max_swings) != self.max_swings or self.max_swings < 1):
-            raise jb.InputError(f"max_swings={self.max_swings} must be an integer >= 1 (or None: no limit)")
         if int(self.robust) != self.robust or self.robust < 0:
             raise jb.InputError(f"robust={self.robust} must be an integer >= 0")
         for name in ("u_max", "target", "duration", "dt"):
             value = getattr(self, name)
             if not (value > 0 and value < float("inf")):
                 raise jb.InputError(f"{name}={value:g} must be a positive finite number")
-        self.config()
+        self.config()  # SimConfig's own rules: dt, duration, max_swings
         return self
 
 
