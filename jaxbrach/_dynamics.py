@@ -12,6 +12,7 @@ per state; the controllers and :func:`acceleration` share that evaluation.
 
 from __future__ import annotations
 
+from decimal import Decimal
 from typing import NamedTuple
 
 import jax
@@ -247,9 +248,25 @@ def energy(robot: Robot, q, dq, support=0):
     return kinetic + potential
 
 
+# 2 pi as a sum of two floats per dtype (Cody-Waite), so that subtracting whole turns is exact
+_TWO_PI = Decimal("6.283185307179586476925286766559005768394")
+_TURN = {
+    np.dtype(t): (np.asarray(float(_TWO_PI), t), np.asarray(float(_TWO_PI - Decimal(float(np.asarray(float(_TWO_PI), t)))), t))
+    for t in (np.float32, np.float64)
+}
+
+
 def wrap_angle(a):
-    """Wrap to (-pi, pi]."""
-    return jnp.pi - jnp.mod(jnp.pi - a, 2.0 * jnp.pi)
+    """Wrap to (-pi, pi].
+
+    Whole turns are subtracted with ``floor`` and a two-part 2 pi rather than ``jnp.mod``:
+    XLA's CPU backend evaluates ``mod`` as a scalar ``fmod`` call per element."""
+    a = jnp.asarray(a)
+    hi, lo = _TURN.get(a.dtype, _TURN[np.dtype(np.float64)])
+    turns = jnp.floor((jnp.pi - a) * (1.0 / hi))
+    # rounding can leave the result an ulp outside the interval; -pi and pi are the same angle
+    wrapped = jnp.clip(a + turns * hi + turns * lo, -jnp.pi, jnp.pi)
+    return jnp.where(wrapped == -jnp.pi, jnp.pi, wrapped).astype(a.dtype)
 
 
 def swap_coordinates(q, dq):

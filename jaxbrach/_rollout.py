@@ -12,6 +12,7 @@ Time keeping: the scan runs on the grid ``t_n = n dt``. A grasp found at ``t*`` 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import NamedTuple
 
@@ -364,7 +365,8 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     slot = jnp.arange(config.slots) == s.stride
     done = new_stride >= config.target_strides
 
-    peak = jnp.maximum(s.peak_torque, jnp.max(jnp.abs(jnp.stack(taus))))
+    # a chain of maxima: a float jnp.max would be a YNNPACK kernel call every step
+    peak = functools.reduce(jnp.maximum, [jnp.abs(t) for t in taus], s.peak_torque)
     # the most severe failure (the codes are ordered so)
     failure = jnp.max(
         jnp.stack([jnp.where(~finite, NON_FINITE, NO_FAILURE), jnp.where(strike_elbow, ELBOW_STRIKE, NO_FAILURE),

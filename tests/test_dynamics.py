@@ -17,6 +17,7 @@ import pytest
 from hypothesis import given
 
 import jaxbrach as jb
+from jaxbrach import _dynamics as dyn
 
 G = 9.81
 
@@ -356,6 +357,21 @@ def test_swap_twice_is_the_identity(q, dq):
     # the first swap wraps theta1 into (-pi, pi]
     q1, _ = jb.swap_coordinates(q, dq)
     assert -np.pi < float(q1[0]) <= np.pi
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_wrap_angle_matches_the_remainder(dtype):
+    """wrap_angle (floor and a two-part 2 pi, no fmod) against NumPy's exact remainder, odd
+    multiples of pi included: the same angle within rounding, always inside (-pi, pi]."""
+    a = np.concatenate([np.linspace(-40.0, 40.0, 4001), np.pi * np.arange(-9, 10)]).astype(dtype)
+    wrapped = np.asarray(dyn.wrap_angle(jnp.asarray(a)))
+    assert wrapped.dtype == dtype
+    pi = dtype(np.pi)
+    assert np.all((wrapped > -pi) & (wrapped <= pi))
+    turns = (a.astype(float) - wrapped.astype(float)) / (2 * np.pi)
+    np.testing.assert_allclose(turns, np.round(turns), rtol=0, atol=10 * np.finfo(dtype).eps)
+    inside = np.abs(a) < pi * dtype(0.999)
+    np.testing.assert_array_equal(wrapped[inside], a[inside])
 
 
 @pytest.mark.parametrize("support", [0, 1])
