@@ -343,7 +343,8 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     grasp = jnp.all(jnp.stack([running, finite, g0 < 0, (g1 >= 0) | graze, valid]))
 
     if config.event == "locate":
-        frac = locate_crossing(g0, g1, h * dg0, h * dg1, grasp, peak=(graze, peak_frac, guard_peak))
+        # stored: the dense output, the reset times and the lag all read it
+        (frac,) = dyn.materialise(locate_crossing(g0, g1, h * dg0, h * dg1, grasp, peak=(graze, peak_frac, guard_peak)))
     else:
         frac = jnp.ones_like(h)
     q_hit, dq_hit = dense_state(y0, ks, h, frac)
@@ -379,9 +380,14 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     if config.max_swings is not None:
         failure = jnp.where((failure == NO_FAILURE) & (swings > config.max_swings), MULTI_SWING, failure)
     failed = running & ~grasp & (failure != NO_FAILURE)
-    # the margin's best inside the step: the guard's peak, where valid (the guard is the margin then)
-    step_margin = jnp.maximum(margin1, jnp.where(valid & (g0 < 0), jnp.minimum(guard_peak, 0.0), -jnp.inf))
     advance = running & ~grasp & ~failed
+    # stored, like every value that several of the masked updates below read
+    failure, failed, advance = dyn.materialise(failure, failed.astype(failure.dtype), advance.astype(failure.dtype))
+    failed, advance = failed != 0, advance != 0
+    # the margin's best inside the step: the guard's peak, where valid (the guard is the margin then)
+    (step_margin,) = dyn.materialise(
+        jnp.maximum(margin1, jnp.where(valid & (g0 < 0), jnp.minimum(guard_peak, 0.0), -jnp.inf))
+    )
     t1 = (s.step + 1).astype(h.dtype) * dt
 
     def pick(on_grasp, on_advance, old):
