@@ -32,9 +32,10 @@ horizon ends; at batch 1 the default horizon (3 s) contains the first grasp and 
 Compile time: ``jit(...).lower(...).compile()``. Peak memory: for compiled JAX programs XLA's
 ``memory_analysis()`` of the compiled function (arguments + outputs + temporaries - aliased),
 for NumPy/SciPy the ``tracemalloc`` peak of the run. Timings are the best of ``--repeats`` runs
-after one warm-up. On CPU the batch is also sharded over forced host devices (one per core,
-``--xla_force_host_platform_device_count`` set below, before JAX is imported) and the faster of
-the two layouts is the system's number; both are in the JSON (``sharded``).
+after one warm-up. On CPU the batch is also split over forced host devices (one per core,
+``--xla_force_host_platform_device_count`` set below, before JAX is imported; ``shard_map``, each
+device running its slice on its own) and the faster of the two layouts is the system's number;
+both are in the JSON (``sharded``).
 
 Usage: ``python benchmarks/throughput.py [--json] [--quick] [--plot FILE]`` (or ``jaxbrach bench``).
 """
@@ -192,15 +193,23 @@ def time_compiled(compiled, args, repeats: int) -> float:
 
 
 def batch_sharding():
-    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("batch",))  # automatic (propagated) sharding
+    mesh = jax.sharding.Mesh(np.array(jax.devices()), ("batch",))
     return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
 
 
 def run_jax(fn, args, batch_args: tuple[int, ...], batch: int, steps: int, repeats: int, shard: bool):
-    """Compile ``fn`` for ``args`` (optionally with the batched ones sharded), time it."""
+    """Compile ``fn`` for ``args`` (optionally split over the devices), time it.
+
+    Sharded, every device runs ``fn`` on its slice of the batch with no collective
+    (``shard_map``, as the Monte-Carlo runner does): a batch-level condition such as jaxbrach's
+    skipped grasp branch is then decided per device, not by an all-reduce every step."""
     if shard:
         s = batch_sharding()
         args = tuple(jax.device_put(a, s) if i in batch_args else a for i, a in enumerate(args))
+        spec = jax.sharding.PartitionSpec
+        fn = jax.shard_map(fn, mesh=s.mesh, in_specs=tuple(spec("batch") if i in batch_args else spec()
+                                                           for i in range(len(args))),
+                           out_specs=spec("batch"), check_vma=False)
     jitted = jax.jit(fn)
     t0 = time.perf_counter()
     compiled = jitted.lower(*args).compile()

@@ -95,8 +95,9 @@ def _sincos_float32(x):
     """``sin x, cos x`` in float32 sharing one range reduction, as plain arithmetic that XLA
     vectorises (its ``sin``/``cos`` are scalar libm calls on CPU): Cody-Waite reduction by pi/2
     in three parts and Cephes' ``sinf``/``cosf`` kernels on [-pi/4, pi/4]. Absolute error below
-    1e-7 (libm's float32: 6e-8) for |x| <= 1e5 rad; beyond, where the reduction is no longer
-    exact, the result is ``nan`` (a rollout then ends as ``non_finite``) rather than wrong."""
+    1e-7 (libm's float32: 6e-8) for |x| <= 1e4 rad and below 1e-6 up to 1e5 rad (the
+    reduction's last part loses bits there); beyond, the result is ``nan`` (a rollout then ends
+    as ``non_finite``) rather than wrong."""
     f = np.float32
     j = jnp.floor(x * f(2 / np.pi) + f(0.5))
     r = x - j * f(1.5703125) - j * f(4.837512969970703125e-4) - j * f(7.54978995489188216e-8)

@@ -23,6 +23,7 @@ import numpy as np
 from . import _dynamics as dyn
 from ._controllers import Controller, limit_torque, validate_controller
 from ._integrate import dense_state, hermite_peak, locate_crossing, rk4_stages
+from ._masked import where_any
 from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
 from ._oscillator import Oscillator, Stride, evaluate, stride_setting, validate_oscillator
 from ._disturbance import Disturbance, impulse, measure, validate_disturbance
@@ -284,6 +285,29 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
     )
 
 
+def _reset(config: SimConfig, ops: dict):
+    """A grasp inside the step: where it happens, and the state after the impact and role swap."""
+    dt = config.dt
+    h, y0, ks = ops["h"], ops["y0"], ops["ks"]
+    if config.event == "locate":
+        # stored: the dense output, the reset times and the lag all read it
+        (frac,) = dyn.materialise(locate_crossing(*ops["g"], ops["grasp"], peak=ops["peak"]))
+    else:
+        frac = jnp.ones_like(h)
+    q_hit, dq_hit = dense_state(y0, ks, h, frac)
+    t_hit = (ops["step"] + 1).astype(h.dtype) * dt - (1.0 - frac) * h
+    c = _chain(ops["robot"], ops["support"], config)
+    c_new = _chain(ops["robot"], 1 - ops["support"], config)
+    grip_hit = dyn.points(c, q_hit).gripper
+    if config.impact == "plastic":
+        q_post, dq_post = dyn.plastic_impact(c, c_new, q_hit, dq_hit)
+    else:
+        q_post, _ = dyn.swap_coordinates(q_hit, dq_hit)
+        dq_post = jnp.zeros_like(dq_hit)
+    setting_post = ops["controller"].stride_start(stride_setting(ops["oscillator"], ops["stride"] + 1), q_post, dq_post)
+    return frac, t_hit, grip_hit, q_post, dq_post, setting_post
+
+
 def step(config: SimConfig, params: SimParams, s: State) -> State:
     """Advance one grid step (or from a located grasp to the next grid point)."""
     dt = config.dt
@@ -342,27 +366,17 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     graze = (g1 < 0) & (guard_peak >= 0)
     grasp = jnp.all(jnp.stack([running, finite, g0 < 0, (g1 >= 0) | graze, valid]))
 
-    if config.event == "locate":
-        # stored: the dense output, the reset times and the lag all read it
-        (frac,) = dyn.materialise(locate_crossing(g0, g1, h * dg0, h * dg1, grasp, peak=(graze, peak_frac, guard_peak)))
-    else:
-        frac = jnp.ones_like(h)
-    q_hit, dq_hit = dense_state(y0, ks, h, frac)
-    t_hit = (s.step + 1).astype(h.dtype) * dt - (1.0 - frac) * h
-
-    # reset: impact, role swap, new handhold, oscillator restarted at t_hit
-    new_support = 1 - s.support
-    c_new = _chain(params.robot, new_support, config)
-    grip_hit = dyn.points(c, q_hit).gripper
-    if config.impact == "plastic":
-        q_post, dq_post = dyn.plastic_impact(c, c_new, q_hit, dq_hit)
-    else:
-        q_post, _ = dyn.swap_coordinates(q_hit, dq_hit)
-        dq_post = jnp.zeros_like(dq_hit)
-    new_stride = s.stride + 1
-    setting_post = params.controller.stride_start(
-        stride_setting(params.oscillator, new_stride), q_post, dq_post
+    # the reset (event location, impact, role swap, new oscillator setting) only where a rollout
+    # grasps: under vmap, only in the steps where one does
+    frac, t_hit, grip_hit, q_post, dq_post, setting_post = where_any(
+        grasp,
+        functools.partial(_reset, config),
+        dict(g=(g0, g1, h * dg0, h * dg1), peak=(graze, peak_frac, guard_peak), grasp=grasp, y0=y0, ks=ks,
+             h=h, step=s.step, stride=s.stride, support=s.support, robot=params.robot,
+             controller=params.controller, oscillator=params.oscillator),
     )
+    new_support = 1 - s.support
+    new_stride = s.stride + 1
     slot = jnp.arange(config.slots) == s.stride
     done = new_stride >= config.target_strides
 
