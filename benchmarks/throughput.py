@@ -25,9 +25,11 @@ configurations, float32 and float64. Systems:
                      rollouts are timed; larger batches are extrapolated (``extrapolated``).
 
 Rollout-steps per second counts rollouts x 1 ms steps of simulated time (for scipy, simulated
-time / 1 ms). Each jaxbrach step evaluates the whole hybrid logic (guard, event location, reset)
-whether or not a grasp happens, so the per-step cost does not depend on where in the climb the
-horizon ends; at batch 1 the default horizon (3 s) contains the first grasp and reset.
+time / 1 ms). Every jaxbrach step evaluates the guard, the grasp test and the failure checks;
+the grasp reset (event location, impact, role swap, new oscillator setting) runs, for a device's
+whole slice of the batch, only in the steps where one of its rollouts grasps. So the horizon
+must contain grasps: the default one is 3 s at every batch size, which holds climb-fl's first
+grasp (2.59-2.64 s for these starts; about half the rollouts make it by 3 s).
 
 Compile time: ``jit(...).lower(...).compile()``. Peak memory: for compiled JAX programs XLA's
 ``memory_analysis()`` of the compiled function (arguments + outputs + temporaries - aliased),
@@ -113,7 +115,7 @@ FULL = Plan(
     numpy={"float32": (1, 1024, 4096, 65536), "float64": (4096,)},
     scipy_rollouts=2,
     work=2e6,
-    min_steps=100,
+    min_steps=3000,  # 3 s: every horizon holds grasps (see the module docstring)
     max_steps=3000,
     repeats=2,
     shard_min_batch=4096,
@@ -127,8 +129,8 @@ QUICK = Plan(
     numpy={"float32": (1024,), "float64": ()},
     scipy_rollouts=1,
     work=2e5,
-    min_steps=100,
-    max_steps=300,
+    min_steps=3000,  # 3 s: the horizon holds grasps
+    max_steps=3000,
     repeats=1,
     shard_min_batch=1024,
 )
