@@ -102,12 +102,14 @@ def cost(args) -> dict:
                              ("grad_checkpoint", dataclasses.replace(base, checkpoint=True))):
             q, zero = shifted(jb, config, params, dtype)
             fn = {
-                "rollout": lambda q0, q=q, zero=zero: q(zero, q0),
-                "jacfwd": lambda q0, q=q, zero=zero: jax.jacfwd(q)(zero, q0),
-                "grad": lambda q0, q=q, zero=zero: jax.grad(lambda d: made_sum(q(d, q0)))(zero),
+                "rollout": lambda q0, q=q, zero=zero: jax.vmap(lambda x: q(zero, x))(q0),
+                # one jacfwd of the batch, as jaxbrach.jacobian does (the same Jacobian as a vmap of
+                # per-rollout jacfwds; the grasp reset then runs only where a rollout grasps)
+                "jacfwd": lambda q0, q=q, zero=zero: jax.jacfwd(lambda d: jax.vmap(lambda x: q(d, x))(q0))(zero),
+                "grad": lambda q0, q=q, zero=zero: jax.vmap(lambda x: jax.grad(lambda d: made_sum(q(d, x)))(zero))(q0),
             }[name if name != "grad_checkpoint" else "grad"]
             t0 = time.perf_counter()
-            compiled = jax.jit(jax.vmap(fn)).lower(q0).compile()
+            compiled = jax.jit(fn).lower(q0).compile()
             compile_s = time.perf_counter() - t0
             peak = memory_bytes(compiled)
             rec = {"case": name, "batch": batch, "duration_s": args.duration, "steps": config.n_steps,

@@ -4,7 +4,9 @@ Task: the ``climb-fl`` scenario (feedback linearization climbing a 0.1 rad membe
 limit, plastic grasps with role swap), 1 ms steps, batches of rollouts from perturbed starting
 configurations, float32 and float64. Systems:
 
-``jaxbrach``         ``jit(vmap(rollout))``, summary output (memory independent of the horizon).
+``jaxbrach``         ``jit(rollout_batch)`` (what ``simulate`` runs: ``vmap(rollout)`` over blocks
+                     of at most 2048 rollouts, one block after another), summary output (memory
+                     independent of the horizon).
 ``jaxbrach-trace``   the same with ``output="trace"`` (one sample per 10 steps).
 ``jaxbrach-jacfwd``  ``jax.jacfwd`` of the summary's stride lengths and grasp times over five
                      parameters (lam1, lam2, alpha0, nu0, omega), vmapped over the batch.
@@ -246,7 +248,7 @@ def make_jaxbrach(dtype, batch, steps, output="summary"):
     sc, params = problem(dtype)
     config = dataclasses.replace(sc.config, duration=steps * DT, dt=DT, output=output)
     q0 = jnp.asarray(starts(batch, dtype))
-    fn = jax.vmap(lambda q: jb.rollout(config, params, q), in_axes=0)
+    fn = lambda q: jb.rollout_batch(config, params, q)  # noqa: E731  (what jb.simulate runs)
     return fn, (q0,), (0,)
 
 
@@ -271,7 +273,9 @@ def make_jacfwd(dtype, batch, steps):
         s = jb.rollout(config, with_theta(params, th), q)
         return s.stride_lengths, s.grasp_times
 
-    fn = jax.vmap(jax.jacfwd(quantities), in_axes=(None, 0))
+    # one jacfwd of the batch, as jaxbrach.jacobian does: the same Jacobian as a vmap of per-rollout
+    # jacfwds, and the grasp reset runs only in steps where some rollout grasps
+    fn = jax.jacfwd(jax.vmap(quantities, in_axes=(None, 0)))
     return fn, (theta, jnp.asarray(starts(batch, dtype))), (1,)
 
 

@@ -57,6 +57,9 @@ def where_any(pred, fn, operands):
 
     @run.defjvp
     def _jvp(primals, tangents):
-        return jax.jvp(fn, (primals[1],), (tangents[1],))
+        # the primal result from the branch itself, so that under vmap it is batched exactly as
+        # run's own result (jvp of a scan body over vmap requires it); only tangents from jvp
+        _, out_tangents = jax.jvp(fn, (primals[1],), (tangents[1],))
+        return branch(*primals), out_tangents
 
     return run(pred, operands)

@@ -530,6 +530,41 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
         check_finite(name, arr)
 
 
+# rollouts vmapped at once by rollout_batch: every fused computation of a step then works on
+# arrays that stay in cache (at 2048 lanes per device climb-fl ran 1.7x faster than at 32768)
+BLOCK = 2048
+
+
+def rollout_batch(config: SimConfig, params: SimParams, q0, dq0=None, *, params_batched: bool = False,
+                  block: int = BLOCK):
+    """``B`` rollouts from ``q0`` (rad, shape (B, 2)) and ``dq0`` (rad/s, default rest).
+
+    ``vmap`` of :func:`rollout` over blocks of at most ``block`` rollouts, the blocks one after
+    another (``lax.map``), so that each step's arrays stay in cache; the result is that of
+    ``jax.vmap(rollout)``, leaves with a leading axis B. ``params`` are shared unless
+    ``params_batched`` (every leaf then has a leading axis B). Pure and traceable, like
+    :func:`rollout`; inputs are not validated here (see :func:`simulate`).
+    """
+    if int(block) != block or block < 1:
+        raise InputError(f"block={block} must be an integer >= 1")
+    q0 = as_state_array(q0)
+    dq0 = jnp.zeros_like(q0) if dq0 is None else jnp.broadcast_to(jnp.asarray(dq0, q0.dtype), q0.shape)
+    batch = q0.shape[0]
+    p_axis = 0 if params_batched else None
+    one_block = jax.vmap(lambda p, q, dq: rollout(config, p, q, dq), in_axes=(p_axis, 0, 0))
+    if batch <= block:
+        return one_block(params, q0, dq0)
+    n = -(-batch // block)
+
+    def blocks(x):  # (B, ...) -> (n, block, ...), the last block padded with the last rollout
+        x = jnp.concatenate([x, jnp.repeat(x[-1:], n * block - batch, axis=0)])
+        return x.reshape((n, block) + x.shape[1:])
+
+    batched = (jax.tree.map(blocks, params) if params_batched else None, blocks(q0), blocks(dq0))
+    out = jax.lax.map(lambda a: one_block(params if a[0] is None else a[0], a[1], a[2]), batched)
+    return jax.tree.map(lambda x: x.reshape((n * block,) + x.shape[2:])[:batch], out)
+
+
 def simulate(config: SimConfig, params: SimParams, q0, dq0=None, *, params_batched: bool = False):
     """Validate, then run one rollout or a batch, compiled once per config and shape.
 
@@ -553,8 +588,9 @@ _CACHE: dict = {}
 def _compiled(config: SimConfig, batched: bool, params_batched: bool):
     key = (config, batched, params_batched)
     if key not in _CACHE:
-        fn = lambda p, q, dq: rollout(config, p, q, dq)  # noqa: E731
         if batched:
-            fn = jax.vmap(fn, in_axes=(0 if params_batched else None, 0, 0))
+            fn = functools.partial(rollout_batch, config, params_batched=params_batched)
+        else:
+            fn = functools.partial(rollout, config)
         _CACHE[key] = jax.jit(fn)
     return _CACHE[key]

@@ -152,17 +152,23 @@ def _jacobian(config, params, q0, dq0, wrt, mode, batched):
     base = get_parameters(params, wrt)
     dtype = jnp.result_type(*base.values())
 
-    def one(q, dq):
-        def f(delta):
-            theta = {name: base[name] + delta[j] for j, name in enumerate(wrt)}
-            out, strides = _quantities_and_strides(config, with_parameters(params, theta), q, dq)
-            return out, (out, strides)
+    def f(delta, q, dq):
+        theta = {name: base[name] + delta[j] for j, name in enumerate(wrt)}
+        out, strides = _quantities_and_strides(config, with_parameters(params, theta), q, dq)
+        return out, (out, strides)
 
+    zero = jnp.zeros(len(wrt), dtype)
+    if not batched:
         diff = jax.jacfwd if mode == "forward" else jax.jacrev
-        jac, (values, strides) = diff(f, has_aux=True)(jnp.zeros(len(wrt), dtype))
-        return values, jac, strides
-
-    return jax.vmap(one)(q0, dq0) if batched else one(q0, dq0)
+        jac, (values, strides) = diff(f, has_aux=True)(zero, q0, dq0)
+    elif mode == "forward":
+        # one jacfwd of the batch (the batch inside the tangents' vmap): the rollouts' grasp
+        # reset then runs only in steps where one of them grasps, and the Jacobian is the same
+        batch_f = jax.vmap(f, in_axes=(None, 0, 0))
+        jac, (values, strides) = jax.jacfwd(batch_f, has_aux=True)(zero, q0, dq0)
+    else:  # reverse mode stays per rollout: one backward pass per output of that rollout
+        jac, (values, strides) = jax.vmap(lambda q, dq: jax.jacrev(f, has_aux=True)(zero, q, dq))(q0, dq0)
+    return values, jac, strides
 
 
 def jacobian(config: SimConfig, params: SimParams, q0, wrt, dq0=None, *, mode: str = "forward") -> Sensitivity:

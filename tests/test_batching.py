@@ -111,3 +111,34 @@ def test_where_any_under_nested_vmap():
     m = np.asarray(pred)
     np.testing.assert_allclose(np.asarray(a)[m], np.sin(np.asarray(x, float))[m], rtol=1e-6)
     np.testing.assert_allclose(np.asarray(b)[m], 1 / np.asarray(x, float)[m], rtol=1e-6)
+
+
+def test_where_any_in_a_scan_under_every_derivative_order():
+    """Inside a scan body (as in the rollout), jacfwd of a vmap, vmap of a jacfwd and jacrev
+    agree with the plain masked computation (jacfwd over vmap once mis-batched the result)."""
+
+    def body_with(branch):
+        def one(th, x0):
+            def body(x, _):
+                pred = x[0] > 0.5
+                a, _ = branch(pred, dict(x=x, k=th[0]))
+                return jnp.where(pred, a[:2] * th[2], x * th[1]), None
+
+            return jax.lax.scan(body, x0, None, length=5)[0]
+
+        return one
+
+    fast = body_with(lambda p, o: where_any(p, _stacked, o))
+    plain = body_with(lambda p, o: _stacked(o))
+    th = jnp.array([0.3, 1.7, 0.9], jnp.float32)
+    xs = jnp.linspace(0.1, 1.0, 8, dtype=jnp.float32).reshape(4, 2)
+    want = jax.jacfwd(lambda t: jax.vmap(plain, (None, 0))(t, xs))(th)
+    for got in (jax.jit(jax.jacfwd(lambda t: jax.vmap(fast, (None, 0))(t, xs)))(th),
+                jax.vmap(jax.jacfwd(fast), (None, 0))(th, xs),
+                jax.jacrev(lambda t: jax.vmap(fast, (None, 0))(t, xs))(th)):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def _stacked(ops):
+    x = ops["x"]
+    return jnp.stack([jnp.sin(x[0]) + ops["k"], x[1] * x[0], x[1]]), 1.0 / x[0]

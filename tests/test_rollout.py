@@ -107,6 +107,10 @@ def batch_runs():
         params_batched=jb.simulate(SWING_CONFIG, varied, np.zeros((8, 2)), params_batched=True),
         params_single=[jb.simulate(SWING_CONFIG, index(varied, i), np.zeros(2)) for i in range(8)],
         varied=varied,
+        # blocks of 3: two full blocks and a padded one
+        blocked=jax.jit(lambda q, dq: jb.rollout_batch(SWING_CONFIG, params, q, dq, block=3))(Q0_BATCH, DQ0_BATCH),
+        params_blocked=jax.jit(lambda p: jb.rollout_batch(SWING_CONFIG, p, np.zeros((8, 2)), params_batched=True,
+                                                          block=3))(varied),
     )
 
 
@@ -117,6 +121,18 @@ def test_vmapped_batch_equals_one_by_one(batch_runs):
         assert_same(index(batched, i), single)
     # the batch is not eight copies of one rollout
     assert len({round(float(t), 6) for t in batched.end_time}) >= 6
+
+
+def test_blocked_batch_equals_one_by_one(batch_runs):
+    for batched, singles in (("blocked", "single"), ("params_blocked", "params_single")):
+        assert batch_runs[batched].grasp_times.shape == (8, 1)
+        for i, single in enumerate(batch_runs[singles]):
+            assert_same(index(batch_runs[batched], i), single)
+
+
+def test_rollout_batch_rejects_a_bad_block():
+    with pytest.raises(jb.InputError, match="block=0"):
+        jb.rollout_batch(SWING_CONFIG, SWING.params(), np.zeros((2, 2)), block=0)
 
 
 def test_params_batch_equals_one_by_one(batch_runs):
