@@ -8,7 +8,14 @@ it also attributes the fused instructions to the source lines that produced them
 what XLA re-evaluates in several fusions. CPU time per rollout-step is the figure to compare
 on a shared machine: wall time depends on what else runs.
 
-Usage: ``python benchmarks/hlo_profile.py [--batch 4096] [--duration 0.5] [--lines]``.
+With ``--devices N`` the batch is split over N forced host devices with ``shard_map`` (as
+``jaxbrach bench`` does; CPU time then covers all of them). The rollouts start at climb-fl's
+``q0`` and do not grasp within the default horizon, so this measures a step in which no rollout
+grasps; ``--always-reset`` runs the grasp reset in every step, as when some rollout of each
+device's slice grasps in every step (the worst case of the batch-level condition).
+
+Usage: ``python benchmarks/hlo_profile.py [--batch 4096] [--duration 0.5] [--devices N]
+[--always-reset] [--lines]``.
 """
 
 from __future__ import annotations
@@ -16,13 +23,20 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import os
 import re
+import sys
 import time
 
-import jax
-import jax.numpy as jnp
+if "--devices" in sys.argv[:-1] and "jax" not in sys.modules:  # before JAX is imported
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count="
+                               + sys.argv[sys.argv.index("--devices") + 1]).strip()
 
-import jaxbrach as jb
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+import jaxbrach as jb  # noqa: E402
+import jaxbrach._rollout as rollout_module  # noqa: E402
 
 SKIP = re.compile(r"^\s+(ROOT )?%\S+ = \S+ (constant|broadcast|parameter|bitcast|get-tuple-element)\(")
 
@@ -68,12 +82,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=4096)
     parser.add_argument("--duration", type=float, default=0.5, help="s of simulated time")
+    parser.add_argument("--devices", type=int, default=1, help="split the batch over N host devices")
+    parser.add_argument("--always-reset", action="store_true", help="run the grasp reset in every step")
     parser.add_argument("--lines", action="store_true", help="attribute fused instructions to source lines")
     args = parser.parse_args()
+    if args.always_reset:  # the reset unconditioned, as before it ran under where_any
+        rollout_module.where_any = lambda pred, fn, operands: fn(operands)
     sc = jb.scenario("climb-fl")
     config = dataclasses.replace(sc.config, duration=args.duration)
     q0 = jnp.tile(jnp.asarray(sc.q0, jnp.float32), (args.batch, 1))
-    fn = jax.jit(jax.vmap(lambda q: jb.rollout(config, sc.params(), q)))
+    fn = jax.vmap(lambda q: jb.rollout(config, sc.params(), q))
+    if args.devices > 1:
+        mesh = jax.sharding.Mesh(jax.devices()[: args.devices], ("batch",))
+        spec = jax.sharding.PartitionSpec("batch")
+        q0 = jax.device_put(q0, jax.sharding.NamedSharding(mesh, spec))
+        fn = jax.shard_map(fn, mesh=mesh, in_specs=(spec,), out_specs=spec, check_vma=False)
+    fn = jax.jit(fn)
     t0 = time.perf_counter()
     compiled = fn.lower(q0).compile()
     compile_s = time.perf_counter() - t0
