@@ -173,6 +173,7 @@ class State(NamedTuple):
     swings: jax.Array  # int, forward swings begun in the current stride
     stride_swings: jax.Array  # (K,) int, forward swings of each stride made
     history: jax.Array  # (D, 4) past (q, dq) for the sensing delay; D = 0 without one
+    guard: jax.Array  # (2,) guard value (m) and rate (m/s) at this state: the next step's start
 
 
 class Summary(NamedTuple):
@@ -282,6 +283,8 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
         history=jnp.broadcast_to(
             jnp.concatenate([q0, dq0]), (config.delay_buffer if params.disturbance is not None else 0, 4)
         ),
+        guard=jnp.stack(_guard(params.world, _chain(params.robot, 0, config), start_handhold(params.world).astype(q0.dtype),
+                               izero, q0, dq0)[:2]),
     )
 
 
@@ -305,7 +308,9 @@ def _reset(config: SimConfig, ops: dict):
         q_post, _ = dyn.swap_coordinates(q_hit, dq_hit)
         dq_post = jnp.zeros_like(dq_hit)
     setting_post = ops["controller"].stride_start(stride_setting(ops["oscillator"], ops["stride"] + 1), q_post, dq_post)
-    return frac, t_hit, grip_hit, q_post, dq_post, setting_post
+    # the next step starts from the new handhold: its guard there (the old handhold, now free)
+    guard_post = _guard(ops["world"], c_new, ops["handhold"] + grip_hit, ops["stride"] + 1, q_post, dq_post)[:2]
+    return frac, t_hit, grip_hit, q_post, dq_post, setting_post, jnp.stack(guard_post)
 
 
 def step(config: SimConfig, params: SimParams, s: State) -> State:
@@ -352,7 +357,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     if params.disturbance is not None:
         dq1 = impulse(params.disturbance, s.step, dt, dq1)
 
-    g0, dg0, *_ = _guard(params.world, c, s.handhold, s.stride, s.q, s.dq)
+    g0, dg0 = s.guard[0], s.guard[1]  # evaluated when this state was reached
     g1, dg1, valid, strike_elbow, strike_gripper, margin1 = _guard(
         params.world, c, s.handhold, s.stride, q1, dq1
     )
@@ -368,12 +373,12 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
 
     # the reset (event location, impact, role swap, new oscillator setting) only where a rollout
     # grasps: under vmap, only in the steps where one does
-    frac, t_hit, grip_hit, q_post, dq_post, setting_post = where_any(
+    frac, t_hit, grip_hit, q_post, dq_post, setting_post, guard_post = where_any(
         grasp,
         functools.partial(_reset, config),
         dict(g=(g0, g1, h * dg0, h * dg1), peak=(graze, peak_frac, guard_peak), grasp=grasp, y0=y0, ks=ks,
              h=h, step=s.step, stride=s.stride, support=s.support, robot=params.robot,
-             controller=params.controller, oscillator=params.oscillator),
+             controller=params.controller, oscillator=params.oscillator, world=params.world, handhold=s.handhold),
     )
     new_support = 1 - s.support
     new_stride = s.stride + 1
@@ -432,6 +437,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         swings=jnp.where(grasp, 0, jnp.where(advance, swings, s.swings)),
         stride_swings=jnp.where(grasp & slot, swings, s.stride_swings),
         history=jnp.where(running, history, s.history),
+        guard=pick(guard_post, jnp.stack([g1, dg1]), s.guard),
     )
 
 
