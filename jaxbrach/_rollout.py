@@ -547,7 +547,8 @@ def rollout_batch(config: SimConfig, params: SimParams, q0, dq0=None, *, params_
 
     ``vmap`` of :func:`rollout` over blocks of at most ``block`` rollouts, the blocks one after
     another (``lax.map``), so that each step's arrays stay in cache; the result is that of
-    ``jax.vmap(rollout)``, leaves with a leading axis B. ``params`` are shared unless
+    ``jax.vmap(rollout)``, leaves with a leading axis B. Trace output is one ``vmap`` (its
+    samples dominate the memory, which blocks would copy once more). ``params`` are shared unless
     ``params_batched`` (every leaf then has a leading axis B). Pure and traceable, like
     :func:`rollout`; inputs are not validated here (see :func:`simulate`).
     """
@@ -558,7 +559,7 @@ def rollout_batch(config: SimConfig, params: SimParams, q0, dq0=None, *, params_
     batch = q0.shape[0]
     p_axis = 0 if params_batched else None
     one_block = jax.vmap(lambda p, q, dq: rollout(config, p, q, dq), in_axes=(p_axis, 0, 0))
-    if batch <= block:
+    if batch <= block or config.output == "trace":
         return one_block(params, q0, dq0)
     n = -(-batch // block)
 
