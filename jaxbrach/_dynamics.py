@@ -251,10 +251,14 @@ def energy(robot: Robot, q, dq, support=0):
 
 # 2 pi as a sum of two floats per dtype (Cody-Waite), so that subtracting whole turns is exact
 _TWO_PI = Decimal("6.283185307179586476925286766559005768394")
-_TURN = {
-    np.dtype(t): (np.asarray(float(_TWO_PI), t), np.asarray(float(_TWO_PI - Decimal(float(np.asarray(float(_TWO_PI), t)))), t))
-    for t in (np.float32, np.float64)
-}
+
+
+def _two_part_turn(dtype):
+    hi = np.asarray(float(_TWO_PI), dtype)
+    return hi, np.asarray(float(_TWO_PI - Decimal(float(hi))), dtype)
+
+
+_TURN = {np.dtype(t): _two_part_turn(t) for t in (np.float32, np.float64)}
 
 
 def wrap_angle(a):

@@ -283,8 +283,10 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
         history=jnp.broadcast_to(
             jnp.concatenate([q0, dq0]), (config.delay_buffer if params.disturbance is not None else 0, 4)
         ),
-        guard=jnp.stack(_guard(params.world, _chain(params.robot, 0, config), start_handhold(params.world).astype(q0.dtype),
-                               izero, q0, dq0)[:2]),
+        guard=jnp.stack(
+            _guard(params.world, _chain(params.robot, 0, config), start_handhold(params.world).astype(q0.dtype),
+                   izero, q0, dq0)[:2]
+        ),
     )
 
 
@@ -299,7 +301,7 @@ def _reset(config: SimConfig, ops: dict):
         frac = jnp.ones_like(h)
     q_hit, dq_hit = dense_state(y0, ks, h, frac)
     t_hit = (ops["step"] + 1).astype(h.dtype) * dt - (1.0 - frac) * h
-    c = _chain(ops["robot"], ops["support"], config)
+    c = ops["chain"]
     c_new = _chain(ops["robot"], 1 - ops["support"], config)
     grip_hit = dyn.points(c, q_hit).gripper
     if config.impact == "plastic":
@@ -363,12 +365,12 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     )
     running = (s.status == RUNNING) & (s.step < config.n_steps)
     finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(dq1))
-    # as reductions over stacked flags, each predicate is computed once per step: XLA's CPU
-    # backend would otherwise re-evaluate the guard inside every masked update that reads it
     # a guard negative at both step ends can still have been crossed twice inside the step
     # (a gripper grazing into the capture band): its Hermite interpolant's peak tells
     peak_frac, guard_peak = dyn.materialise(*hermite_peak(g0, g1, h * dg0, h * dg1))
     graze = (g1 < 0) & (guard_peak >= 0)
+    # as reductions over stacked flags, each predicate is computed once per step: XLA's CPU
+    # backend would otherwise re-evaluate the guard inside every masked update that reads it
     grasp = jnp.all(jnp.stack([running, finite, g0 < 0, (g1 >= 0) | graze, valid]))
 
     # the reset (event location, impact, role swap, new oscillator setting) only where a rollout
@@ -377,7 +379,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         grasp,
         functools.partial(_reset, config),
         dict(g=(g0, g1, h * dg0, h * dg1), peak=(graze, peak_frac, guard_peak), grasp=grasp, y0=y0, ks=ks,
-             h=h, step=s.step, stride=s.stride, support=s.support, robot=params.robot,
+             h=h, step=s.step, stride=s.stride, chain=c, support=s.support, robot=params.robot,
              controller=params.controller, oscillator=params.oscillator, world=params.world, handhold=s.handhold),
     )
     new_support = 1 - s.support
