@@ -20,6 +20,7 @@ from ._dynamics import (
     swap_coordinates,
 )
 from ._errors import InputError
+from ._feedback import StrideFeedback
 from ._montecarlo import Study, StudyResult, run_study, study_controllers, wilson
 from ._oscillator import Oscillator, oscillator
 from ._plot import animate_rollout, link_positions, plot_configurations, plot_panels
@@ -71,6 +72,7 @@ __all__ = [
     "SimParams",
     "SlidingMode",
     "State",
+    "StrideFeedback",
     "Study",
     "StudyResult",
     "Summary",

@@ -27,6 +27,7 @@ from ._masked import where_any
 from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
 from ._oscillator import Oscillator, Stride, evaluate, stride_setting, validate_oscillator
 from ._disturbance import Disturbance, impulse, measure, validate_disturbance
+from ._feedback import StrideFeedback, validate_feedback
 from ._robot import Robot, chain, validate_robot
 from ._world import Ladder, Member, start_handhold, validate_world
 
@@ -137,6 +138,8 @@ class SimParams:
             one evaluation of the model per RK4 stage serves both.
         disturbance: sensing/torque noise, sensing delay and an impulse (``None``: none, and
             the controller runs in continuous time).
+        feedback: stride-to-stride feedback on the oscillator setting (``None``: the open-loop
+            schedule); see :class:`~jaxbrach.StrideFeedback`.
     """
 
     robot: Robot
@@ -146,6 +149,7 @@ class SimParams:
     u_max: jax.Array | float = float("inf")
     model: Robot | None = None
     disturbance: Disturbance | None = None
+    feedback: StrideFeedback | None = None
 
 
 class State(NamedTuple):
@@ -526,6 +530,7 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
     validate_controller(params.controller)
     validate_world(params.world)
     validate_oscillator(params.oscillator)
+    validate_feedback(params.feedback, np.shape(params.oscillator.alpha0)[-1])
     validate_disturbance(params.disturbance, config.max_delay_steps)
     if is_concrete(params.u_max):
         check_positive("u_max", params.u_max, allow_inf=True)

@@ -14,6 +14,7 @@ import math
 
 from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics
 from ._errors import InputError
+from ._feedback import StrideFeedback
 from ._oscillator import Oscillator, oscillator
 from ._robot import Robot, paper_robot
 from ._rollout import SimConfig, SimParams
@@ -37,6 +38,7 @@ class Scenario:
     u_max: float = INF
     robot: Robot = dataclasses.field(default_factory=paper_robot)
     notes: str = ""
+    feedback: StrideFeedback | None = None
 
     def params(self) -> SimParams:
         return SimParams(
@@ -45,6 +47,7 @@ class Scenario:
             world=Member(slope=self.slope),
             oscillator=self.oscillator,
             u_max=self.u_max,
+            feedback=self.feedback,
         )
 
     def replace(self, **changes) -> "Scenario":
