@@ -21,8 +21,19 @@ from ._dynamics import (
 )
 from ._errors import InputError
 from ._feedback import StrideFeedback
-from ._montecarlo import Study, StudyResult, run_study, study_controllers, wilson
+from ._montecarlo import (
+    Draw,
+    Study,
+    StudyResult,
+    apply_draw,
+    draw_batch,
+    parse_axes,
+    run_study,
+    study_controllers,
+    wilson,
+)
 from ._oscillator import Oscillator, oscillator
+from ._params_file import load_params, save_params
 from ._plot import animate_rollout, link_positions, plot_configurations, plot_panels
 from ._robot import Chain, Link, Robot, chain, paper_robot, validate_robot
 from ._rollout import (
@@ -56,6 +67,7 @@ __all__ = [
     "FAILURES",
     "Chain",
     "Disturbance",
+    "Draw",
     "FeedbackLinearization",
     "InputError",
     "Ladder",
@@ -80,9 +92,11 @@ __all__ = [
     "Trace",
     "acceleration",
     "animate_rollout",
+    "apply_draw",
     "bias",
     "cast",
     "chain",
+    "draw_batch",
     "energy",
     "forward_dynamics",
     "get_parameters",
@@ -90,11 +104,13 @@ __all__ = [
     "ladder",
     "limit_torque",
     "link_positions",
+    "load_params",
     "mass_matrix",
     "model_terms",
     "oscillator",
     "paper_robot",
     "parameter_names",
+    "parse_axes",
     "plastic_impact",
     "plot_configurations",
     "plot_panels",
@@ -103,6 +119,7 @@ __all__ = [
     "rollout",
     "rollout_batch",
     "run_study",
+    "save_params",
     "scenario",
     "sensitivity_function",
     "simulate",

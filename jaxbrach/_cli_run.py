@@ -1,8 +1,9 @@
-"""``jaxbrach list`` and ``jaxbrach run NAME``: the seed's experiments from the command line.
+"""``jaxbrach list`` and ``jaxbrach run NAME | --params FILE``: the seed's experiments from the command line.
 
-``run`` takes the named scenario, applies the overrides, validates every value before anything
+``run`` takes the named scenario (or the one in a parameter file), applies the overrides, validates every value before anything
 is compiled (one-line :class:`InputError`, exit status 2), simulates one rollout and reports it
-as text or as one JSON object; ``--plot`` and ``--animate`` draw it.
+as text or as one JSON object; ``--plot`` and ``--animate`` draw it, ``--save-params`` writes the
+scenario that ran as a parameter file.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import json
 import math
 import os
 import re
+import shlex
 import sys
 
 import jax
@@ -21,8 +23,10 @@ import numpy as np
 
 from ._errors import InputError, check_choice, check_finite, check_interval, check_positive
 from ._oscillator import oscillator
+from ._params_file import load_params, provenance_now, save_params
 from ._rollout import FAILURES, cast, simulate
 from ._scenarios import SCENARIOS, Scenario, scenario
+from ._world import Member
 
 # gain options and the controller fields they set (each controller has only some of them)
 GAINS = ("lam1", "lam2", "k0", "c2", "eps")
@@ -49,6 +53,18 @@ OVERRIDES = (
 )
 
 
+def add_source(p, verb: str) -> None:
+    """The scenario source of ``run`` and ``grad``: a positional NAME or ``--params FILE`` (one of them)."""
+    p.add_argument("name", nargs="?", help="scenario name (see `jaxbrach list`); or give --params")
+    p.add_argument("--params", metavar="FILE.json", help=f"{verb} the scenario in this parameter file (docs/params.md)")
+
+
+def add_overrides(p) -> None:
+    g = p.add_argument_group("overrides (default: the scenario's or the file's value)")
+    for option, text in OVERRIDES:
+        g.add_argument(option, metavar="TH1,TH2" if option == "--q0" else None, help=text)
+
+
 def add_parser(subparsers) -> None:
     """Register ``list`` and ``run`` on the ``jaxbrach`` command."""
     p = subparsers.add_parser("list", help="the seed's experiments, one line each")
@@ -57,19 +73,19 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "run",
         help="simulate one scenario (with overrides) and report it",
-        description="Simulate one named scenario. Values that start with '-' (q0, schedules) may "
-        "be written --q0=-0.6,-1.2 or --q0 -0.6,-1.2.",
+        description="Simulate one named scenario, or the one in a parameter file (--params). Values "
+        "that start with '-' (q0, schedules) may be written --q0=-0.6,-1.2 or --q0 -0.6,-1.2.",
     )
     # let "-0.6,-1.2" be a value rather than an unknown option
     p._negative_number_matcher = re.compile(r"^-\.?\d")
-    p.add_argument("name", help="scenario name (see `jaxbrach list`)")
+    add_source(p, "simulate")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="write the panel figure and, next to it, FILE-configurations.png")
     p.add_argument("--animate", metavar="FILE.gif", help="write a GIF animation")
+    p.add_argument("--save-params", metavar="FILE.json", help="write the scenario that ran (with the overrides) "
+                   "as a parameter file")
     p.add_argument("--x64", action="store_true", help="simulate in float64 (default float32)")
-    g = p.add_argument_group("overrides (default: the scenario's value)")
-    for option, text in OVERRIDES:
-        g.add_argument(option, metavar="TH1,TH2" if option == "--q0" else None, help=text)
+    add_overrides(p)
     p.set_defaults(func=_run)
 
 
@@ -122,9 +138,16 @@ def _check_output(option: str, path: str | None, suffixes: tuple[str, ...]) -> N
         raise InputError(f"{option}={path!r}: folder {folder!r} does not exist")
 
 
+def source(args: argparse.Namespace) -> Scenario:
+    """The scenario ``args`` name: ``args.name`` or the file ``args.params``, exactly one of them."""
+    if (args.name is None) == (args.params is None):
+        raise InputError("give a scenario NAME or --params FILE.json" + (", not both" if args.name else ""))
+    return scenario(args.name) if args.params is None else load_params(args.params)
+
+
 def build_run(args: argparse.Namespace) -> Scenario:
-    """The named scenario with the overrides in ``args`` applied; every value is checked here."""
-    sc = scenario(args.name)
+    """The scenario (by name or from ``--params``) with the overrides in ``args`` applied; every value is checked here."""
+    sc = source(args)
     controller = sc.controller
     fields = [f.name for f in dataclasses.fields(controller)]
     gains = {}
@@ -168,10 +191,13 @@ def build_run(args: argparse.Namespace) -> Scenario:
             changes[option] = check_choice(f"--{option}", text, choices)
     config = dataclasses.replace(sc.config, **changes)
 
-    slope = sc.slope
+    world = sc.world
     if args.slope is not None:
+        if not isinstance(world, Member):
+            raise InputError(f"--slope does not apply to {sc.name} (its world is a {type(world).__name__})")
         slope = float(check_interval("--slope", _number("--slope", args.slope), -math.pi / 2, math.pi / 2,
                                      text="inside (-pi/2, pi/2) rad"))
+        world = dataclasses.replace(world, slope=slope)
     u_max = sc.u_max
     if args.umax is not None:
         u_max = float(check_positive("--umax", _number("--umax", args.umax)))
@@ -185,7 +211,8 @@ def build_run(args: argparse.Namespace) -> Scenario:
     config.validate()  # the remaining rules (dt not too coarse, duration >= dt)
     _check_output("--plot", args.plot, (".png",))
     _check_output("--animate", args.animate, (".gif",))
-    return sc.replace(controller=controller, oscillator=osc, config=config, slope=slope, u_max=u_max, q0=q0)
+    _check_output("--save-params", args.save_params, (".json",))
+    return sc.replace(controller=controller, oscillator=osc, config=config, world=world, u_max=u_max, q0=q0)
 
 
 # ----------------------------------------------------------------------------- reporting
@@ -244,6 +271,9 @@ def _run(args) -> int:
     result = simulate(config, params, q0)
     summary, trace = result if drawing else (result, None)
     rec = summary_record(sc.name, summary)
+    if args.save_params:
+        command = shlex.join(["jaxbrach", *args.argv]) if args.argv is not None else None
+        save_params(args.save_params, sc, provenance_now(command, source=args.params or args.name))
     if drawing:
         from . import _plot
 
@@ -258,6 +288,6 @@ def _run(args) -> int:
         print(json.dumps(rec))
     else:
         print(_report(sc, rec))
-        for path in filter(None, (args.plot, args.animate)):
+        for path in filter(None, (args.plot, args.animate, args.save_params)):
             print(f"  wrote {path}", file=sys.stderr)
     return 0

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from ._dynamics import ModelTerms
-from ._errors import check_positive, is_concrete
+from ._errors import InputError, check_positive, is_concrete
 from ._oscillator import Stride
 
 
@@ -84,6 +84,16 @@ class TargetDynamics(FeedbackLinearization):
 
 
 Controller = FeedbackLinearization | SlidingMode | TargetDynamics
+# the short names of the controller types, as parameter files and Monte-Carlo studies spell them
+CONTROLLER_TYPES = {"fl": FeedbackLinearization, "smc": SlidingMode, "td": TargetDynamics}
+
+
+def controller_kind(ctrl) -> str:
+    """``"fl"``, ``"smc"`` or ``"td"``: the short name of ``ctrl``'s type (exact type, not subclass)."""
+    for kind, cls in CONTROLLER_TYPES.items():
+        if type(ctrl) is cls:
+            return kind
+    raise InputError(f"controller {type(ctrl).__name__} is not one of: {', '.join(c.__name__ for c in CONTROLLER_TYPES.values())}")
 
 
 def limit_torque(tau, u_max, smooth: bool = False):

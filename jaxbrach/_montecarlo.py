@@ -41,7 +41,11 @@ scenario's oscillator schedule: climbing (``climb-*``) uses ``climb-fl`` for ``f
 target-dynamics baseline with the ``fl`` gains. ``fl_exact`` (not in the default comparison) is
 FL computing with the perturbed plant's exact model: an oracle that shows how much of FL's loss
 under model error comes from the error itself rather than from the changed plant. Plant, start, world, motor limit, horizon and
-stride target are the study's scenario's for all of them.
+stride target are the study's scenario's for all of them. A study of a :class:`Scenario` object
+(e.g. a parameter file) runs its own controller, oscillator and stride feedback only.
+
+:func:`draw_batch` and :func:`apply_draw` give the same draws and parameters to other code (a
+tuner scoring candidates on the study's perturbations).
 """
 
 from __future__ import annotations
@@ -60,12 +64,13 @@ from jax.experimental import multihost_utils
 from jax.sharding import PartitionSpec
 
 from . import _dynamics as dyn
-from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics
+from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics, controller_kind
 from ._disturbance import Disturbance
 from ._errors import InputError
 from ._robot import Link, Robot, chain, validate_robot
+from ._params_file import canonical, document
 from ._rollout import FAILURES, RUNNING, SimConfig, SimParams, initial_state, step, summarize
-from ._scenarios import SCENARIOS, scenario
+from ._scenarios import SCENARIOS, Scenario, scenario
 from ._world import Member
 
 # --- axes ------------------------------------------------------------------------------------
@@ -92,17 +97,20 @@ _FAMILIES = {"climb": ("climb-fl", "climb-smc"), "swing-up": ("swing-up-fl", "sw
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class Study:
-    """A Monte-Carlo study (hashable; see the module docstring for designs and axes).
+    """A Monte-Carlo study (hashable by content; see the module docstring for designs and axes).
 
     Attributes:
-        scenario: name in :data:`~jaxbrach.SCENARIOS`.
+        scenario: name in :data:`~jaxbrach.SCENARIOS`, or a :class:`~jaxbrach.Scenario` (e.g.
+            from :func:`~jaxbrach.load_params`), whose own controller is then the only one.
         n: rollouts per grid point (grid design) or in all (random design), per controller.
         seed: integer in [0, 2**32).
         design: ``"grid"`` or ``"random"``.
         axes: ``((axis, (size, ...)), ...)``; one size per axis in the random design.
-        controllers: subset of ``("fl", "smc", "td")``, compared on the same draws.
+        controllers: subset of ``("fl", "smc", "td")``, compared on the same draws (default
+            all three for a name; for a Scenario object its controller's kind, and ``fl_exact``
+            is allowed beside ``fl``).
         duration: s, horizon (default: the scenario's).
         target_strides: grasps that make a success (default: the scenario's).
         impulse_window: s, ``(t0, t1)`` of the impulse time (default ``(0, duration/2)``).
@@ -113,14 +121,35 @@ class Study:
     seed: int = 0
     design: str = "grid"
     axes: tuple = ()
-    controllers: tuple = CONTROLLERS
+    controllers: tuple | None = None
     duration: float | None = None
     target_strides: int | None = None
     impulse_window: tuple | None = None
 
+    def __post_init__(self):
+        if self.controllers is None:  # the default comparison: every kind the scenario offers
+            own = isinstance(self.scenario, Scenario)
+            object.__setattr__(self, "controllers", (controller_kind(self.scenario.controller),) if own else CONTROLLERS)
+
+    def _key(self) -> tuple:
+        """The fields, a Scenario object as its canonical JSON (arrays are neither hashable nor ``==``-comparable)."""
+        values = (getattr(self, f.name) for f in dataclasses.fields(self))
+        return tuple(canonical(v) if isinstance(v, Scenario) else v for v in values)
+
+    def __eq__(self, other):
+        return type(other) is type(self) and self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
+    @property
+    def base(self) -> Scenario:
+        """The study's scenario as an object: the named one, or ``scenario`` itself."""
+        return self.scenario if isinstance(self.scenario, Scenario) else scenario(self.scenario)
+
     @property
     def config(self) -> SimConfig:
-        base = SCENARIOS[self.scenario].config
+        base = self.base.config
         return dataclasses.replace(
             base,
             duration=base.duration if self.duration is None else float(self.duration),
@@ -131,7 +160,7 @@ class Study:
         )
 
     def _delay_buffer(self) -> int:
-        dt = SCENARIOS[self.scenario].config.dt
+        dt = self.base.config.dt
         largest = max([s for a, sizes in self.axes if a == "delay" for s in sizes], default=0.0)
         return int(round(largest / dt)) + 1 if largest > 0 else 0  # +1: the current sample too
 
@@ -169,6 +198,37 @@ class Study:
         return self
 
 
+def parse_axes(spec: str, design: str = "random") -> tuple:
+    """``"mass=0.1/0.25,noise=0.02"`` -> ``(("mass", (0.1, 0.25)), ("noise", (0.02,)))``.
+
+    The syntax of ``jaxbrach montecarlo --grid/--random``: comma-separated ``axis=size`` items
+    (units in the module docstring), several sizes ``axis=s1/s2`` for the grid design; ``"none"``
+    is ``()``, the nominal scenario alone. Names and numbers are checked here, sizes against the
+    scenario by :func:`validate_study`.
+    """
+    if design not in ("grid", "random"):
+        raise InputError(f"design={design!r} is not one of: grid, random")
+    if not isinstance(spec, str):
+        raise InputError(f"axes spec {spec!r} must be a string such as 'mass=0.05,q0=0.016'")
+    if spec.strip() == "none":
+        return ()
+    items = []
+    for part in filter(None, (p.strip() for p in spec.split(","))):
+        name, eq, values = part.partition("=")
+        if not eq or not values:
+            raise InputError(f"{design} axes item {part!r} must look like axis=size" + ("[/size...]" if design == "grid" else ""))
+        if name not in AXES:
+            raise InputError(f"unknown axis {name!r}; choose from: {', '.join(AXES)}")
+        try:
+            sizes = tuple(float(v) for v in values.split("/"))
+        except ValueError:
+            raise InputError(f"{design} axes {name}={values!r}: sizes must be numbers") from None
+        items.append((name, sizes))
+    if not items:
+        raise InputError(f"{design} axes {spec!r}: give at least one axis=size item, or none")
+    return tuple(items)
+
+
 def _integer(name, value, low, high=None):
     ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
     if not ok or value < low or (high is not None and value >= high):
@@ -179,8 +239,13 @@ def _integer(name, value, low, high=None):
 
 def validate_study(study: Study) -> None:
     """Check a study eagerly (nothing is compiled); raise :class:`InputError` on the first fault."""
-    if study.scenario not in SCENARIOS:
-        scenario(study.scenario)  # raises with the list of names
+    if not isinstance(study.scenario, (str, Scenario)):
+        raise InputError(f"scenario must be a scenario name or a jaxbrach.Scenario, not {type(study.scenario).__name__}")
+    sc = study.base  # an unknown name raises with the list of names
+    if isinstance(study.scenario, Scenario):
+        sc.validate()
+    if not isinstance(sc.world, Member):
+        raise InputError(f"scenario {sc.name}: studies perturb a member; its world is a {type(sc.world).__name__}")
     _integer("n", study.n, 1)
     _integer("seed", study.seed, 0, 2**32)
     if study.design not in ("grid", "random"):
@@ -188,6 +253,11 @@ def validate_study(study: Study) -> None:
     ctrls = tuple(study.controllers)
     if not ctrls or len(set(ctrls)) != len(ctrls) or any(c not in KINDS for c in ctrls):
         raise InputError(f"controllers={','.join(ctrls) or '(none)'} must be distinct names from: {', '.join(KINDS)}")
+    offered = study_controllers(study.scenario)
+    if any(c not in offered for c in ctrls):
+        raise InputError(f"controllers={','.join(ctrls)}: scenario {sc.name}, given as a Scenario (or parameter file), "
+                         f"has a {type(sc.controller).__name__} controller; a study of it runs that controller only: "
+                         f"{', '.join(offered)}")
     seen = set()
     for item in study.axes:
         if not (isinstance(item, tuple) and len(item) == 2 and isinstance(item[1], tuple)):
@@ -214,14 +284,13 @@ def validate_study(study: Study) -> None:
         t0, t1 = study.impulse_window
         if not (0 <= t0 <= t1 <= study.config.duration):
             raise InputError(f"impulse_window={study.impulse_window} must satisfy 0 <= t0 <= t1 <= duration")
-    sc = SCENARIOS[study.scenario]
     for p, row in enumerate(study.sizes_table()):
         if any(row[AXES.index(a)] > 0 for a in _MODEL_AXES):
             validate_robot(_corner_robots(sc.robot, row), f"plant at {study.points[p][0]} (worst case)")
 
 
 def _check_size(study: Study, axis: str, s) -> None:
-    sc = SCENARIOS[study.scenario]
+    sc = study.base
     if not isinstance(s, (int, float, np.floating, np.integer)) or not math.isfinite(s) or s < 0:
         raise InputError(f"{axis}={s!r} must be a finite size >= 0 ({_UNITS[axis]})")
     limits = {"mass": 1.0, "inertia": 1.0, "torque": 1.0, "capture": 1.0}
@@ -239,8 +308,9 @@ def _check_size(study: Study, axis: str, s) -> None:
                     f"com={s:g} puts link {k}'s COM at {top:.4g} m, off the {float(link.length):g} m link; "
                     f"use com <= {float(link.length) / float(link.com) - 1:.3g}"
                 )
-    if axis == "slope" and abs(sc.slope) + s >= math.pi / 2:
-        raise InputError(f"slope={s:g} rad makes the member slope reach +-pi/2; use < {math.pi / 2 - abs(sc.slope):.3g}")
+    slope = abs(float(sc.world.slope))
+    if axis == "slope" and slope + s >= math.pi / 2:
+        raise InputError(f"slope={s:g} rad makes the member slope reach +-pi/2; use < {math.pi / 2 - slope:.3g}")
     if axis == "delay" and s > 1.0:
         raise InputError(f"delay={s:g} s must be <= 1 s")
 
@@ -276,16 +346,23 @@ def _corner_robots(robot: Robot, row: np.ndarray) -> Robot:
 # --- controllers -----------------------------------------------------------------------------
 
 
-def study_controllers(name: str) -> dict:
-    """``{kind: (controller, oscillator)}`` for the study of scenario ``name`` (see module doc)."""
-    sc = scenario(name)
-    family = "climb" if name.startswith("climb") else "swing-up"
+def study_controllers(sc: str | Scenario) -> dict:
+    """``{kind: (controller, oscillator, feedback)}`` for a study of ``sc`` (see module doc).
+
+    ``sc`` a name: every kind, from the scenario's family where it is not the scenario's own.
+    ``sc`` a :class:`Scenario` object: its own controller's kind only (and ``fl_exact`` beside ``fl``).
+    """
+    if isinstance(sc, Scenario):
+        kind, own = controller_kind(sc.controller), (sc.controller, sc.oscillator, sc.feedback)
+        return {kind: own, **({"fl_exact": own} if kind == "fl" else {})}
+    named = scenario(sc)
+    family = "climb" if sc.startswith("climb") else "swing-up"
     fl_ref, smc_ref = (SCENARIOS[r] for r in _FAMILIES[family])
-    fl = sc if type(sc.controller) is FeedbackLinearization else fl_ref
-    smc = sc if isinstance(sc.controller, SlidingMode) else smc_ref
+    fl = named if type(named.controller) is FeedbackLinearization else fl_ref
+    smc = named if isinstance(named.controller, SlidingMode) else smc_ref
     td = TargetDynamics(fl.controller.lam1, fl.controller.lam2)
-    return {"fl": (fl.controller, fl.oscillator), "fl_exact": (fl.controller, fl.oscillator),
-            "smc": (smc.controller, smc.oscillator), "td": (td, fl.oscillator)}
+    return {"fl": (fl.controller, fl.oscillator, fl.feedback), "fl_exact": (fl.controller, fl.oscillator, fl.feedback),
+            "smc": (smc.controller, smc.oscillator, smc.feedback), "td": (td, fl.oscillator, fl.feedback)}
 
 
 # --- perturbation protocol -------------------------------------------------------------------
@@ -294,13 +371,24 @@ def study_controllers(name: str) -> dict:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Draw:
-    """One rollout's perturbation: start (rad, from rest), plant, motor limit, world, disturbance."""
+    """One rollout's perturbation: start (rad, from rest), plant, motor limit, world, disturbance.
+
+    Attributes:
+        q0: (2,) rad, start configuration (from rest).
+        robot: the perturbed plant.
+        u_max: N m, motor limit.
+        world: the perturbed member.
+        disturbance: noise, delay and impulse (``None`` unless a disturbance axis is active).
+        model_error: static: a model axis (mass, inertia, com, friction) is active, so a
+            model-based controller computes with the nominal robot, not the plant.
+    """
 
     q0: jax.Array
     robot: Robot
     u_max: jax.Array
     world: Member
     disturbance: Disturbance | None
+    model_error: bool = dataclasses.field(default=False, metadata=dict(static=True))
 
 
 def rollout_key(seed: int, index):
@@ -313,7 +401,7 @@ def draw(study: Study, key, sizes) -> Draw:
 
     ``sizes``: (len(AXES),) sizes of every axis at the rollout's point. Traceable (vmap it).
     """
-    sc = SCENARIOS[study.scenario]
+    sc = study.base
     config = study.config
     grid = study.design == "grid"
     dtype = jnp.result_type(float)
@@ -351,9 +439,9 @@ def draw(study: Study, key, sizes) -> Draw:
     torque_cut, _ = magnitude("torque")
     u_max = jnp.asarray(sc.u_max, dtype) * (1.0 - torque_cut)
     capture_cut, _ = magnitude("capture")
-    base_world = sc.params().world
+    base_world = sc.world
     world = Member(
-        slope=jnp.asarray(sc.slope, dtype) + size("slope") * (2.0 * uniform("slope", ()) - 1.0),
+        slope=jnp.asarray(base_world.slope, dtype) + size("slope") * (2.0 * uniform("slope", ()) - 1.0),
         capture_tol=jnp.asarray(base_world.capture_tol, dtype) * (1.0 - capture_cut),
         min_stride=jnp.asarray(base_world.min_stride, dtype),
         start=jnp.asarray(base_world.start, dtype),
@@ -380,12 +468,13 @@ def draw(study: Study, key, sizes) -> Draw:
             impulse_time=jnp.where(strength > 0, t0 + (t1 - t0) * u_time, jnp.inf),
             impulse_dq=strength * jnp.stack([jnp.cos(angle), jnp.sin(angle)]),
         )
-    return Draw(q0=q0, robot=robot, u_max=u_max, world=world, disturbance=disturbance)
+    return Draw(q0=q0, robot=robot, u_max=u_max, world=world, disturbance=disturbance,
+                model_error=bool(study.active & set(_MODEL_AXES)))
 
 
 def _start(study: Study, world: Member, s, u) -> jax.Array:
     """First reachable candidate of ``q0 + s pi (2u - 1)`` (u: (C, 2)), else the scenario's q0."""
-    sc = SCENARIOS[study.scenario]
+    sc = study.base
     nominal_q0 = jnp.asarray(sc.q0, u.dtype)
     candidates = dyn.wrap_angle(nominal_q0 + s * jnp.pi * (2.0 * u - 1.0))
     c = chain(sc.robot, 0)
@@ -400,9 +489,28 @@ def _start(study: Study, world: Member, s, u) -> jax.Array:
 def draws(study: Study, indices) -> Draw:
     """The perturbations of global rollouts ``indices`` (shape (B,)), batched (for inspection)."""
     validate_study(study)
+    return _validated_draws(study, indices)
+
+
+def draw_batch(scenario: str | Scenario, axes: tuple, n: int, seed: int) -> Draw:
+    """Draws ``0 .. n-1`` of ``Study(scenario=scenario, design="random", axes=axes, n=n, seed=seed)``.
+
+    Every leaf has a leading axis ``n``; draw ``i`` is the one the study's rollout ``i`` runs
+    (:func:`draw` of the same key and sizes, the same compiled function as :func:`draws`).
+    ``axes`` as :func:`parse_axes` gives them (``()``: the nominal scenario). Validated eagerly
+    (:class:`InputError`). Score a candidate ``params`` on them with :func:`apply_draw`::
+
+        jax.vmap(lambda d: rollout(config, apply_draw(params, d), d.q0))(draw_batch(sc, axes, n, seed))
+    """
+    study = Study(scenario=scenario, design="random", axes=axes, n=n, seed=seed)
+    validate_study(study)
+    return _validated_draws(study, np.arange(study.n))
+
+
+def _validated_draws(study: Study, indices) -> Draw:
     table = jnp.asarray(study.sizes_table())
     indices = jnp.asarray(indices, jnp.int32)
-    return _draws(dataclasses.replace(study, controllers=CONTROLLERS), table, indices)  # one compile
+    return _draws(dataclasses.replace(study, controllers=()), table, indices)  # draws ignore the controllers
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -415,23 +523,29 @@ def _point_of(study: Study, indices):
     return jnp.minimum(indices // study.n, len(study.points) - 1) if study.design == "grid" else 0 * indices
 
 
+def apply_draw(params: SimParams, d: Draw) -> SimParams:
+    """``params`` on draw ``d``: the drawn plant, world, motor limit and disturbance.
+
+    With model error in the draw (``d.model_error``) a controller that uses a model (FL, TD)
+    computes with the nominal robot ``params.robot``; otherwise ``params.model`` is kept.
+    Controller, oscillator and feedback are ``params``' own. Traceable: ``vmap`` it over a
+    batch of draws, and ``params`` may hold tracers (gains being differentiated).
+    """
+    with_model = d.model_error and params.controller.uses_model
+    return dataclasses.replace(params, robot=d.robot, world=d.world, u_max=d.u_max, disturbance=d.disturbance,
+                               model=params.robot if with_model else params.model)
+
+
 def sim_params(study: Study, kind: str, d: Draw) -> SimParams:
-    """The :class:`SimParams` of controller ``kind`` on draw ``d``.
+    """The :class:`SimParams` of controller ``kind`` on draw ``d`` (:func:`apply_draw` of the nominal ones).
 
     FL and TD compute with the nominal model; ``fl_exact`` with the perturbed plant itself, which
     separates what the model error costs from what the changed plant costs.
     """
-    ctrl, osc = study_controllers(study.scenario)[kind]
-    with_model = bool(study.active & set(_MODEL_AXES)) and ctrl.uses_model and kind != "fl_exact"
-    return SimParams(
-        robot=d.robot,
-        controller=ctrl,
-        world=d.world,
-        oscillator=osc,
-        u_max=d.u_max,
-        model=SCENARIOS[study.scenario].robot if with_model else None,
-        disturbance=d.disturbance,
-    )
+    ctrl, osc, feedback = study_controllers(study.scenario)[kind]
+    nominal = dataclasses.replace(study.base.params(), controller=ctrl, oscillator=osc, feedback=feedback)
+    params = apply_draw(nominal, d)
+    return dataclasses.replace(params, model=None) if kind == "fl_exact" else params
 
 
 # --- runner ----------------------------------------------------------------------------------
@@ -682,24 +796,24 @@ class StudyResult:
         return out
 
     def to_json(self) -> dict:
+        """The JSON document; ``study.params`` is the scenario's parameter document when it was given as an object."""
         s = self.study
         ctrls = study_controllers(s.scenario)
-        return {
-            "study": {
-                "scenario": s.scenario, "n": s.n, "seed": s.seed, "design": s.design,
-                "axes": {a: list(sizes) for a, sizes in s.axes}, "controllers": list(s.controllers),
-                "duration_s": s.config.duration, "dt_s": s.config.dt, "target_strides": s.config.target_strides,
-                "controller_params": {k: {"type": type(ctrls[k][0]).__name__,
-                                          **{f.name: float(getattr(ctrls[k][0], f.name))
-                                             for f in dataclasses.fields(ctrls[k][0])},
-                                          "alpha0": np.asarray(ctrls[k][1].alpha0).tolist(),
-                                          "nu0": np.asarray(ctrls[k][1].nu0).tolist(),
-                                          "omega": np.asarray(ctrls[k][1].omega).tolist()}
-                                      for k in s.controllers},
-            },
-            "results": self.results(),
-            "run": self.run,
+        study = {
+            "scenario": s.base.name, "n": s.n, "seed": s.seed, "design": s.design,
+            "axes": {a: list(sizes) for a, sizes in s.axes}, "controllers": list(s.controllers),
+            "duration_s": s.config.duration, "dt_s": s.config.dt, "target_strides": s.config.target_strides,
+            "controller_params": {k: {"type": type(ctrls[k][0]).__name__,
+                                      **{f.name: float(getattr(ctrls[k][0], f.name))
+                                         for f in dataclasses.fields(ctrls[k][0])},
+                                      "alpha0": np.asarray(ctrls[k][1].alpha0).tolist(),
+                                      "nu0": np.asarray(ctrls[k][1].nu0).tolist(),
+                                      "omega": np.asarray(ctrls[k][1].omega).tolist()}
+                                  for k in s.controllers},
         }
+        if isinstance(s.scenario, Scenario):
+            study["params"] = document(s.scenario)
+        return {"study": study, "results": self.results(), "run": self.run}
 
 
 def _progress(label: str, done: int, total: int, t0: float, stream) -> None:
@@ -742,9 +856,9 @@ def run_study(study: Study, *, chunk: int = 4096, lanes: int = 256, block: int =
     table = jnp.asarray(study.sizes_table())
     total = study.total
     config = study.config
-    u_max = SCENARIOS[study.scenario].u_max
+    u_max = float(study.base.u_max)
     torque_top = 2 * u_max if math.isfinite(u_max) else 20.0
-    tallies = {k: [Tally(config.target_strides, config.duration, torque_top, SCENARIOS[study.scenario].slope)
+    tallies = {k: [Tally(config.target_strides, config.duration, torque_top, float(study.base.world.slope))
                    for _ in study.points] for k in study.controllers}
     paired = [dict() for _ in study.points]
     fns = {k: _runner(study, k, devices, local, width, block) for k in study.controllers}

@@ -5,10 +5,12 @@ Examples::
     jaxbrach montecarlo --scenario climb-fl --n 1000 --grid mass=0.1/0.25,noise=0.02
     jaxbrach montecarlo --scenario climb-fl --n 5000 --random q0=1,mass=0.25 --json out.json
     jaxbrach montecarlo --scenario climb-fl --n 100000 --controllers fl --duration 10 --devices 2
+    jaxbrach montecarlo --params tuned.json --n 1000 --random mass=0.05,q0=0.016
 
 ``--grid`` takes ``axis=size[/size...]`` items (each axis alone at each size, plus the nominal
 point); ``--random`` takes ``axis=size`` items sampled jointly. Axes and their units are listed
-in :mod:`jaxbrach._montecarlo`.
+in :mod:`jaxbrach._montecarlo`. ``--params FILE`` studies the scenario of a parameter file
+(docs/params.md) instead of a named one, with the file's controller only.
 """
 
 from __future__ import annotations
@@ -20,39 +22,26 @@ import sys
 import numpy as np
 
 from ._errors import InputError
-from ._montecarlo import AXES, CONTROLLERS, Study, run_study, validate_study
+from ._montecarlo import CONTROLLERS, Study, parse_axes, run_study, validate_study
+from ._params_file import load_params
 from ._plot import atomic_output
 
 _REEXEC = "JAXBRACH_MONTECARLO_DEVICES"
-
-
-def parse_axes(spec: str, design: str) -> tuple:
-    """``"mass=0.1/0.25,noise=0.02"`` -> ``(("mass", (0.1, 0.25)), ("noise", (0.02,)))``."""
-    items = []
-    for part in filter(None, (p.strip() for p in spec.split(","))):
-        name, eq, values = part.partition("=")
-        if not eq or not values:
-            raise InputError(f"--{design} item {part!r} must look like axis=size" + ("[/size...]" if design == "grid" else ""))
-        if name not in AXES:
-            raise InputError(f"unknown axis {name!r}; choose from: {', '.join(AXES)}")
-        try:
-            sizes = tuple(float(v) for v in values.split("/"))
-        except ValueError:
-            raise InputError(f"--{design} {name}={values!r}: sizes must be numbers") from None
-        items.append((name, sizes))
-    if not items:
-        raise InputError(f"--{design} needs at least one axis=size item")
-    return tuple(items)
+DEFAULT_SCENARIO = "climb-fl"
 
 
 def study_from_args(args) -> Study:
     if args.grid is not None and args.random is not None:
         raise InputError("give either --grid or --random, not both")
+    if args.scenario is not None and args.params is not None:
+        raise InputError("give either --scenario NAME or --params FILE.json, not both")
     design = "random" if args.random is not None else "grid"
     spec = args.random if design == "random" else args.grid
-    controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+    controllers = None  # the default: fl,smc,td for a name, the file's own controller for --params
+    if args.controllers is not None:
+        controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
     study = Study(
-        scenario=args.scenario,
+        scenario=load_params(args.params) if args.params is not None else args.scenario or DEFAULT_SCENARIO,
         n=args.n,
         seed=args.seed,
         design=design,
@@ -67,10 +56,9 @@ def study_from_args(args) -> Study:
 
 def _argv(args) -> list[str]:
     """The options of ``args`` as a command line (for the re-exec that sets the device count)."""
-    out = ["montecarlo", "--scenario", args.scenario, "--n", str(args.n), "--seed", str(args.seed),
-           "--controllers", args.controllers, "--chunk", str(args.chunk), "--lanes", str(args.lanes),
-           "--devices", str(args.devices)]
-    for flag in ("grid", "random", "duration", "strides", "plot"):
+    out = ["montecarlo", "--n", str(args.n), "--seed", str(args.seed), "--chunk", str(args.chunk),
+           "--lanes", str(args.lanes), "--devices", str(args.devices)]
+    for flag in ("scenario", "params", "controllers", "grid", "random", "duration", "strides", "plot"):
         if getattr(args, flag) is not None:
             out += [f"--{flag}", str(getattr(args, flag))]
     if args.json is not None:
@@ -233,6 +221,8 @@ def run(args) -> int:
         _reexec(args)
     result = run_study(study, chunk=args.chunk, lanes=args.lanes, devices=devices, progress=not args.quiet)
     doc = result.to_json()
+    if args.params is not None:
+        doc["study"]["params_file"] = os.path.abspath(args.params)
     if args.json == "-":
         json.dump(doc, sys.stdout, indent=1)
         sys.stdout.write("\n")
@@ -253,12 +243,15 @@ def run(args) -> int:
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("montecarlo", help="Monte-Carlo robustness study (success rates, CIs, plots)",
                               description=__doc__.splitlines()[0])
-    p.add_argument("--scenario", default="climb-fl", help="scenario name (default climb-fl)")
+    p.add_argument("--scenario", help=f"scenario name (default {DEFAULT_SCENARIO})")
+    p.add_argument("--params", metavar="FILE.json", help="study the scenario of this parameter file (its controller "
+                   "only; docs/params.md)")
     p.add_argument("--n", type=int, default=1000, help="rollouts per grid point, or in all with --random")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--grid", metavar="SPEC", help="one-at-a-time grid, e.g. mass=0.1/0.25,noise=0.02")
     p.add_argument("--random", metavar="SPEC", help="joint random sampling, e.g. q0=1,mass=0.25")
-    p.add_argument("--controllers", default=",".join(CONTROLLERS), help="subset of fl,smc,td (and fl_exact: FL with the exact plant model)")
+    p.add_argument("--controllers", help=f"subset of fl,smc,td (and fl_exact: FL with the exact plant model); default "
+                   f"{','.join(CONTROLLERS)}, with --params the file's controller")
     p.add_argument("--duration", type=float, help="horizon in s (default: the scenario's)")
     p.add_argument("--strides", type=int, help="grasps that make a success (default: the scenario's)")
     p.add_argument("--devices", type=int, help="JAX devices to shard over (CPU: forces N host devices)")

@@ -17,15 +17,22 @@ from ._errors import InputError
 from ._feedback import StrideFeedback
 from ._oscillator import Oscillator, oscillator
 from ._robot import Robot, paper_robot
-from ._rollout import SimConfig, SimParams
-from ._world import Member
+from ._rollout import SimConfig, SimParams, validate
+from ._world import Ladder, Member
 
 INF = float("inf")
 
 
 @dataclasses.dataclass(frozen=True)
 class Scenario:
-    """A named experiment: what to simulate and what the seed reported for it."""
+    """A named experiment: what to simulate and what the seed reported for it.
+
+    ``q0`` (rad) is the start configuration (from rest), ``u_max`` (N m) the elbow torque limit
+    (``inf``: none), ``world`` a :class:`~jaxbrach.Member` (or :class:`~jaxbrach.Ladder`).
+    ``provenance`` is free-form JSON-ready data on where the scenario came from (the command,
+    objective value, seed, ...), kept by :func:`~jaxbrach.load_params` and
+    :func:`~jaxbrach.save_params`; it never affects a rollout.
+    """
 
     name: str
     summary: str
@@ -34,17 +41,18 @@ class Scenario:
     oscillator: Oscillator
     config: SimConfig
     q0: tuple[float, float] = (0.0, 0.0)
-    slope: float = 0.0
+    world: Member | Ladder = Member()
     u_max: float = INF
     robot: Robot = dataclasses.field(default_factory=paper_robot)
     notes: str = ""
     feedback: StrideFeedback | None = None
+    provenance: dict | None = None
 
     def params(self) -> SimParams:
         return SimParams(
             robot=self.robot,
             controller=self.controller,
-            world=Member(slope=self.slope),
+            world=self.world,
             oscillator=self.oscillator,
             u_max=self.u_max,
             feedback=self.feedback,
@@ -52,6 +60,16 @@ class Scenario:
 
     def replace(self, **changes) -> "Scenario":
         return dataclasses.replace(self, **changes)
+
+    def validate(self) -> "Scenario":
+        """Check every value eagerly (nothing is traced); raise :class:`InputError` on the first fault."""
+        for field in ("name", "summary", "seed_result", "notes"):
+            if not isinstance(getattr(self, field), str):
+                raise InputError(f"{field}={getattr(self, field)!r} must be a string")
+        if self.provenance is not None and not isinstance(self.provenance, dict):
+            raise InputError(f"provenance must be a dict (a JSON object) or None, not {type(self.provenance).__name__}")
+        validate(self.config, self.params(), self.q0)
+        return self
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -99,7 +117,7 @@ SCENARIOS: dict[str, Scenario] = {
             controller=FeedbackLinearization(5.0, 5.0),
             oscillator=oscillator(-1.8, 1.3, 3.5),
             config=SimConfig(duration=12.0, target_strides=6),
-            slope=0.1,
+            world=Member(slope=0.1),
             u_max=5.0,
             notes="omega = 3.5 rad/s is our choice (the seed gives none for climbing)",
         ),
@@ -111,7 +129,7 @@ SCENARIOS: dict[str, Scenario] = {
             oscillator=oscillator(-1.7, 1.3, 3.5),
             config=SimConfig(duration=12.0, target_strides=8),
             q0=(-0.6, -1.2),
-            slope=0.1,
+            world=Member(slope=0.1),
             u_max=5.0,
             notes="omega = 3.5 rad/s and the +-5 N m motor are our choices",
         ),

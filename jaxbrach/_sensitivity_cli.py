@@ -1,4 +1,4 @@
-"""``jaxbrach grad NAME --wrt lam1,omega``: Jacobian of each stride length and grasp time.
+"""``jaxbrach grad NAME | --params FILE --wrt lam1,omega``: Jacobian of each stride length and grasp time.
 
 Takes the same scenario overrides as ``jaxbrach run`` (applied by the same code), validates
 every value and the ``--wrt`` names before anything is compiled, and prints a table or one
@@ -32,7 +32,7 @@ def add_parser(subparsers) -> None:
         "'-' may be written --q0=-0.6,-1.2.",
     )
     p._negative_number_matcher = re.compile(r"^-\.?\d")  # "-0.6,-1.2" is a value, as for run
-    p.add_argument("name", help="scenario name (see `jaxbrach list`)")
+    _cli_run.add_source(p, "differentiate")
     p.add_argument(
         "--wrt",
         required=True,
@@ -43,10 +43,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--x64", action="store_true", help="differentiate in float64 (default float32)")
     p.add_argument("--mode", choices=("forward", "reverse"), default="forward",
                    help="forward (jax.jacfwd, default) or reverse (jax.jacrev over checkpointed chunks)")
-    g = p.add_argument_group("overrides (default: the scenario's value), as for `jaxbrach run`")
-    for option, text in _cli_run.OVERRIDES:
-        g.add_argument(option, metavar="TH1,TH2" if option == "--q0" else None, help=text)
-    p.set_defaults(func=_grad, plot=None, animate=None)  # build_run also checks run's drawing options
+    _cli_run.add_overrides(p)
+    p.set_defaults(func=_grad, plot=None, animate=None, save_params=None)  # build_run also checks run's outputs
 
 
 def _rows(values, jac, k):

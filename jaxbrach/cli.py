@@ -24,6 +24,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="jaxbrach", description=__doc__.splitlines()[0])
+    parser.set_defaults(argv=None)  # main() records the command line here
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in _SUBCOMMANDS:
         importlib.import_module(name).add_parser(sub)
@@ -54,7 +55,10 @@ def dispatch(prog: str, args: argparse.Namespace, interrupted: str = "interrupte
 
 
 def main(argv=None) -> int:
-    return dispatch("jaxbrach", build_parser().parse_args(argv))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(argv)
+    args.argv = argv  # the command line as given, for the provenance of files a command writes
+    return dispatch("jaxbrach", args)
 
 
 if __name__ == "__main__":
