@@ -65,6 +65,12 @@ class SimConfig:
             ``-SWING_RATE``, or at the start of the stride); a stride that begins a forward swing
             more than ``max_swings`` times fails with ``multi_swing``. ``max_swings=1`` demands
             single-swing strides: at most one back-swing, then one forward swing to the grasp.
+            The rate is read at the end of each step, except in the step of a grasp, where the
+            stride ends at the located grasp time and the rate is the one at the grasp (before
+            the impact): if a forward swing too many begins by then, the rollout fails with
+            ``multi_swing`` at the grasp time instead of grasping; otherwise the grasp stands and
+            ``Summary.swings`` records the count at the grasp. So a rollout never succeeds with
+            a stride of more than ``max_swings`` forward swings.
     """
 
     dt: float = 1e-3
@@ -227,6 +233,11 @@ def _chain(robot: Robot, support, config: SimConfig):
     return chain(robot, support if config.swap == "physical" else 0)
 
 
+def _polar_rate(dq):
+    """rad/s, ``dtheta/dt`` of the gripper's polar angle ``theta = theta1 + theta2/2``."""
+    return dq[0] + 0.5 * dq[1]
+
+
 def _guard(world, c, handhold, stride, q, dq):
     """Guard value ``g``, its rate ``dg/dt`` (1/s), grasp validity and the strike flags."""
 
@@ -316,7 +327,7 @@ def _reset(config: SimConfig, ops: dict):
     setting_post = ops["controller"].stride_start(stride_setting(ops["oscillator"], ops["stride"] + 1), q_post, dq_post)
     # the next step starts from the new handhold: its guard there (the old handhold, now free)
     guard_post = _guard(ops["world"], c_new, ops["handhold"] + grip_hit, ops["stride"] + 1, q_post, dq_post)[:2]
-    return frac, t_hit, grip_hit, q_post, dq_post, setting_post, jnp.stack(guard_post)
+    return frac, t_hit, grip_hit, q_post, dq_post, setting_post, jnp.stack(guard_post), _polar_rate(dq_hit)
 
 
 def step(config: SimConfig, params: SimParams, s: State) -> State:
@@ -379,7 +390,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
 
     # the reset (event location, impact, role swap, new oscillator setting) only where a rollout
     # grasps: under vmap, only in the steps where one does
-    frac, t_hit, grip_hit, q_post, dq_post, setting_post, guard_post = where_any(
+    frac, t_hit, grip_hit, q_post, dq_post, setting_post, guard_post, rate_hit = where_any(
         grasp,
         functools.partial(_reset, config),
         dict(g=(g0, g1, h * dg0, h * dg1), peak=(graze, peak_frac, guard_peak), grasp=grasp, y0=y0, ks=ks,
@@ -398,12 +409,17 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         jnp.stack([jnp.where(~finite, NON_FINITE, NO_FAILURE), jnp.where(strike_elbow, ELBOW_STRIKE, NO_FAILURE),
                    jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE)])
     ).astype(s.failure.dtype)
-    # swings: a forward swing begins when theta's rate turns positive (hysteresis SWING_RATE)
-    rate = dq1[0] + 0.5 * dq1[1]
+    # swings: a forward swing begins when theta's rate turns positive (hysteresis SWING_RATE),
+    # read where the stride's step ends: at the grasp in a grasp step, else at the step's end
+    located = grasp
+    rate = jnp.where(located, rate_hit, _polar_rate(dq1))
     forward = jnp.where(rate > SWING_RATE, True, jnp.where(rate < -SWING_RATE, False, s.forward))
     swings = s.swings + (forward & ~s.forward).astype(s.swings.dtype)
     if config.max_swings is not None:
-        failure = jnp.where((failure == NO_FAILURE) & (swings > config.max_swings), MULTI_SWING, failure)
+        # a forward swing too many begun before the grasp fails the stride instead of the grasp
+        too_many = swings > config.max_swings
+        failure = jnp.where(too_many & (located | (failure == NO_FAILURE)), MULTI_SWING, failure)
+        grasp = located & ~too_many
     failed = running & ~grasp & (failure != NO_FAILURE)
     advance = running & ~grasp & ~failed
     # stored, like every value that several of the masked updates below read
@@ -431,7 +447,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         setting=jax.tree.map(lambda a, b: jnp.where(grasp, a, b), setting_post, s.setting),
         status=jnp.where(grasp & done, SUCCESS, jnp.where(failed, FAILED, s.status)),
         failure=jnp.where(failed, failure, s.failure),
-        end_time=jnp.where(grasp & done, t_hit, jnp.where(failed, t1, s.end_time)),
+        end_time=jnp.where(grasp & done, t_hit, jnp.where(failed, jnp.where(located, t_hit, t1), s.end_time)),
         peak_torque=jnp.where(running & finite, peak, s.peak_torque),
         tau=jnp.where(running & finite, taus[3], s.tau),
         grasp_times=jnp.where(grasp & slot, t_hit, s.grasp_times),

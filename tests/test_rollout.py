@@ -501,14 +501,37 @@ def test_sensing_delay_of_the_buffers_full_length_acts():
 
 
 def _forward_swings(rate, threshold):
-    """Forward swings in a sequence of theta rates: starts of increase, with hysteresis."""
-    count, forward = 0, False
-    for r in rate:
+    """Forward swings in a sequence of theta rates: starts of increase, with hysteresis; and the
+    index of the rate at which each began."""
+    count, forward, starts = 0, False, []
+    for i, r in enumerate(rate):
         if r > threshold and not forward:
             count, forward = count + 1, True
+            starts.append(i)
         elif r < -threshold:
             forward = False
-    return count
+    return count, starts
+
+
+def _stride_rates(summary, trace, i):
+    """Times and theta rates (rad/s) of stride ``i`` where the swing rule reads them, offline from
+    a step-by-step (decimate=1) trace: its step ends (the first sample of a stride i >= 1 is the
+    post-impact state at the grasp, not a step end) and, for a stride that ended in a grasp, the
+    pre-impact rate at the grasp time, extrapolated by the parabola through the last three step
+    ends (error O(dt^3), below 1e-5 rad/s here)."""
+    rate = trace.dq[:, 0] + 0.5 * trace.dq[:, 1]
+    rows = np.flatnonzero((trace.stride == i) & (trace.status == 0))[(1 if i else 0):]
+    t, r = trace.t[rows], rate[rows]
+    if i < int(summary.strides):
+        t_hit = float(summary.grasp_times[i])
+        t, r = np.append(t, t_hit), np.append(r, np.polyval(np.polyfit(t[-3:], r[-3:], 2), t_hit))
+    return t, r
+
+
+def _offline_swings(summary, trace):
+    """Forward swings of each stride made, counted offline (see ``_stride_rates``)."""
+    return [_forward_swings(_stride_rates(summary, trace, i)[1], rollout_module.SWING_RATE)[0]
+            for i in range(int(summary.strides))]
 
 
 def test_swings_counted_per_stride_and_limited():
@@ -516,23 +539,80 @@ def test_swings_counted_per_stride_and_limited():
     ``Summary.swings``; with ``max_swings=1`` climb-fl's two-swing swing-up fails as
     ``multi_swing`` when its second forward swing begins, having made no stride."""
     config = jb.SimConfig(dt=DT, duration=4.0, target_strides=3, output="trace", decimate=1)
-    summary, trace = jb.simulate(config, CLIMB.params(), jnp.asarray(CLIMB.q0))
+    summary, trace = to_numpy(jb.simulate(config, CLIMB.params(), jnp.asarray(CLIMB.q0)))
     k = int(summary.strides)
     assert k >= 2
-    rate = trace.dq[:, 0] + 0.5 * trace.dq[:, 1]
-    stride = np.asarray(trace.stride)
-    counts = [_forward_swings(rate[stride == i], rollout_module.SWING_RATE) for i in range(k)]
-    np.testing.assert_array_equal(np.asarray(summary.swings[:k]), counts)
+    counts = _offline_swings(summary, trace)
+    np.testing.assert_array_equal(summary.swings[:k], counts)
     assert counts[0] == 2 and counts[1] == 1  # a pumped swing-up, then single-swing strides
 
     limited = jb.simulate(dataclasses.replace(config, max_swings=1), CLIMB.params(), jnp.asarray(CLIMB.q0))[0]
     assert int(limited.strides) == 0 and jb.FAILURES[int(limited.failure)] == "multi_swing"
-    forward = np.flatnonzero(rate > rollout_module.SWING_RATE)
-    backward = np.flatnonzero(rate < -rollout_module.SWING_RATE)
-    second = forward[forward > backward[backward > forward[0]][0]][0]  # forward, back, forward again
-    assert float(limited.end_time) == pytest.approx(float(trace.t[second]), abs=1e-9)
+    t, rate = _stride_rates(summary, trace, 0)
+    second = _forward_swings(rate, rollout_module.SWING_RATE)[1][1]
+    assert float(limited.end_time) == pytest.approx(float(t[second]), abs=1e-9)
     with pytest.raises(jb.InputError, match="max_swings"):
         jb.SimConfig(max_swings=0).validate()
+
+
+# issue #12 item 7: a tuned climb-fl command reported "swings": [1, 1, 1, 2, 1] with success
+# under --max-swings=1. Its fourth stride grasps at the turn-around of a back-swing, so the
+# gripper's rate at the grasp is within a few hundredths of a rad/s of SWING_RATE.
+TUNED = ["climb-fl", "--slope=0.4", "--umax=5", "--strides=5", "--duration=10", "--dt=0.004", "--q0=0,0",
+         "--max-swings=1", "--lam1=3.6928706", "--lam2=15.544486",
+         "--alpha0=-1.7492629,-2.8286219,2.6265843,-0.7701092,-0.7880502",
+         "--nu0=-3.7597494,6.68289,5.2760277,-6.1387167,-5.3079515",
+         "--omega=2.1603262,1.5555804,1.7231138,4.0236006,2.0765738"]
+
+
+def _tuned():
+    from jaxbrach import _cli_run, cli
+
+    return _cli_run.build_run(cli.build_parser().parse_args(["run", *TUNED]))
+
+
+def test_swing_count_and_single_swing_rule_agree_at_a_grasp():
+    """The issue's command, as the CLI runs it (float32): the recorded counts obey the limit."""
+    sc = _tuned()
+    s = jb.simulate(sc.config, jb.cast(sc.params(), jnp.float32), jnp.asarray(sc.q0, jnp.float32))
+    k = int(s.strides)
+    assert not (bool(s.success) and np.max(np.asarray(s.swings[:k])) > 1), s.swings
+    # the step-end rate of its fourth stride's grasp step began a second forward swing, but the
+    # rate at the grasp itself had not yet reached SWING_RATE: the grasp stands, one swing
+    assert bool(s.success) and np.asarray(s.swings).tolist() == [1, 1, 1, 1, 1]
+
+
+@pytest.mark.parametrize("dt", [4e-3, 2e-3, 1e-3, 1.18e-3])
+def test_swing_rule_at_a_grasp_across_step_sizes(dt):
+    """The tuned command at several step sizes (float64), traced step by step: the counts match an
+    offline count that reads the rate at each grasp; a success has no stride beyond max_swings;
+    a ``multi_swing`` failure happens where the offline count first exceeds it. The fourth
+    stride's grasp is marginal (a graze at a turn-around): at 2 ms the gripper misses it and the
+    next forward swing fails the rollout; at 1.18 ms the second forward swing begins inside the
+    grasp step, before the grasp, so the grasp is refused and the rollout fails at the grasp time
+    that the unlimited rollout records."""
+    sc = _tuned()
+    params, q0 = strong(sc.params()), jnp.asarray(sc.q0)
+    config = dataclasses.replace(sc.config, dt=dt, output="trace", decimate=1)
+    summary, trace = to_numpy(jb.simulate(config, params, q0))
+    free, free_trace = to_numpy(jb.simulate(dataclasses.replace(config, max_swings=None), params, q0))
+    for s, tr in ((summary, trace), (free, free_trace)):
+        np.testing.assert_array_equal(s.swings[:int(s.strides)], _offline_swings(s, tr))
+    if bool(summary.success):
+        assert np.all(summary.swings <= 1)
+        assert_same(summary, free)  # the limit never bit
+        return
+    assert jb.FAILURES[int(summary.failure)] == "multi_swing"
+    k = int(summary.strides)
+    # the unlimited rollout, identical up to the failure, makes the failing stride's second
+    # forward swing begin exactly at the limited one's end time (a step end or the grasp)
+    np.testing.assert_array_equal(summary.grasp_times[:k], free.grasp_times[:k])
+    t, rate = _stride_rates(free, free_trace, k)
+    count, starts = _forward_swings(rate, rollout_module.SWING_RATE)
+    assert count >= 2
+    assert float(summary.end_time) == pytest.approx(float(t[starts[1]]), abs=1e-12)
+    vetoed = int(free.strides) > k and float(free.grasp_times[k]) == float(summary.end_time)
+    assert vetoed == (dt == 1.18e-3)
 
 
 @settings(max_examples=60)
