@@ -20,7 +20,7 @@ from ._dynamics import (
     swap_coordinates,
 )
 from ._errors import InputError
-from ._feedback import StrideFeedback
+from ._feedback import OMEGA_FLOOR, StrideFeedback, feedback_reference
 from ._montecarlo import Study, StudyResult, run_study, study_controllers, wilson
 from ._oscillator import Oscillator, oscillator
 from ._plot import animate_rollout, link_positions, plot_configurations, plot_panels
@@ -33,6 +33,7 @@ from ._rollout import (
     Summary,
     Trace,
     cast,
+    nominal_feedback,
     rollout,
     rollout_batch,
     simulate,
@@ -54,6 +55,7 @@ from ._world import Ladder, Member, ladder
 
 __all__ = [
     "FAILURES",
+    "OMEGA_FLOOR",
     "Chain",
     "Disturbance",
     "FeedbackLinearization",
@@ -84,6 +86,7 @@ __all__ = [
     "cast",
     "chain",
     "energy",
+    "feedback_reference",
     "forward_dynamics",
     "get_parameters",
     "jacobian",
@@ -92,6 +95,7 @@ __all__ = [
     "link_positions",
     "mass_matrix",
     "model_terms",
+    "nominal_feedback",
     "oscillator",
     "paper_robot",
     "parameter_names",

@@ -17,9 +17,12 @@ from __future__ import annotations
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from ._dynamics import wrap_angle
 from ._errors import InputError, check_finite, is_concrete
+from ._oscillator import Oscillator, Stride, stride_setting
 
 OMEGA_FLOOR = 0.5  # rad/s, smallest corrected oscillator frequency
 
@@ -39,15 +42,67 @@ class StrideFeedback:
     reference: jax.Array
 
 
+def _check_shape(name: str, value, shape: tuple[int, ...], stages: int) -> None:
+    """``value``'s trailing axes are ``shape`` (leading axes: a batch) and it is finite."""
+    got = np.shape(value)
+    if len(got) < len(shape) or got[-len(shape):] != shape:
+        want = ", ".join(map(str, shape))
+        raise InputError(f"{name} has shape {got}; it must be ({want}) for a schedule of {stages}")
+    check_finite(name, value)
+
+
 def validate_feedback(fb: StrideFeedback | None, stages: int, name: str = "feedback") -> StrideFeedback | None:
-    """Shapes ``(S, 3, 4)`` and ``(S, 4)`` with ``S = stages`` (the oscillator schedule's length), finite."""
+    """Shapes ``(S, 3, 4)`` and ``(S, 4)`` with ``S = stages`` (the oscillator schedule's length),
+    after any batch axes, finite."""
     if fb is None or not all(is_concrete(x) for x in jax.tree_util.tree_leaves(fb)):
         return fb
-    gain, ref = np.shape(fb.gain), np.shape(fb.reference)
-    if gain != (stages, 3, 4):
-        raise InputError(f"{name}.gain has shape {gain}; it must be ({stages}, 3, 4) for a schedule of {stages}")
-    if ref != (stages, 4):
-        raise InputError(f"{name}.reference has shape {ref}; it must be ({stages}, 4) for a schedule of {stages}")
-    check_finite(f"{name}.gain", fb.gain)
-    check_finite(f"{name}.reference", fb.reference)
+    _check_shape(f"{name}.gain", fb.gain, (stages, 3, 4), stages)
+    _check_shape(f"{name}.reference", fb.reference, (stages, 4), stages)
     return fb
+
+
+def validate_gain(gain, stages: int, name: str = "gain") -> None:
+    """A gain of shape ``(S, 3, 4)``, finite (see :class:`StrideFeedback`)."""
+    if is_concrete(gain):
+        _check_shape(name, gain, (stages, 3, 4), stages)
+
+
+def stride_start_setting(osc: Oscillator, fb: StrideFeedback | None, k, q, dq) -> Stride:
+    """The oscillator setting of stride ``k`` (traced int) started from ``q`` (rad, (2,)) and
+    ``dq`` (rad/s, (2,)): the schedule's entry ``min(k, S - 1)``, corrected by the feedback.
+
+    The correction is ``gain_j @ (x - reference_j)``, ``j = min(k, S - 1)``, with the angle
+    differences wrapped to (-pi, pi]; the corrected ``omega`` is kept >= :data:`OMEGA_FLOOR`
+    (a schedule entry already below it is not lowered further, so a zero gain changes nothing).
+    ``fb = None``: the schedule's entry itself. The controller's ``stride_start`` applies after.
+    """
+    setting = stride_setting(osc, k)
+    if fb is None:
+        return setting
+    j = jnp.minimum(k, fb.gain.shape[-3] - 1)
+    gain, ref = fb.gain[j], fb.reference[j]
+    deviation = (*wrap_angle(q - ref[:2]), *(dq - ref[2:]))
+    # written out: under vmap a matrix product is a separate kernel call on XLA's CPU backend
+    d_alpha0, d_nu0, d_omega = (sum((row[i] * deviation[i] for i in range(1, 4)), row[0] * deviation[0])
+                                for row in gain)
+    omega = jnp.maximum(setting.omega + d_omega, jnp.minimum(setting.omega, OMEGA_FLOOR))
+    return Stride(setting.alpha0 + d_alpha0, setting.nu0 + d_nu0, omega)
+
+
+def feedback_reference(summary, stages: int):
+    """Reference start states ``(..., S, 4)`` from a rollout's ``Summary.stride_starts``.
+
+    Row ``j`` is the state ``(theta1, theta2, theta1', theta2')`` (rad, rad/s) stride ``j``
+    started from in that rollout (row 0: its start state; row ``j >= 1``: the post-impact,
+    role-swapped state after grasp ``j``); rows beyond the strides it made repeat the last
+    start state it reached. Leading (batch) axes of the summary carry over. The summary must
+    come from a rollout with ``SimConfig(record_starts=True)``.
+    """
+    if int(stages) != stages or stages < 1:
+        raise InputError(f"stages={stages} must be an integer >= 1")
+    if summary.stride_starts is None:
+        raise InputError("summary.stride_starts is None; run the rollout with SimConfig(record_starts=True)")
+    starts = jnp.asarray(summary.stride_starts)
+    made = jnp.asarray(summary.strides)[..., None]
+    rows = jnp.minimum(jnp.arange(int(stages)), made)
+    return jnp.take_along_axis(starts, rows[..., None], axis=-2)

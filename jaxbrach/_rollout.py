@@ -25,9 +25,9 @@ from ._controllers import Controller, limit_torque, validate_controller
 from ._integrate import dense_state, hermite_peak, locate_crossing, rk4_stages
 from ._masked import where_any
 from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
-from ._oscillator import Oscillator, Stride, evaluate, stride_setting, validate_oscillator
+from ._oscillator import Oscillator, Stride, evaluate, validate_oscillator
 from ._disturbance import Disturbance, impulse, measure, validate_disturbance
-from ._feedback import StrideFeedback, validate_feedback
+from ._feedback import StrideFeedback, feedback_reference, stride_start_setting, validate_feedback, validate_gain
 from ._robot import Robot, chain, validate_robot
 from ._world import Ladder, Member, start_handhold, validate_world
 
@@ -71,6 +71,10 @@ class SimConfig:
             ``multi_swing`` at the grasp time instead of grasping; otherwise the grasp stands and
             ``Summary.swings`` records the count at the grasp. So a rollout never succeeds with
             a stride of more than ``max_swings`` forward swings.
+        record_starts: record the state each stride starts from in ``Summary.stride_starts``
+            (the references of a :class:`~jaxbrach.StrideFeedback`, see
+            :func:`~jaxbrach.feedback_reference`); off, that field is ``None`` and the step
+            carries nothing for it.
     """
 
     dt: float = 1e-3
@@ -86,6 +90,7 @@ class SimConfig:
     checkpoint: bool = False
     max_delay_steps: int = 0
     max_swings: int | None = None
+    record_starts: bool = False
 
     @property
     def n_steps(self) -> int:
@@ -125,6 +130,8 @@ class SimConfig:
         check_choice("swap", self.swap, ("physical", "relabel"))
         check_choice("output", self.output, ("summary", "trace"))
         check_choice("event", self.event, ("locate", "step_end"))
+        if not isinstance(self.record_starts, bool):
+            raise InputError(f"record_starts={self.record_starts!r} must be True or False")
         return self
 
 
@@ -184,6 +191,7 @@ class State(NamedTuple):
     stride_swings: jax.Array  # (K,) int, forward swings of each stride made
     history: jax.Array  # (D, 4) past (q, dq) for the sensing delay; D = 0 without one
     guard: jax.Array  # (2,) guard value (m) and rate (m/s) at this state: the next step's start
+    starts: jax.Array | None  # (K + 1, 4) (q, dq) each stride started from (record_starts), nan beyond
 
 
 class Summary(NamedTuple):
@@ -197,6 +205,10 @@ class Summary(NamedTuple):
     where a grasp happens) reached during the stride in progress at the end, inside steps too
     (the guard's interpolated peak), ``-inf`` right after a grasp: a smooth measure of how close
     a failed stride came, for optimisation.
+    ``stride_starts`` (with ``SimConfig(record_starts=True)``, else ``None``), shape
+    ``(K + 1, 4)``: row ``j`` the state ``(theta1, theta2, theta1', theta2')`` (rad, rad/s)
+    stride ``j`` started from (row 0 the start state, row ``j >= 1`` the post-impact,
+    role-swapped state after grasp ``j``), ``nan`` beyond ``strides``.
     """
 
     strides: jax.Array
@@ -212,6 +224,7 @@ class Summary(NamedTuple):
     swings: jax.Array
     final_q: jax.Array
     final_dq: jax.Array
+    stride_starts: jax.Array | None = None
 
 
 class Trace(NamedTuple):
@@ -271,7 +284,9 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
     dq0 = jnp.asarray(dq0, dtype=q0.dtype)
     zero = jnp.zeros((), q0.dtype)
     k = config.slots
-    setting = params.controller.stride_start(stride_setting(params.oscillator, 0), q0, dq0)
+    setting = params.controller.stride_start(
+        stride_start_setting(params.oscillator, params.feedback, 0, q0, dq0), q0, dq0
+    )
     izero = jnp.zeros((), jnp.int32)
     return State(
         q=q0,
@@ -302,6 +317,8 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
             _guard(params.world, _chain(params.robot, 0, config), start_handhold(params.world).astype(q0.dtype),
                    izero, q0, dq0)[:2]
         ),
+        starts=(jnp.full((k + 1, 4), jnp.nan, q0.dtype).at[0].set(jnp.concatenate([q0, dq0]))
+                if config.record_starts else None),
     )
 
 
@@ -324,7 +341,9 @@ def _reset(config: SimConfig, ops: dict):
     else:
         q_post, _ = dyn.swap_coordinates(q_hit, dq_hit)
         dq_post = jnp.zeros_like(dq_hit)
-    setting_post = ops["controller"].stride_start(stride_setting(ops["oscillator"], ops["stride"] + 1), q_post, dq_post)
+    setting_post = ops["controller"].stride_start(
+        stride_start_setting(ops["oscillator"], ops["feedback"], ops["stride"] + 1, q_post, dq_post), q_post, dq_post
+    )
     # the next step starts from the new handhold: its guard there (the old handhold, now free)
     guard_post = _guard(ops["world"], c_new, ops["handhold"] + grip_hit, ops["stride"] + 1, q_post, dq_post)[:2]
     return frac, t_hit, grip_hit, q_post, dq_post, setting_post, jnp.stack(guard_post), _polar_rate(dq_hit)
@@ -395,7 +414,8 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         functools.partial(_reset, config),
         dict(g=(g0, g1, h * dg0, h * dg1), peak=(graze, peak_frac, guard_peak), grasp=grasp, y0=y0, ks=ks,
              h=h, step=s.step, stride=s.stride, chain=c, support=s.support, robot=params.robot,
-             controller=params.controller, oscillator=params.oscillator, world=params.world, handhold=s.handhold),
+             controller=params.controller, oscillator=params.oscillator, feedback=params.feedback,
+             world=params.world, handhold=s.handhold),
     )
     new_support = 1 - s.support
     new_stride = s.stride + 1
@@ -460,6 +480,10 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         stride_swings=jnp.where(grasp & slot, swings, s.stride_swings),
         history=jnp.where(running, history, s.history),
         guard=pick(guard_post, jnp.stack([g1, dg1]), s.guard),
+        starts=None if s.starts is None else jnp.where(
+            (grasp & (jnp.arange(config.slots + 1) == new_stride))[:, None],
+            jnp.concatenate([q_post, dq_post]), s.starts,
+        ),
     )
 
 
@@ -488,6 +512,7 @@ def summarize(config: SimConfig, params: SimParams, s: State) -> Summary:
         swings=s.stride_swings,
         final_q=s.q,
         final_dq=s.dq,
+        stride_starts=s.starts,
     )
 
 
@@ -610,6 +635,26 @@ def simulate(config: SimConfig, params: SimParams, q0, dq0=None, *, params_batch
     if q0.ndim != 2:
         raise InputError(f"q0 has shape {q0.shape}; it must be (2,) or (B, 2)")
     return _compiled(config, True, params_batched)(params, q0, jnp.broadcast_to(dq0, q0.shape))
+
+
+def nominal_feedback(config: SimConfig, params: SimParams, q0, gain, dq0=None) -> StrideFeedback:
+    """``StrideFeedback(gain, reference)`` with the references of ``params``'s nominal rollout.
+
+    Runs one rollout of ``params`` with the feedback off from ``q0`` (rad, (2,)) and ``dq0``
+    (rad/s, default rest) under ``config`` (with ``record_starts``) and takes
+    ``reference = feedback_reference(summary, S)``: row ``j`` the state stride ``j`` starts from
+    (rows beyond the strides that rollout makes repeat its last start state). ``gain``: shape
+    ``(S, 3, 4)``, ``S`` the oscillator schedule's length. Validated eagerly; not traceable.
+    """
+    params = dataclasses.replace(params, feedback=None)
+    validate(config, params, q0, dq0)
+    stages = np.shape(params.oscillator.alpha0)[-1]
+    validate_gain(gain, stages)
+    if np.ndim(q0) != 1:
+        raise InputError(f"q0 has shape {np.shape(q0)}; nominal_feedback runs one rollout, from q0 of shape (2,)")
+    summary = simulate(dataclasses.replace(config, record_starts=True, output="summary"), params, q0, dq0)
+    reference = feedback_reference(summary, stages)
+    return StrideFeedback(jnp.asarray(gain, reference.dtype), reference)
 
 
 _CACHE: dict = {}
