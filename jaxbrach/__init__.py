@@ -20,7 +20,7 @@ from ._dynamics import (
     swap_coordinates,
 )
 from ._errors import InputError
-from ._feedback import StrideFeedback
+from ._feedback import OMEGA_FLOOR, StrideFeedback, feedback_reference
 from ._montecarlo import (
     Draw,
     Study,
@@ -44,6 +44,7 @@ from ._rollout import (
     Summary,
     Trace,
     cast,
+    nominal_feedback,
     rollout,
     rollout_batch,
     simulate,
@@ -65,6 +66,7 @@ from ._world import Ladder, Member, ladder
 
 __all__ = [
     "FAILURES",
+    "OMEGA_FLOOR",
     "Chain",
     "Disturbance",
     "Draw",
@@ -98,6 +100,7 @@ __all__ = [
     "chain",
     "draw_batch",
     "energy",
+    "feedback_reference",
     "forward_dynamics",
     "get_parameters",
     "jacobian",
@@ -107,6 +110,7 @@ __all__ = [
     "load_params",
     "mass_matrix",
     "model_terms",
+    "nominal_feedback",
     "oscillator",
     "paper_robot",
     "parameter_names",

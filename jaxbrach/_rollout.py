@@ -25,9 +25,9 @@ from ._controllers import Controller, limit_torque, validate_controller
 from ._integrate import dense_state, hermite_peak, locate_crossing, rk4_stages
 from ._masked import where_any
 from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
-from ._oscillator import Oscillator, Stride, evaluate, stride_setting, validate_oscillator
+from ._oscillator import Oscillator, Stride, evaluate, validate_oscillator
 from ._disturbance import Disturbance, impulse, measure, validate_disturbance
-from ._feedback import StrideFeedback, validate_feedback
+from ._feedback import StrideFeedback, feedback_reference, stride_start_setting, validate_feedback, validate_gain
 from ._robot import Robot, chain, validate_robot
 from ._world import Ladder, Member, start_handhold, validate_world
 
@@ -65,6 +65,16 @@ class SimConfig:
             ``-SWING_RATE``, or at the start of the stride); a stride that begins a forward swing
             more than ``max_swings`` times fails with ``multi_swing``. ``max_swings=1`` demands
             single-swing strides: at most one back-swing, then one forward swing to the grasp.
+            The rate is read at the end of each step, except in the step of a grasp, where the
+            stride ends at the located grasp time and the rate is the one at the grasp (before
+            the impact): if a forward swing too many begins by then, the rollout fails with
+            ``multi_swing`` at the grasp time instead of grasping; otherwise the grasp stands and
+            ``Summary.swings`` records the count at the grasp. So a rollout never succeeds with
+            a stride of more than ``max_swings`` forward swings.
+        record_starts: record the state each stride starts from in ``Summary.stride_starts``
+            (the references of a :class:`~jaxbrach.StrideFeedback`, see
+            :func:`~jaxbrach.feedback_reference`); off, that field is ``None`` and the step
+            carries nothing for it.
     """
 
     dt: float = 1e-3
@@ -80,6 +90,7 @@ class SimConfig:
     checkpoint: bool = False
     max_delay_steps: int = 0
     max_swings: int | None = None
+    record_starts: bool = False
 
     @property
     def n_steps(self) -> int:
@@ -119,6 +130,8 @@ class SimConfig:
         check_choice("swap", self.swap, ("physical", "relabel"))
         check_choice("output", self.output, ("summary", "trace"))
         check_choice("event", self.event, ("locate", "step_end"))
+        if not isinstance(self.record_starts, bool):
+            raise InputError(f"record_starts={self.record_starts!r} must be True or False")
         return self
 
 
@@ -178,6 +191,7 @@ class State(NamedTuple):
     stride_swings: jax.Array  # (K,) int, forward swings of each stride made
     history: jax.Array  # (D, 4) past (q, dq) for the sensing delay; D = 0 without one
     guard: jax.Array  # (2,) guard value (m) and rate (m/s) at this state: the next step's start
+    starts: jax.Array | None  # (K + 1, 4) (q, dq) each stride started from (record_starts), nan beyond
 
 
 class Summary(NamedTuple):
@@ -191,6 +205,10 @@ class Summary(NamedTuple):
     where a grasp happens) reached during the stride in progress at the end, inside steps too
     (the guard's interpolated peak), ``-inf`` right after a grasp: a smooth measure of how close
     a failed stride came, for optimisation.
+    ``stride_starts`` (with ``SimConfig(record_starts=True)``, else ``None``), shape
+    ``(K + 1, 4)``: row ``j`` the state ``(theta1, theta2, theta1', theta2')`` (rad, rad/s)
+    stride ``j`` started from (row 0 the start state, row ``j >= 1`` the post-impact,
+    role-swapped state after grasp ``j``), ``nan`` beyond ``strides``.
     """
 
     strides: jax.Array
@@ -206,6 +224,7 @@ class Summary(NamedTuple):
     swings: jax.Array
     final_q: jax.Array
     final_dq: jax.Array
+    stride_starts: jax.Array | None = None
 
 
 class Trace(NamedTuple):
@@ -225,6 +244,11 @@ class Trace(NamedTuple):
 
 def _chain(robot: Robot, support, config: SimConfig):
     return chain(robot, support if config.swap == "physical" else 0)
+
+
+def _polar_rate(dq):
+    """rad/s, ``dtheta/dt`` of the gripper's polar angle ``theta = theta1 + theta2/2``."""
+    return dq[0] + 0.5 * dq[1]
 
 
 def _guard(world, c, handhold, stride, q, dq):
@@ -260,7 +284,9 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
     dq0 = jnp.asarray(dq0, dtype=q0.dtype)
     zero = jnp.zeros((), q0.dtype)
     k = config.slots
-    setting = params.controller.stride_start(stride_setting(params.oscillator, 0), q0, dq0)
+    setting = params.controller.stride_start(
+        stride_start_setting(params.oscillator, params.feedback, 0, q0, dq0), q0, dq0
+    )
     izero = jnp.zeros((), jnp.int32)
     return State(
         q=q0,
@@ -291,6 +317,8 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
             _guard(params.world, _chain(params.robot, 0, config), start_handhold(params.world).astype(q0.dtype),
                    izero, q0, dq0)[:2]
         ),
+        starts=(jnp.full((k + 1, 4), jnp.nan, q0.dtype).at[0].set(jnp.concatenate([q0, dq0]))
+                if config.record_starts else None),
     )
 
 
@@ -313,10 +341,12 @@ def _reset(config: SimConfig, ops: dict):
     else:
         q_post, _ = dyn.swap_coordinates(q_hit, dq_hit)
         dq_post = jnp.zeros_like(dq_hit)
-    setting_post = ops["controller"].stride_start(stride_setting(ops["oscillator"], ops["stride"] + 1), q_post, dq_post)
+    setting_post = ops["controller"].stride_start(
+        stride_start_setting(ops["oscillator"], ops["feedback"], ops["stride"] + 1, q_post, dq_post), q_post, dq_post
+    )
     # the next step starts from the new handhold: its guard there (the old handhold, now free)
     guard_post = _guard(ops["world"], c_new, ops["handhold"] + grip_hit, ops["stride"] + 1, q_post, dq_post)[:2]
-    return frac, t_hit, grip_hit, q_post, dq_post, setting_post, jnp.stack(guard_post)
+    return frac, t_hit, grip_hit, q_post, dq_post, setting_post, jnp.stack(guard_post), _polar_rate(dq_hit)
 
 
 def step(config: SimConfig, params: SimParams, s: State) -> State:
@@ -379,12 +409,13 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
 
     # the reset (event location, impact, role swap, new oscillator setting) only where a rollout
     # grasps: under vmap, only in the steps where one does
-    frac, t_hit, grip_hit, q_post, dq_post, setting_post, guard_post = where_any(
+    frac, t_hit, grip_hit, q_post, dq_post, setting_post, guard_post, rate_hit = where_any(
         grasp,
         functools.partial(_reset, config),
         dict(g=(g0, g1, h * dg0, h * dg1), peak=(graze, peak_frac, guard_peak), grasp=grasp, y0=y0, ks=ks,
              h=h, step=s.step, stride=s.stride, chain=c, support=s.support, robot=params.robot,
-             controller=params.controller, oscillator=params.oscillator, world=params.world, handhold=s.handhold),
+             controller=params.controller, oscillator=params.oscillator, feedback=params.feedback,
+             world=params.world, handhold=s.handhold),
     )
     new_support = 1 - s.support
     new_stride = s.stride + 1
@@ -398,12 +429,17 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         jnp.stack([jnp.where(~finite, NON_FINITE, NO_FAILURE), jnp.where(strike_elbow, ELBOW_STRIKE, NO_FAILURE),
                    jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE)])
     ).astype(s.failure.dtype)
-    # swings: a forward swing begins when theta's rate turns positive (hysteresis SWING_RATE)
-    rate = dq1[0] + 0.5 * dq1[1]
+    # swings: a forward swing begins when theta's rate turns positive (hysteresis SWING_RATE),
+    # read where the stride's step ends: at the grasp in a grasp step, else at the step's end
+    located = grasp
+    rate = jnp.where(located, rate_hit, _polar_rate(dq1))
     forward = jnp.where(rate > SWING_RATE, True, jnp.where(rate < -SWING_RATE, False, s.forward))
     swings = s.swings + (forward & ~s.forward).astype(s.swings.dtype)
     if config.max_swings is not None:
-        failure = jnp.where((failure == NO_FAILURE) & (swings > config.max_swings), MULTI_SWING, failure)
+        # a forward swing too many begun before the grasp fails the stride instead of the grasp
+        too_many = swings > config.max_swings
+        failure = jnp.where(too_many & (located | (failure == NO_FAILURE)), MULTI_SWING, failure)
+        grasp = located & ~too_many
     failed = running & ~grasp & (failure != NO_FAILURE)
     advance = running & ~grasp & ~failed
     # stored, like every value that several of the masked updates below read
@@ -431,7 +467,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         setting=jax.tree.map(lambda a, b: jnp.where(grasp, a, b), setting_post, s.setting),
         status=jnp.where(grasp & done, SUCCESS, jnp.where(failed, FAILED, s.status)),
         failure=jnp.where(failed, failure, s.failure),
-        end_time=jnp.where(grasp & done, t_hit, jnp.where(failed, t1, s.end_time)),
+        end_time=jnp.where(grasp & done, t_hit, jnp.where(failed, jnp.where(located, t_hit, t1), s.end_time)),
         peak_torque=jnp.where(running & finite, peak, s.peak_torque),
         tau=jnp.where(running & finite, taus[3], s.tau),
         grasp_times=jnp.where(grasp & slot, t_hit, s.grasp_times),
@@ -444,6 +480,10 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         stride_swings=jnp.where(grasp & slot, swings, s.stride_swings),
         history=jnp.where(running, history, s.history),
         guard=pick(guard_post, jnp.stack([g1, dg1]), s.guard),
+        starts=None if s.starts is None else jnp.where(
+            (grasp & (jnp.arange(config.slots + 1) == new_stride))[:, None],
+            jnp.concatenate([q_post, dq_post]), s.starts,
+        ),
     )
 
 
@@ -472,6 +512,7 @@ def summarize(config: SimConfig, params: SimParams, s: State) -> Summary:
         swings=s.stride_swings,
         final_q=s.q,
         final_dq=s.dq,
+        stride_starts=s.starts,
     )
 
 
@@ -594,6 +635,26 @@ def simulate(config: SimConfig, params: SimParams, q0, dq0=None, *, params_batch
     if q0.ndim != 2:
         raise InputError(f"q0 has shape {q0.shape}; it must be (2,) or (B, 2)")
     return _compiled(config, True, params_batched)(params, q0, jnp.broadcast_to(dq0, q0.shape))
+
+
+def nominal_feedback(config: SimConfig, params: SimParams, q0, gain, dq0=None) -> StrideFeedback:
+    """``StrideFeedback(gain, reference)`` with the references of ``params``'s nominal rollout.
+
+    Runs one rollout of ``params`` with the feedback off from ``q0`` (rad, (2,)) and ``dq0``
+    (rad/s, default rest) under ``config`` (with ``record_starts``) and takes
+    ``reference = feedback_reference(summary, S)``: row ``j`` the state stride ``j`` starts from
+    (rows beyond the strides that rollout makes repeat its last start state). ``gain``: shape
+    ``(S, 3, 4)``, ``S`` the oscillator schedule's length. Validated eagerly; not traceable.
+    """
+    params = dataclasses.replace(params, feedback=None)
+    validate(config, params, q0, dq0)
+    stages = np.shape(params.oscillator.alpha0)[-1]
+    validate_gain(gain, stages)
+    if np.ndim(q0) != 1:
+        raise InputError(f"q0 has shape {np.shape(q0)}; nominal_feedback runs one rollout, from q0 of shape (2,)")
+    summary = simulate(dataclasses.replace(config, record_starts=True, output="summary"), params, q0, dq0)
+    reference = feedback_reference(summary, stages)
+    return StrideFeedback(jnp.asarray(gain, reference.dtype), reference)
 
 
 _CACHE: dict = {}
