@@ -181,19 +181,20 @@ def memory_mb(compiled) -> float:
     return total / 1e6
 
 
-def time_compiled(compiled, args, repeats: int) -> float:
-    """Best wall time of ``repeats`` runs; runs over 2 s are not repeated (nor warmed up: the
-    program is compiled ahead of time)."""
-    t0 = time.perf_counter()
+def time_compiled(compiled, args, repeats: int) -> tuple[float, float]:
+    """Best wall time and best process CPU time (s, all threads) of a first run and ``repeats``
+    more; a first run over 2 s is the only one (the program is compiled ahead of time). CPU time
+    is the steadier of the two on a shared machine."""
+    t0, c0 = time.perf_counter(), time.process_time()
     jax.block_until_ready(compiled(*args))
-    best = time.perf_counter() - t0
+    best, best_cpu = time.perf_counter() - t0, time.process_time() - c0
     if best > 2.0:
-        return best
+        return best, best_cpu
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t0)
-    return best
+        best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
+    return best, best_cpu
 
 
 def batch_sharding():
@@ -218,9 +219,9 @@ def run_jax(fn, args, batch_args: tuple[int, ...], batch: int, steps: int, repea
     t0 = time.perf_counter()
     compiled = jitted.lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    seconds = time_compiled(compiled, args, repeats)
+    seconds, cpu_seconds = time_compiled(compiled, args, repeats)
     return dict(rollout_steps_per_s=batch * steps / seconds, compile_s=compile_s,
-                peak_mem_mb=memory_mb(compiled), seconds=seconds)
+                peak_mem_mb=memory_mb(compiled), seconds=seconds, cpu_seconds=cpu_seconds)
 
 
 def measure_jax(system, dtype_name, batch, steps, plan, make):
@@ -577,6 +578,15 @@ def ratios(results) -> dict:
         ours32 = best_of(results, "jaxbrach", "float32", r["batch"])
         if r["system"] == "scipy" and ours32 and theirs:  # scipy runs float64 only, as scripts do
             out[f"jaxbrach float32/scipy float64 B={r['batch']}"] = ours32 / theirs
+    # the forward-mode Jacobian's cost in units of the rollout, as benchmarks/gradients.py states it
+    # (time of the Jacobian / time of the rollout, CPU and wall); the single-device layout of both
+    for r in results:
+        if r["system"] == "jaxbrach-jacfwd" and not r.get("sharded"):
+            base = [b for b in results if (b["system"], b["dtype"], b["batch"], b.get("sharded")) ==
+                    ("jaxbrach", r["dtype"], r["batch"], False) and b["steps"] == r["steps"]]
+            if base:
+                for kind, key in (("cpu", "cpu_seconds"), ("wall", "seconds")):
+                    out[f"jaxbrach-jacfwd/jaxbrach cost ({kind}) {r['dtype']} B={r['batch']}"] = r[key] / base[0][key]
     return out
 
 
@@ -656,7 +666,7 @@ def table(report: dict) -> str:
         layout = "sharded" if r.get("sharded") else ("extrap." if r.get("extrapolated") else "single")
         lines.append(f"{r['system']:16s} {r['dtype']:8s} {r['batch']:6d} {layout:8s}"
                      f" {r['rollout_steps_per_s']:16.4g} {r['compile_s']:9.2f} {r['peak_mem_mb']:9.2f}")
-    lines.append("ratios (jaxbrach summary / other, best layout of each):")
+    lines.append("ratios (jaxbrach summary / other, best layout of each; 'cost': time / the rollout's time):")
     lines += [f"  {k}: {v:.3g}" for k, v in report["ratios"].items()]
     return "\n".join(lines)
 

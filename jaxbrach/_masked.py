@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.dtypes import float0
 
 
 def _skipped(fn):
@@ -27,6 +29,30 @@ def _skipped(fn):
     return zeros
 
 
+@jax.custom_batching.custom_vmap
+def _any_of_batch(pred):
+    return pred
+
+
+@_any_of_batch.def_vmap
+def _any_rule(axis_size, in_batched, pred):
+    # the predicate of the whole batch, *unbatched*: a lax.cond on it stays a cond under vmap
+    # (a cond on a batched predicate would become a select evaluating both branches)
+    return jnp.any(pred), False
+
+
+@jax.custom_jvp
+def batch_any(pred):
+    """``pred`` outside ``vmap``; under ``vmap`` the unbatched ``any`` of the batch's ``pred``
+    (so a ``lax.cond`` on it runs its branch for the whole batch or not at all)."""
+    return _any_of_batch(pred)
+
+
+# a boolean has no tangent; the custom_jvp keeps jvp tracers (and so linearisation and
+# transposition, which custom_vmap lacks) away from the custom_vmap: it only ever sees primals
+batch_any.defjvp(lambda primals, tangents: (batch_any(primals[0]), np.zeros(np.shape(primals[0]), float0)))
+
+
 def where_any(pred, fn, operands):
     """``fn(operands)`` where ``pred`` holds; elsewhere unspecified (zeros, or ``fn``'s values).
 
@@ -34,32 +60,12 @@ def where_any(pred, fn, operands):
     reads (it must not close over traced values). The caller must ignore the result where
     ``pred`` is false. Under ``vmap`` the branch runs for the whole batch when any rollout's
     ``pred`` holds and not at all otherwise; outside ``vmap`` it is an ordinary ``lax.cond``.
-    Derivatives (``jvp``, ``grad`` and their ``vmap``) differentiate ``fn`` everywhere, as if
-    there were no condition, which is what a caller that masks the result needs.
+
+    It is a ``lax.cond`` on :func:`batch_any` of ``pred``, so JAX differentiates it as a cond:
+    ``jvp`` (and ``jacfwd``, one tangent per parameter) runs ``fn``'s primal and tangents
+    together, under the same condition, and ``grad`` transposes the taken branch. Where the
+    branch runs, ``fn`` is differentiated for every rollout of the batch (the caller's mask
+    then zeroes the derivatives of rollouts whose ``pred`` is false, so ``fn`` must keep its
+    derivatives finite there); where it does not, the derivatives are zero.
     """
-
-    @jax.custom_batching.custom_vmap
-    def branch(pred, operands):
-        return jax.lax.cond(pred, fn, _skipped(fn), operands)
-
-    @branch.def_vmap
-    def _rule(axis_size, in_batched, pred, operands):
-        pred_batched, ops_batched = in_batched
-        in_axes = jax.tree.map(lambda b: 0 if b else None, ops_batched)
-        batched_fn = jax.vmap(fn, in_axes=(in_axes,), axis_size=axis_size)
-        any_pred = jnp.any(pred) if pred_batched else pred
-        out = jax.lax.cond(any_pred, batched_fn, _skipped(batched_fn), operands)
-        return out, jax.tree.map(lambda _: True, out)
-
-    @jax.custom_jvp
-    def run(pred, operands):
-        return branch(pred, operands)
-
-    @run.defjvp
-    def _jvp(primals, tangents):
-        # the primal result from the branch itself, so that under vmap it is batched exactly as
-        # run's own result (jvp of a scan body over vmap requires it); only tangents from jvp
-        _, out_tangents = jax.jvp(fn, (primals[1],), (tangents[1],))
-        return branch(*primals), out_tangents
-
-    return run(pred, operands)
+    return jax.lax.cond(batch_any(pred), fn, _skipped(fn), operands)

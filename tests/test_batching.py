@@ -142,3 +142,28 @@ def test_where_any_in_a_scan_under_every_derivative_order():
 def _stacked(ops):
     x = ops["x"]
     return jnp.stack([jnp.sin(x[0]) + ops["k"], x[1] * x[0], x[1]]), 1.0 / x[0]
+
+
+def test_where_any_derivatives_keep_the_batch_level_condition():
+    """jacfwd of the vmapped branch (jaxbrach.jacobian's forward mode) and jacrev compute the
+    branch's values and tangents only when some rollout needs it, with the derivatives of the
+    plain masked computation."""
+    x = jnp.linspace(0.1, 1.0, 8, dtype=jnp.float32)
+
+    def f_with(branch):
+        def f(th, pred):
+            out = jax.vmap(lambda p, xx: branch(p, dict(x=xx * th, k=th)))(pred, x)
+            return jnp.where(pred, out[0] + out[1], 0.0)
+
+        return f
+
+    fast = f_with(lambda p, o: where_any(p, _count_calls, o))
+    plain = f_with(lambda p, o: _reset_like(o))
+    th = jnp.float32(1.5)
+    for pred, needed in ((jnp.zeros(8, bool), False), (jnp.arange(8) % 3 == 1, True)):
+        for diff in (jax.jacfwd, jax.jacrev):
+            CALLS.clear()
+            got = jax.jit(diff(fast))(th, pred)
+            jax.effects_barrier()
+            assert bool(CALLS) == needed, (diff.__name__, needed)
+            np.testing.assert_allclose(got, diff(plain)(th, pred), rtol=1e-6)
