@@ -663,7 +663,8 @@ def wilson(successes, n, z: float = Z95) -> tuple[float, float]:
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # rounding can put a bound a few ulps past p at 0 or n successes: the interval holds p
+    return max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half))
 
 
 _FIXED = 1_000_000  # sums are kept as integers of 1e-6 units, so they do not depend on order

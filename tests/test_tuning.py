@@ -4,12 +4,14 @@ Every test shares one small task (2 strides, 3.2 s, dt = 4 ms), the one the tiny
 so the rollout is compiled once per kind (values, forward-mode gradients, single replay).
 """
 
+import dataclasses
 import io
 import json
 import os
 import shlex
 from contextlib import redirect_stdout
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -94,21 +96,23 @@ def test_resume_gives_the_uninterrupted_result(tmp_path):
 
 def test_tiny_global_sweep_end_to_end_and_replay(tmp_path):
     out = str(tmp_path / "sweep")
-    argv = ["sweep", "--search", "global", "--slopes", "0.1", "--strides", "2", "--restarts", "2",
-            "--iterations", "3", "--dt", "0.004", "--duration", "3.2", "--out", out, "--json", "--quiet"]
+    argv = ["sweep", "--search", "global", "--robust", "none", "--no-compare", "--holdout", "0", "--slopes", "0.1",
+            "--strides", "2", "--restarts", "2", "--iterations", "3", "--dt", "0.004", "--duration", "3.2",
+            "--file-dt", "0.004", "--out", out, "--json", "--quiet"]
     buf = io.StringIO()
     with redirect_stdout(buf):
         assert tuning_main(argv) == 0
     report = json.loads(buf.getvalue())
-    for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png", "adam.npz"):
+    for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png", os.path.join("nominal", "adam.npz")):
         assert os.path.getsize(os.path.join(out, name)) > 0
     (res,) = report["results"]
-    assert {"slope", "params", "strides", "mean_stride", "climb_rate", "max_abs_torque", "replay"} <= set(res)
+    assert {"slope", "params", "strides", "mean_stride", "climb_rate", "max_abs_torque", "replay", "params_file"} <= set(res)
+    assert res["replay"] == f"jaxbrach run --params {res['params_file']}"
     assert report["budget"]["rollouts_per_slope"] == 2 * 2 * 3
     # the tuner never returns worse than the seed's parameters, which it starts from
     assert res["objective"] >= res["seed_objective"] - 1e-5
     assert res["max_abs_torque"] <= 5.0 + 1e-5
-    # the replay command, through jaxbrach's own CLI, gives the same strides
+    # the parameter file, through jaxbrach's own CLI, gives the same strides
     buf = io.StringIO()
     with redirect_stdout(buf):
         assert cli.main(shlex.split(res["replay"])[1:] + ["--json"]) == 0
@@ -154,22 +158,33 @@ def _sweep_json(argv):
 
 
 def test_tiny_curriculum_sweep_end_to_end_and_resume(tmp_path):
-    """The default search: a per-stride schedule tuned stride by stride (single-swing strides),
-    its report replayed through ``jaxbrach run``, and an interrupted curriculum resumed."""
+    """The default search, robust with stride feedback: a per-stride schedule tuned stride by
+    stride (single-swing strides) on a training batch, written as parameter files at the file's
+    step, replayed through ``jaxbrach run --params``, held out through the Monte-Carlo runner;
+    and an interrupted curriculum resumed."""
     out = str(tmp_path / "sweep")
     argv = ["sweep", "--slopes", "0.1", "--strides", "2", "--beam", "2", "--fan", "4", "--restarts", "1",
-            "--iterations", "2", "--dt", "0.004", "--duration", "3.2", "--out", out, "--json", "--quiet"]
+            "--iterations", "2", "--samples", "2", "--no-compare", "--holdout", "6", "--dt", "0.004",
+            "--duration", "3.2", "--file-dt", "0.002", "--out", out, "--json", "--quiet"]
     report = _sweep_json(argv)
-    for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png", "gradient.npz", "random.npz", "adam-1.npz"):
+    for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png", "feedback/gradient.npz", "feedback/random.npz",
+                 "feedback/adam-1.npz", "params/feedback-slope-0.10.json"):
         assert os.path.getsize(os.path.join(out, name)) > 0
-    assert report["task"]["max_swings"] == 1 and report["task"]["search"] == "curriculum"
-    assert report["budget"]["rollouts_per_slope"] == 2 * (2 * 4 + 1 * 2 + 2 * 2 * 2)  # K (B F + R N + 2 B CHECKS)
+    task = report["task"]
+    assert task["max_swings"] == 1 and task["search"] == "curriculum" and task["main_arm"] == "feedback"
+    assert task["robust"] == "mass=0.05,inertia=0.05,com=0.05,q0=0.016" and task["holdout_seed"] != 0
+    # K ((B F + R N) samples + 2 B checks), the check batch as large as the training batch
+    assert report["budget"]["rollouts_per_slope"] == 2 * ((2 * 4 + 1 * 2) * 2 + 2 * 2 * 2)
     (res,) = report["results"]
-    assert len(res["params"]["nu0"]) == 2  # one oscillator setting per stride
-    assert "--max-swings=1" in res["replay"]
+    assert len(res["params"]["nu0"]) == 2 and np.shape(res["params"]["gain"]) == (2, 3, 4)
+    sc = jb.load_params(res["params_file"])
+    assert sc.config.dt == 0.002 and sc.config.max_swings == 1 and sc.feedback is not None
     run = json.loads(_run_json(res["replay"]))
     assert run["strides"] == res["strides"] and run["swings"] == res["swings"]
-    assert all(n == 1 for n in run["swings"])
+    assert all(n <= 1 for n in run["swings"])
+    held = res["heldout"]
+    assert held["n"] == 6 and 0 <= held["ci_low"] <= held["success_rate"] <= held["ci_high"] <= 1
+    assert report["seed_heldout"]["n"] == 6
     assert _sweep_json(argv)["results"] == report["results"]  # finished checkpoints: same report
 
     # interrupted after level 1, then resumed: the uninterrupted beam, bit for bit
@@ -185,6 +200,37 @@ def test_tiny_curriculum_sweep_end_to_end_and_resume(tmp_path):
     resumed = curriculum(task, slopes, center, sizes, settings, folder=folder, fingerprint="f", progress=False)
     np.testing.assert_array_equal(resumed["beam_z"], whole["beam_z"])
     np.testing.assert_array_equal(resumed["beam_value"], whole["beam_value"])
+
+
+def test_robust_objective_is_the_batch_mean_of_independent_rollouts():
+    """The robust J equals the mean (and the CVaR the worst mean) of J over the Monte-Carlo
+    draws, each rolled out on its own with the drawn plant, start and the nominal model."""
+    axes = jb.parse_axes("mass=0.1,com=0.1,q0=0.02")
+    task = tuning.Task(space=TASK.space, strides=2, duration=3.2, u_max=5.0, dt=0.004, robust=axes, samples=4)
+    pert = tuning.perturbations(task, [0.1], seed=3)
+    batch = jax.tree.map(lambda x: x[0], pert)
+    z = jnp.asarray(SEED_Z)
+    value, summaries = tuning.evaluate(task, z, jnp.float32(0.1), batch)
+    params, _ = tuning.candidate_params(task, z, jnp.float32(0.1))
+    singles = []
+    for i in range(4):
+        d = jax.tree.map(lambda x: x[i], batch)
+        p = jb.apply_draw(params, d)
+        assert p.model is not None and float(p.robot.links[0].mass) != float(params.robot.links[0].mass)
+        singles.append(float(tuning.score(task, jb.rollout(task.config(), p, d.q0), 0.1)))
+    assert float(value) == pytest.approx(np.mean(singles), abs=1e-5)
+    assert len(set(np.round(singles, 6))) > 1  # the draws matter
+    worst = dataclasses.replace(task, cvar=0.5)
+    assert float(tuning.evaluate(worst, z, jnp.float32(0.1), batch)[0]) == pytest.approx(np.mean(sorted(singles)[:2]), abs=1e-5)
+
+
+def test_robust_spec_errors_before_compiling(capsys):
+    assert tuning_main(["sweep", "--robust", "mass=2"]) == 2
+    assert "mass" in capsys.readouterr().err
+    assert tuning_main(["sweep", "--robust", "masses=0.1"]) == 2
+    assert "masses" in capsys.readouterr().err
+    assert tuning_main(["sweep", "--cvar", "1.5", "--slopes", "0.1"]) == 2
+    assert "cvar=1.5" in capsys.readouterr().err
 
 
 def _run_json(cmd):

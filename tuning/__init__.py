@@ -9,7 +9,7 @@
   ``python -m tuning sweep|stride``; every result carries its ``jaxbrach run`` replay command.
 """
 
-from ._objective import MARGIN_SCALE, STRIDE_SCALE, Perturbation, Task, evaluate, perturbations, progress, score
+from ._objective import MARGIN_SCALE, STRIDE_SCALE, Task, candidate_params, evaluate, perturbations, progress, score
 from ._optimize import Settings, gradient_tune, gradients, random_search, values
 from ._replay import command, record, replay, rounded
 from ._space import BOUNDS, CONTROLLERS, Space, seed_values, space
@@ -21,10 +21,10 @@ __all__ = [
     "CONTROLLERS",
     "MARGIN_SCALE",
     "STRIDE_SCALE",
-    "Perturbation",
     "Settings",
     "Space",
     "Task",
+    "candidate_params",
     "command",
     "evaluate",
     "gradient_tune",

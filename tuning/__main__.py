@@ -7,13 +7,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
+import jaxbrach as jb
 from jaxbrach import InputError
 from jaxbrach.cli import dispatch
 
 from ._stride import stride_control, stride_table
-from ._sweep import sweep, table
+from ._sweep import DEFAULT_ROBUST, HOLDOUT_OFFSET, sweep, table
 
 
 class _Parser(argparse.ArgumentParser):
@@ -55,7 +57,8 @@ def _common(p):
     p.add_argument("--restarts", type=int, default=8, help="restarts per slope (sweep) or Newton candidates per stride (stride); default %(default)s")
     p.add_argument("--iterations", type=int, default=30, help="Adam iterations (sweep) or Newton steps per stride (stride); default %(default)s")
     p.add_argument("--lr", type=float, default=0.1, help="sweep: peak Adam learning rate in z space (default %(default)s)")
-    p.add_argument("--out", default=None, help="folder for results and the resumable checkpoint")
+    p.add_argument("--out", default=None, help="folder for results, parameter files and the resumable checkpoint "
+                   "(default: out/tuning for sweep, none for stride)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--max-swings", type=int, default=None,
@@ -66,14 +69,28 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="python -m tuning", description="Gradient-based tuning of the brachiator's controllers.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("sweep", help="tune per slope: K strides from rest, fastest climb")
-    p.add_argument("--slopes", default="0.1:0.6:0.05", help="rad, START:STOP:STEP or A,B,C (default 0.1:0.6:0.05)")
+    p.add_argument("--slopes", default="0.1:0.6:0.1", help="rad, START:STOP:STEP or A,B,C (default 0.1:0.6:0.1)")
     p.add_argument("--strides", type=int, default=5, help="consecutive strides from rest (default 5)")
     p.add_argument("--search", default="curriculum",
                    help="curriculum (per-stride schedule, stride by stride; default) or global (all at once)")
     p.add_argument("--stages", type=int, default=None, help="global search: oscillator schedule length (default 2: swing-up, climbing)")
     p.add_argument("--beam", type=int, default=16, help="curriculum: beam members kept per stride (default %(default)s)")
     p.add_argument("--fan", type=int, default=64, help="curriculum: random draws per beam member and stride (default %(default)s)")
-    p.add_argument("--robust", type=int, default=0, help="perturbed rollouts averaged per evaluation (default 0)")
+    p.add_argument("--robust", default=DEFAULT_ROBUST,
+                   help="training perturbations, Monte-Carlo axes as for `jaxbrach montecarlo --random` "
+                        "(default %(default)s), or none: nominal tuning")
+    p.add_argument("--samples", type=int, default=16, help="perturbed rollouts per evaluation (default %(default)s)")
+    p.add_argument("--cvar", type=float, default=1.0,
+                   help="score the mean J of this worst fraction of the batch (default 1: the plain mean)")
+    p.add_argument("--no-feedback", action="store_true", help="robust tuning without the stride feedback")
+    p.add_argument("--no-compare", action="store_true",
+                   help="tune the main arm only (default: also nominal and robust-without-feedback, for comparison)")
+    p.add_argument("--holdout", type=int, default=1000,
+                   help="held-out Monte-Carlo rollouts per result (fresh seed; default %(default)s, 0: none)")
+    p.add_argument("--holdout-seed", type=int, default=None, help=f"seed of the held-out draws (default: seed + {HOLDOUT_OFFSET})")
+    p.add_argument("--file-dt", type=float, default=1e-3, help="s, step written into the parameter files and used "
+                   "for selection and held-out evaluation (default 0.001)")
+    p.add_argument("--devices", type=int, default=None, help="devices for the held-out Monte Carlo (default: all)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--init", metavar="SWEEP.json", help="global search: continue from a previous sweep, exploring around its results")
     _common(p)
@@ -101,6 +118,17 @@ def _swings(value: int | None, default: int) -> int | None:
     return value or None
 
 
+def _devices(count: int | None):
+    """The first ``count`` local devices (``None``: all)."""
+    if count is None:
+        return None
+    import jax  # noqa: PLC0415 (after argument checks)
+
+    if count < 1 or count > jax.local_device_count():
+        raise InputError(f"--devices={count} must be in [1, {jax.local_device_count()}] (local devices)")
+    return jax.local_devices()[:count]
+
+
 def _sweep(args) -> int:
     init = None
     if args.init is not None:
@@ -109,10 +137,14 @@ def _sweep(args) -> int:
                 init = json.load(fh)
         except (OSError, ValueError) as err:
             raise InputError(f"--init={args.init!r}: cannot read a sweep report ({err})") from None
+    robust = jb.parse_axes(args.robust)  # checked before anything compiles
     report = sweep(parse_slopes(args.slopes), controller=args.controller, u_max=args.umax, strides=args.strides,
                    duration=args.duration, dt=args.dt, stages=args.stages, restarts=args.restarts,
-                   iterations=args.iterations, lr=args.lr, robust=args.robust, seed=args.seed, out=args.out, init=init,
-                   max_swings=_swings(args.max_swings, 1), search=args.search, beam=args.beam, fan=args.fan,
+                   iterations=args.iterations, lr=args.lr, robust=robust, samples=args.samples, cvar=args.cvar,
+                   feedback=not args.no_feedback, compare=not args.no_compare, holdout=args.holdout,
+                   holdout_seed=args.holdout_seed, file_dt=args.file_dt, seed=args.seed,
+                   out=args.out or os.path.join("out", "tuning"), init=init, max_swings=_swings(args.max_swings, 1),
+                   search=args.search, beam=args.beam, fan=args.fan, devices=_devices(args.devices),
                    progress=not args.quiet)
     _print(report, table(report), args.json)
     return 0

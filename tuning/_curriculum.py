@@ -12,10 +12,17 @@ also the controller gains; earlier entries stay as the beam member has them):
 2. **refine**: the gradient arm runs Adam (forward-mode gradients of stride ``k``'s coordinates,
    :func:`gradient_tune`) from the ``R`` best of the pool for ``N`` iterations; the random arm
    instead draws ``R N`` more random entries: the same number of rollouts;
-3. **check**: the ``2 B`` best of everything are rerun from :data:`CHECKS` slightly perturbed
-   initial states (:data:`NUDGE`) and ranked by the mean of their ``J`` and the perturbed mean
-   ``J``, so a grasp that only grazes the capture band (and is lost to rounding in a rollout
-   compiled another way) ranks below robust ones; the ``B`` best become the beam.
+3. **check**: the ``2 B`` best of everything are rerun on a check batch and ranked by the mean
+   of their ``J`` and their check ``J``; the ``B`` best become the beam. Nominal tuning checks
+   from :data:`CHECKS` slightly perturbed initial states (:data:`NUDGE`), so a grasp that only
+   grazes the capture band (and is lost to rounding in a rollout compiled another way) ranks
+   below robust ones; robust tuning checks on a second batch of the same protocol (validation
+   draws the training batch never saw), so the beam does not fit the training draws alone.
+
+With robust tuning every ``J`` above is the batch mean (or CVaR) over the training draws.
+With stride feedback (``task.feedback``) the level's Adam also tunes stride ``k``'s feedback
+gain (it starts at 0, the exploration draws keep the parent's gain), and the random arm's extra
+draws draw that gain too (``N(0,`` :data:`GAIN_SIGMA` ``)`` in ``z``).
 
 A failed stride still ranks by how close it came (``best_margin`` in ``J``), which is what Adam
 pushes on. Every level of each arm is checkpointed (``.npz``), so an interrupted run resumes at
@@ -28,18 +35,20 @@ import dataclasses
 import os
 import time
 
-import jax
 import numpy as np
 
+import jaxbrach as jb
 from jaxbrach import InputError
 
 from . import _checkpoint
 from ._objective import Task, perturbations
-from ._optimize import Settings, gradient_tune, values
+from ._optimize import Settings, gradient_tune, per_row, samples_of, values
+from ._space import GAIN
 
 SIGMA = 1.6  # z-space spread of the random draws: covers most of each box
-CHECKS = 2  # perturbed rollouts per finalist
-NUDGE = 1e-3  # rad and rad/s, spread of the finalists' perturbed initial states
+GAIN_SIGMA = 0.5  # z-space spread of the random arm's feedback-gain draws (gain ~ +-0.5 at 1 sigma)
+CHECKS = 2  # perturbed rollouts per finalist (nominal tuning)
+NUDGE = 1e-3  # rad, spread of the finalists' perturbed initial states (nominal tuning)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,9 +66,10 @@ class Beam:
                 raise InputError(f"{name}={value} must be an integer >= 1")
         return self
 
-    def rollouts(self, settings: Settings) -> int:
-        """Rollouts per slope and level (either arm)."""
-        return self.beam * self.fan + self.refine * settings.iterations + 2 * self.beam * CHECKS
+    def rollouts(self, settings: Settings, samples: int = 0, checks: int = CHECKS) -> int:
+        """Rollouts per slope and level (either arm); ``samples`` R per evaluation when robust,
+        ``checks`` per finalist (the check batch's size)."""
+        return (self.beam * self.fan + self.refine * settings.iterations) * max(samples, 1) + 2 * self.beam * checks
 
 
 def level_task(task: Task, k: int) -> Task:
@@ -67,11 +77,20 @@ def level_task(task: Task, k: int) -> Task:
     return dataclasses.replace(task, strides=k, duration=task.duration * k / task.strides)
 
 
-def stride_columns(task: Task, k: int) -> np.ndarray:
-    """Columns of ``z`` that level ``k`` changes: stride ``k``'s schedule entries (and the gains at level 1)."""
+def stride_columns(task: Task, k: int, names=None) -> np.ndarray:
+    """Columns of ``z`` that level ``k`` changes: stride ``k``'s schedule entries and feedback
+    gain (and the controller gains at level 1); ``names`` restricts them to those names."""
     sp = task.space
     return np.array([j for j, (name, i) in enumerate(sp.entries)
-                     if (name in sp.gains and k == 1) or (name not in sp.gains and i == k - 1)])
+                     if (names is None or name in names)
+                     and ((name in sp.gains and k == 1) or (name not in sp.gains and i == k - 1))], int)
+
+
+def nudges(task: Task, slopes, seed: int) -> "jb.Draw":
+    """The nominal tuning's check batch: :data:`CHECKS` starts within +-:data:`NUDGE` rad of
+    rest per slope (the Monte-Carlo ``q0`` axis), leading axes ``(S, CHECKS)``."""
+    nudge = dataclasses.replace(task, robust=(("q0", (NUDGE / np.pi,)),), samples=CHECKS)
+    return perturbations(nudge, slopes, seed)
 
 
 def _cycle(pop, m):
@@ -87,7 +106,7 @@ def _best(z, value, slopes_n, keep):
 
 
 def curriculum(task: Task, slopes, center, beam: Beam, settings: Settings, *, arm: str = "gradient",
-               seed: int = 0, pert=None, folder: str | None = None, fingerprint: str = "",
+               seed: int = 0, pert=None, check=None, folder: str | None = None, fingerprint: str = "",
                progress: bool = True, stop_after: int | None = None) -> dict:
     """Tune a per-stride schedule stride by stride for every slope (``slopes`` (S,), rad).
 
@@ -97,9 +116,9 @@ def curriculum(task: Task, slopes, center, beam: Beam, settings: Settings, *, ar
     strides, ``levels`` reached, ``rollouts`` per slope and ``wall`` s. Each level draws from its
     own random stream (``seed``, ``arm``, level), so a resumed run equals an uninterrupted one;
     ``stop_after`` stops after that many levels in this call (as an interruption would).
+    ``pert``: the training batch per slope (leading axes ``(S, R)``, robust tuning; ``None``:
+    nominal); ``check``: the check batch per slope (default: :func:`nudges`).
     """
-    if pert is not None:
-        raise InputError("the curriculum search does not do robust tuning; use --search global with --robust")
     if task.space.stages != task.strides:
         raise ValueError("the curriculum needs one schedule entry per stride (stages == strides)")
     slopes = np.asarray(slopes, np.float32)
@@ -108,7 +127,7 @@ def curriculum(task: Task, slopes, center, beam: Beam, settings: Settings, *, ar
     pop_value = np.full((n, 1), -np.inf, np.float32)
     start, wall, rollouts = 1, 0.0, 0
     path = None if folder is None else os.path.join(folder, f"{arm}.npz")
-    checks = jax.tree.map(lambda x: x[1:], perturbations(1 + CHECKS, seed, q_std=NUDGE, dq_std=NUDGE, mass_std=0.0))
+    check = nudges(task, slopes, seed) if check is None else check
     if path is not None and os.path.exists(path):
         arrays, _ = _checkpoint.load(path, fingerprint)
         pop, pop_value = arrays["beam_z"], arrays["beam_value"]
@@ -120,39 +139,44 @@ def curriculum(task: Task, slopes, center, beam: Beam, settings: Settings, *, ar
         rng = np.random.default_rng([seed, ("gradient", "random").index(arm), k])
         sub = level_task(task, k)
         cols = stride_columns(task, k)
+        setting_cols = stride_columns(task, k, names=[n for n in task.space.tuned if n != GAIN])
+        gain_cols = stride_columns(task, k, names=[GAIN])
         parents = _cycle(pop, beam.beam * beam.fan)
 
-        def draws(base):
+        def draws(base, with_gain=False):
             z = base.copy()
-            z[:, :, cols] = SIGMA * rng.standard_normal((n, base.shape[1], len(cols))).astype(np.float32)
+            z[:, :, setting_cols] = SIGMA * rng.standard_normal((n, base.shape[1], len(setting_cols))).astype(np.float32)
+            if with_gain:
+                z[:, :, gain_cols] = GAIN_SIGMA * rng.standard_normal((n, base.shape[1], len(gain_cols))).astype(np.float32)
             return z
 
-        def score(z, perturbed=pert):
+        def score(z, batch=pert):
             flat = z.reshape(-1, d)
-            v, _ = values(sub, flat, np.repeat(slopes, z.shape[1]), pert=perturbed)
+            v, _ = values(sub, flat, np.repeat(slopes, z.shape[1]), pert=per_row(batch, z.shape[1]))
             return v.reshape(n, z.shape[1])
 
         z = draws(parents)
         value = score(z)
         if arm == "gradient":
             top, _ = _best(z, value, n, beam.refine)
-            adam = gradient_tune(sub, np.repeat(slopes, beam.refine), top.reshape(-1, d), settings, pert=pert,
+            adam = gradient_tune(sub, np.repeat(slopes, beam.refine), top.reshape(-1, d), settings,
+                                 pert=per_row(pert, beam.refine),
                                  checkpoint=None if folder is None else os.path.join(folder, f"adam-{k}.npz"),
                                  fingerprint=fingerprint, progress=progress, label=f"stride {k} adam", free=cols)
             extra_z = adam["best_z"].reshape(n, beam.refine, d)
             extra_value = adam["best_value"].reshape(n, beam.refine)
         else:
-            extra_z = draws(_cycle(pop, beam.refine * settings.iterations))
+            extra_z = draws(_cycle(pop, beam.refine * settings.iterations), with_gain=task.feedback)
             extra_value = score(extra_z)
         finalists, final_value = _best(np.concatenate([z, extra_z], axis=1),
                                        np.concatenate([value, extra_value], axis=1), n, 2 * beam.beam)
         # A grasp that only grazes the capture band is lost to rounding (a rollout compiled
-        # another way, e.g. the single replay, misses it): finalists are ranked by the mean of
-        # their J and the mean J of CHECKS rollouts from slightly perturbed initial states, so
+        # another way, e.g. the single replay, misses it), and a robust J can fit its training
+        # draws: finalists are ranked by the mean of their J and their J on the check batch, so
         # robust successes come first, then fragile ones, then near misses.
-        final_value = 0.5 * (final_value + score(finalists, checks))
+        final_value = 0.5 * (final_value + score(finalists, check))
         pop, pop_value = _best(finalists, final_value, n, beam.beam)
-        rollouts += beam.rollouts(settings)
+        rollouts += beam.rollouts(settings, samples_of(pert), samples_of(check))
         wall += time.perf_counter() - t0
         if progress:
             made = np.mean(pop_value[:, 0] > k + 1)

@@ -19,22 +19,29 @@ Score ``J`` (to maximise) of one rollout that made ``n`` of ``K`` strides:
 So any success beats any failure, more strides beat fewer, and within a class ``J`` is smooth
 almost everywhere. The margin's ``scale`` is :data:`MARGIN_SCALE`.
 
-Robust tuning averages ``J`` over a fixed batch of perturbed rollouts (:func:`perturbations`:
-initial state and the plant's link masses and inertias; the controller keeps the nominal model),
-the same batch at every iteration (common random numbers), so the objective stays deterministic.
+Robust tuning scores a candidate by the mean of ``J`` (or its lower tail, CVaR) over a fixed
+training batch of ``R`` perturbed rollouts drawn with the Monte-Carlo protocol
+(:func:`jaxbrach.draw_batch`, axes as in ``jaxbrach montecarlo --random``), the same batch at
+every iteration (common random numbers), so the objective stays deterministic and its gradient
+runs through the whole batch. The controller keeps the nominal model.
+
+With stride feedback (``Task.feedback``) each candidate's reference start states are those of
+its own nominal rollout (with the feedback off), so the nominal rollout is the open-loop one and
+the gain only acts on deviations from it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import jaxbrach as jb
 
-from ._space import Space
+from ._space import CONTROLLERS, Space
 
 MARGIN_SCALE = 0.05  # m
 STRIDE_SCALE = 0.005  # m
@@ -54,7 +61,11 @@ class Task:
             (hold ``target`` m per stride).
         target: m, commanded stride length (``"stride"`` mode).
         dt: s, RK4 step.
-        robust: number of perturbed rollouts averaged per evaluation (0: the nominal one only).
+        robust: Monte-Carlo axes of the training perturbations (``jaxbrach.parse_axes``
+            output, e.g. ``(("mass", (0.05,)), ("q0", (0.016,)))``; ``()``: nominal tuning).
+        samples: R, perturbed rollouts per evaluation when ``robust`` is set.
+        cvar: fraction of the R rollouts, the worst ones, whose mean ``J`` is the objective
+            (1: the plain mean; 0.25: CVaR of the worst quarter).
         smooth_limit: optimise with the smooth ``tanh`` torque limit (results are always
             re-evaluated with the hard limit that ``jaxbrach run`` uses).
         max_swings: forward swings allowed per stride (1: single-swing strides; ``None``: any).
@@ -67,7 +78,9 @@ class Task:
     mode: str = "climb"
     target: float = 0.5
     dt: float = 1e-3
-    robust: int = 0
+    robust: tuple = ()
+    samples: int = 0
+    cvar: float = 1.0
     smooth_limit: bool = False
     max_swings: int | None = 1
 
@@ -80,19 +93,34 @@ class Task:
             max_swings=self.max_swings,
         ).validate()
 
+    @property
+    def feedback(self) -> bool:
+        """Whether the stride feedback is part of the tuned space."""
+        return self.space.feedback
+
     def validate(self) -> "Task":
         if self.mode not in ("climb", "stride"):
             raise jb.InputError(f"mode={self.mode!r} is not one of: climb, stride")
         if int(self.strides) != self.strides or self.strides < 1:
             raise jb.InputError(f"strides={self.strides} must be an integer >= 1")
-        if int(self.robust) != self.robust or self.robust < 0:
-            raise jb.InputError(f"robust={self.robust} must be an integer >= 0")
+        if int(self.samples) != self.samples or self.samples < 0 or (self.robust and self.samples < 1):
+            raise jb.InputError(f"samples={self.samples} must be an integer >= 1 with robust axes (>= 0 without)")
+        if not 0.0 < self.cvar <= 1.0:
+            raise jb.InputError(f"cvar={self.cvar:g} must be in (0, 1] (1: the mean over the batch)")
         for name in ("u_max", "target", "duration", "dt"):
             value = getattr(self, name)
             if not (value > 0 and value < float("inf")):
                 raise jb.InputError(f"{name}={value:g} must be a positive finite number")
         self.config()  # SimConfig's own rules: dt, duration, max_swings
         return self
+
+    def scenario(self, slope: float) -> jb.Scenario:
+        """The task on the member at ``slope`` (rad) as a scenario, for the perturbation draws:
+        the paper's robot from rest, the task's motor limit, horizon and strides."""
+        base = jb.scenario(CONTROLLERS[self.space.controller][0])
+        config = dataclasses.replace(base.config, dt=self.dt, duration=self.duration, target_strides=self.strides,
+                                     max_swings=self.max_swings)
+        return base.replace(world=jb.Member(slope=float(slope)), u_max=float(self.u_max), q0=(0.0, 0.0), config=config)
 
 
 def progress(summary: jb.Summary, slope) -> jax.Array:
@@ -121,52 +149,52 @@ def score(task: Task, summary: jb.Summary, slope) -> jax.Array:
     return jnp.where(jnp.isfinite(value), value, n)
 
 
-class Perturbation(NamedTuple):
-    """One perturbed rollout: offsets of the rest state and scale factors of the plant."""
-
-    dq0: jax.Array  # (2,) rad, added to the rest configuration q0 = (0, 0)
-    ddq0: jax.Array  # (2,) rad/s, initial velocity
-    mass: jax.Array  # (2,) factor on each link's mass and inertia
-
-
-def perturbations(count: int, seed: int = 0, q_std: float = 0.03, dq_std: float = 0.05,
-                  mass_std: float = 0.05) -> Perturbation:
-    """``count`` perturbations (leading axis), the first one nominal (no perturbation)."""
-    kq, kd, km = jax.random.split(jax.random.PRNGKey(seed), 3)
-    first = (jnp.arange(count) > 0)[:, None]
-    return Perturbation(
-        dq0=first * q_std * jax.random.normal(kq, (count, 2)),
-        ddq0=first * dq_std * jax.random.normal(kd, (count, 2)),
-        mass=1.0 + first * mass_std * jax.random.normal(km, (count, 2)),
-    )
+def perturbations(task: Task, slopes, seed: int, samples: int | None = None) -> jb.Draw:
+    """The training batch: ``samples`` (default ``task.samples``) Monte-Carlo draws of
+    ``task.robust`` per slope, leading axes ``(len(slopes), R)``; draw ``i`` at a slope is rollout
+    ``i`` of ``jaxbrach montecarlo --random ... --seed seed`` on that task."""
+    count = task.samples if samples is None else samples
+    per_slope = [jb.draw_batch(task.scenario(float(s)), task.robust, count, seed) for s in np.asarray(slopes)]
+    return jax.tree.map(lambda *x: jnp.stack(x), *per_slope)
 
 
-def _perturbed(params: jb.SimParams, p: Perturbation) -> jb.SimParams:
-    links = tuple(
-        dataclasses.replace(link, mass=link.mass * p.mass[i], inertia=link.inertia * p.mass[i])
-        for i, link in enumerate(params.robot.links)
-    )
-    return dataclasses.replace(params, robot=dataclasses.replace(params.robot, links=links), model=params.robot)
+def _tail_mean(values, fraction: float):
+    """Mean of the ``ceil(fraction R)`` smallest of ``values`` (R,) (the plain mean at 1)."""
+    if fraction >= 1.0:
+        return jnp.mean(values)
+    worst = max(1, math.ceil(fraction * values.shape[0]))
+    return jnp.mean(jnp.sort(values)[:worst])
 
 
-def evaluate(task: Task, z, slope, pert: Perturbation | None = None, smooth: bool | None = None):
+def candidate_params(task: Task, z, slope, smooth: bool | None = None):
+    """``(params, nominal)``: the rollout parameters at ``z`` (shape (dim,)) on ``slope``, and
+    with stride feedback the summary of the candidate's own nominal (open-loop) rollout, whose
+    stride start states are the feedback's references (``None`` without feedback)."""
+    values = task.space.values(z)
+    params = jb.cast(task.space.params(values, slope, task.u_max), z.dtype)
+    if not task.feedback:
+        return params, None
+    nominal = jb.rollout(dataclasses.replace(task.config(smooth), record_starts=True), params, jnp.zeros(2, z.dtype))
+    reference = jb.feedback_reference(nominal, task.space.stages)
+    return dataclasses.replace(params, feedback=jb.StrideFeedback(values["gain"], reference)), nominal
+
+
+def evaluate(task: Task, z, slope, pert: jb.Draw | None = None, smooth: bool | None = None):
     """``(J, summary)`` at ``z`` (shape (dim,)) on the member at ``slope`` (rad), from rest.
 
-    With ``pert`` (leading axis R) ``J`` is the mean over the perturbed rollouts and the
-    summary has the leading axis R; without it, one nominal rollout. Pure: vmap and jacfwd it.
+    With ``pert`` (Monte-Carlo draws, leading axis R) ``J`` is the mean (or CVaR, ``task.cvar``)
+    over the perturbed rollouts and the summary has the leading axis R; without it, one nominal
+    rollout. Pure: vmap and jacfwd it.
     """
     config = task.config(smooth)
-    params = jb.cast(task.space.params(task.space.values(z), slope, task.u_max), z.dtype)
-    q0 = jnp.zeros(2, z.dtype)
-    if pert is None:
-        summary = jb.rollout(config, params, q0)
+    params, nominal = candidate_params(task, z, slope, smooth)
+    if pert is None:  # the nominal rollout (with feedback: the one its references came from)
+        summary = jb.rollout(config, params, jnp.zeros(2, z.dtype)) if nominal is None else nominal
         return score(task, summary, slope), summary
 
-    pert = jb.cast(pert, z.dtype)
+    def one(d):
+        s = jb.rollout(config, jb.apply_draw(params, d), d.q0)
+        return score(task, s, d.world.slope), s
 
-    def one(p):
-        s = jb.rollout(config, _perturbed(params, p), q0 + p.dq0, p.ddq0)
-        return score(task, s, slope), s
-
-    values, summaries = jax.vmap(one)(pert)
-    return jnp.mean(values), summaries
+    values, summaries = jax.vmap(one)(jb.cast(pert, z.dtype))
+    return _tail_mean(values, task.cvar), summaries

@@ -2,7 +2,8 @@
 
 Both work on a flat batch of ``P`` independent problems (``P = slopes x restarts``): row ``p`` of
 ``z`` (shape (P, D)) is tuned on the member at ``slopes[p]``. One iteration simulates one
-rollout per row (R perturbed ones when robust) and its forward-mode derivative with respect to
+rollout per row (R perturbed ones when robust: ``pert`` then holds each row's own training batch,
+leading axes ``(P, R)``, see :func:`per_row`) and its forward-mode derivative with respect to
 the ``D`` coordinates (``jax.jacfwd``: cheap for a handful of parameters, memory independent of
 the horizon). Python loops over *iterations* only, never over time steps or rollouts.
 """
@@ -67,7 +68,7 @@ def _grad_fn(task: Task, robust: bool, free: tuple[int, ...] | None = None):
             g, aux = jax.jacfwd(objective, has_aux=True)(z[cols], z, slope, pert)
             return jnp.zeros_like(z).at[cols].set(g), aux
 
-        grad = jax.vmap(one, in_axes=(0, 0, None))
+        grad = jax.vmap(one, in_axes=(0, 0, 0 if robust else None))
 
         def run(z, slopes, pert):
             g, (value, success) = grad(z, slopes, pert)
@@ -104,12 +105,23 @@ def _value_fn(task: Task, robust: bool, smooth: bool | None = None):
             value, summary = evaluate(task, z, slope, pert if robust else None, smooth=smooth)
             return value, jnp.mean(summary.success.astype(value.dtype))
 
-        _COMPILED[key] = jax.jit(jax.vmap(one, in_axes=(0, 0, None)))
+        _COMPILED[key] = jax.jit(jax.vmap(one, in_axes=(0, 0, 0 if robust else None)))
     return _COMPILED[key]
 
 
 def _none_pert():
     return jnp.zeros(())
+
+
+def per_row(pert, repeats: int):
+    """Each slope's training batch (leading axes ``(S, R)``) repeated for ``repeats`` consecutive
+    rows per slope: leading axes ``(S * repeats, R)`` (``None`` stays ``None``)."""
+    return None if pert is None else jax.tree.map(lambda x: jnp.repeat(x, repeats, axis=0), pert)
+
+
+def samples_of(pert) -> int:
+    """R, the perturbed rollouts per row of a per-row batch (1 for ``None``)."""
+    return 1 if pert is None else int(jax.tree.leaves(pert)[0].shape[1])
 
 
 def gradient_tune(task: Task, slopes, z0, settings: Settings, *, pert=None, checkpoint: str | None = None,
@@ -191,7 +203,7 @@ def gradient_tune(task: Task, slopes, z0, settings: Settings, *, pert=None, chec
     save()
     wall += bar.close(f"best J median {np.median(best_value):.3f}")
     return {"best_z": best_z, "best_value": best_value, "best_success": best_success, "history": history,
-            "iterations": it, "rollouts": it * (pert.mass.shape[0] if robust else 1),
+            "iterations": it, "rollouts": it * samples_of(pert if robust else None),
             "wall": wall, "done": it >= settings.iterations or not np.any(stall < settings.patience)}
 
 
@@ -199,6 +211,8 @@ def random_search(task: Task, slopes, z_center, samples: int, batch: int, *, kee
                   sigma: float = 1.0, seed: int = 0, include_center: bool = True, pert=None,
                   progress: bool = True, label: str = "random") -> dict:
     """The ``keep`` best of ``samples`` random points per problem (rows of ``z_center``, (P, D)).
+
+    ``pert``: each problem's training batch, leading axes ``(P, R)`` (robust tuning).
 
     Points are ``z_center + sigma N(0, I)`` in ``z`` space (with ``include_center`` the first
     one is the centre itself), evaluated ``batch`` per problem at a time (one compile).
@@ -221,7 +235,8 @@ def random_search(task: Task, slopes, z_center, samples: int, batch: int, *, kee
         if c == 0 and include_center:
             noise[:, 0] = 0.0
         z = center[:, None, :] + noise
-        value, success = values_of(jnp.asarray(z.reshape(p * batch, d)), jnp.asarray(np.repeat(slopes, batch)), pert)
+        value, success = values_of(jnp.asarray(z.reshape(p * batch, d)), jnp.asarray(np.repeat(slopes, batch)),
+                                   per_row(pert, batch) if robust else pert)
         all_z = np.concatenate([top_z, z], axis=1)
         all_value = np.concatenate([top_value, np.asarray(value).reshape(p, batch)], axis=1)
         all_success = np.concatenate([top_success, np.asarray(success).reshape(p, batch)], axis=1)

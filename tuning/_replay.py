@@ -1,12 +1,15 @@
-"""Tuned results as ``jaxbrach run`` commands, and their evaluation *through* that command.
+"""Tuned results as parameter files, and their evaluation *through* ``jaxbrach run --params``.
 
 Every reported number of a tuned result comes from :func:`replay`, which parses the result's
-``jaxbrach run ...`` command with the CLI's own parser and simulates it exactly as the CLI does
-(float32, hard torque limit, one rollout), so the command reproduces the report.
+``jaxbrach run --params FILE`` command with the CLI's own parser and simulates it exactly as the
+CLI does (float32, hard torque limit, one rollout), so the file reproduces the report. Files
+carry the simulator's own step (``file_dt``, 1 ms by default) whatever step the tuner used; a
+stride feedback's references are recomputed at that step (the nominal rollout's stride starts).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import shlex
 
 import jax
@@ -18,7 +21,7 @@ from jaxbrach import cli
 from jaxbrach._cli_run import build_run
 
 from ._objective import Task, progress, score
-from ._space import CONTROLLERS, SCHEDULE, Space
+from ._space import CONTROLLERS, GAIN, SCHEDULE, Space
 
 
 def _fmt(x) -> str:
@@ -26,13 +29,16 @@ def _fmt(x) -> str:
     return np.format_float_positional(np.float32(x), unique=True, trim="-")
 
 
-def rounded(space: Space, z) -> dict[str, list[float]]:
-    """Parameter values at ``z`` as plain floats (schedule entries as lists), float32-exact."""
+def rounded(space: Space, z) -> dict[str, list]:
+    """Parameter values at ``z`` as plain floats (schedule entries as lists, the feedback gain as
+    nested ``(S, 3, 4)`` lists), float32-exact."""
     values = space.values(jnp.asarray(z, jnp.float32))
     out = {}
     for name in space.gains + SCHEDULE:
         arr = np.atleast_1d(np.asarray(values[name], np.float32))
         out[name] = [float(_fmt(v)) for v in arr] if name in SCHEDULE else float(_fmt(arr[0]))
+    if space.feedback:
+        out[GAIN] = np.vectorize(lambda v: float(_fmt(v)))(np.asarray(values[GAIN], np.float32)).tolist()
     return out
 
 
@@ -42,19 +48,30 @@ def plain(space: Space, values: dict) -> dict[str, list[float]]:
             for name in space.gains + SCHEDULE}
 
 
-def command(task: Task, values: dict, slope: float) -> str:
-    """The ``jaxbrach run`` command that simulates ``values`` on ``slope`` (rad) for ``task``."""
-    name = CONTROLLERS[task.space.controller][0]
-    parts = ["jaxbrach", "run", name, f"--slope={_fmt(slope)}", f"--umax={_fmt(task.u_max)}",
-             f"--strides={task.strides}", f"--duration={_fmt(task.duration)}", f"--dt={_fmt(task.dt)}",
-             "--q0=0,0"]
-    if task.max_swings is not None:
-        parts.append(f"--max-swings={task.max_swings}")
-    for gain in task.space.gains:
-        parts.append(f"--{gain}={_fmt(values[gain])}")
-    for key in SCHEDULE:
-        parts.append(f"--{key}=" + ",".join(_fmt(v) for v in values[key]))
-    return " ".join(parts)
+def result_scenario(task: Task, values: dict, slope: float, file_dt: float, provenance: dict | None = None,
+                    name: str = "tuned") -> jb.Scenario:
+    """The scenario of tuned ``values`` on ``slope`` (rad) at step ``file_dt`` (s): the task's
+    strides, horizon, motor limit and swing rule, from rest; with a feedback gain, its references
+    are the start states of the nominal rollout at ``file_dt`` (float32, as ``jaxbrach run``)."""
+    base = jb.scenario(CONTROLLERS[task.space.controller][0])
+    gains = {g: float(values[g]) for g in task.space.gains}
+    config = dataclasses.replace(base.config, dt=float(file_dt), duration=float(_fmt(task.duration)),
+                                 target_strides=task.strides, max_swings=task.max_swings)
+    sc = base.replace(
+        name=name, summary=f"tuned on a {float(_fmt(slope)):g} rad member ({task.strides} strides from rest)",
+        seed_result="", notes="", controller=dataclasses.replace(base.controller, **gains),
+        oscillator=jb.oscillator(*(np.asarray(values[k], float) for k in SCHEDULE)), config=config,
+        world=jb.Member(slope=float(_fmt(slope))), u_max=float(task.u_max), q0=(0.0, 0.0), provenance=provenance)
+    if GAIN in values:
+        params = jb.cast(sc.params(), jnp.float32)
+        fb = jb.nominal_feedback(config, params, jnp.zeros(2, jnp.float32), jnp.asarray(values[GAIN], jnp.float32))
+        sc = sc.replace(feedback=jb.StrideFeedback(np.asarray(fb.gain, float), np.asarray(fb.reference, float)))
+    return sc
+
+
+def command(path: str) -> str:
+    """The ``jaxbrach run`` command that replays the parameter file at ``path``."""
+    return f"jaxbrach run --params {shlex.quote(path)}"
 
 
 def replay(cmd: str) -> jb.Summary:
@@ -63,9 +80,12 @@ def replay(cmd: str) -> jb.Summary:
     return jb.simulate(sc.config, jb.cast(sc.params(), jnp.float32), jnp.asarray(sc.q0, jnp.float32))
 
 
-def record(task: Task, values: dict, slope: float) -> dict:
-    """The replayed result of ``values`` on ``slope``: strides, lengths, rates, torque, ``J``."""
-    cmd = command(task, values, slope)
+def record(task: Task, values: dict, slope: float, path: str, *, file_dt: float = 1e-3,
+           provenance: dict | None = None) -> dict:
+    """Write ``values`` on ``slope`` as a parameter file at ``path`` and replay it: strides,
+    lengths, rates, torque and ``J`` of ``jaxbrach run --params path`` (``J`` under ``task``)."""
+    jb.save_params(path, result_scenario(task, values, slope, file_dt, provenance))
+    cmd = command(path)
     s = replay(cmd)
     value = float(score(task, s, jnp.float32(slope)))
     s = jax.tree.map(np.asarray, s)
@@ -88,4 +108,6 @@ def record(task: Task, values: dict, slope: float) -> dict:
         "max_abs_torque": float(s.max_abs_torque),
         "objective": value,
         "replay": cmd,
+        "params_file": path,
+        "dt": float(file_dt),
     }

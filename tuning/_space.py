@@ -21,6 +21,8 @@ import jaxbrach as jb
 # controller name -> (scenario replayed by `jaxbrach run`, gain names in the controller's order)
 CONTROLLERS = {"fl": ("climb-fl", ("lam1", "lam2")), "smc": ("climb-smc", ("lam1", "k0", "c2", "eps"))}
 SCHEDULE = ("alpha0", "nu0", "omega")
+GAIN = "gain"  # the stride feedback's gain, (S, 3, 4): FEEDBACK_ROWS x FEEDBACK_COLS per stride
+FEEDBACK_SIZE = 12
 
 # name -> (low, high, log scale); units: gains 1/s (lam), N m (k0), N m s^2 (c2), rad/s (eps),
 # rad (alpha0), rad/s (nu0, omega)
@@ -33,6 +35,7 @@ BOUNDS = {
     "alpha0": (-math.pi, math.pi, False),
     "nu0": (-10.0, 10.0, False),
     "omega": (1.5, 8.0, True),
+    GAIN: (-2.0, 2.0, False),  # rad or rad/s per rad or rad/s of deviation (see jaxbrach.StrideFeedback)
 }
 
 
@@ -55,7 +58,8 @@ class Space:
         stages: length ``S`` of the oscillator schedule (stride ``k`` uses entry ``min(k, S-1)``;
             ``S = 2`` separates the swing-up from the climbing strides).
         tuned: names tuned (gains and/or ``alpha0, nu0, omega``; a schedule name tunes all its
-            ``S`` entries).
+            ``S`` entries; ``"gain"`` tunes the stride feedback's ``S x 3 x 4`` gain, whose
+            ``z = 0`` is gain 0).
         fixed: values of everything not tuned, as ``((name, value-tuple), ...)`` (hashable).
     """
 
@@ -69,11 +73,19 @@ class Space:
         return CONTROLLERS[self.controller][1]
 
     @property
+    def feedback(self) -> bool:
+        return GAIN in self.tuned
+
+    @property
     def entries(self) -> tuple[tuple[str, int], ...]:
-        """``(name, schedule index)`` of each coordinate of ``z`` (index 0 for gains)."""
+        """``(name, schedule index)`` of each coordinate of ``z`` (index 0 for controller gains;
+        the feedback gain's ``FEEDBACK_SIZE`` coordinates per stride all carry that stride's index)."""
         out = []
         for name in self.tuned:
-            out += [(name, i) for i in range(self.stages if name in SCHEDULE else 1)]
+            if name == GAIN:
+                out += [(name, i) for i in range(self.stages) for _ in range(FEEDBACK_SIZE)]
+            else:
+                out += [(name, i) for i in range(self.stages if name in SCHEDULE else 1)]
         return tuple(out)
 
     @property
@@ -95,15 +107,21 @@ class Space:
         out = {k: (v if k in SCHEDULE else v[0]) for k, v in out.items()}
         for name in self.tuned:
             idx = [j for j, (n, _) in enumerate(self.entries) if n == name]
-            out[name] = x[idx[0]] if name not in SCHEDULE else x[jnp.array(idx)]
+            if name == GAIN:
+                out[name] = x[jnp.array(idx)].reshape(self.stages, 3, 4)
+            else:
+                out[name] = x[idx[0]] if name not in SCHEDULE else x[jnp.array(idx)]
         return out
 
     def inverse(self, values: dict) -> np.ndarray:
         """The ``z`` that gives ``values`` (clipped just inside the bounds)."""
         lo, hi, log = self._bounds()
+        gain = np.asarray(values.get(GAIN, np.zeros((self.stages, 3, 4))), float).reshape(-1)
         x = np.array([np.broadcast_to(np.asarray(values[n], float), (self.stages,))[i] if n in SCHEDULE
-                      else float(values[n]) for n, i in self.entries])
-        u = np.where(log, np.log(np.abs(x)), x)
+                      else float(values[n]) for n, i in self.entries if n != GAIN])
+        if self.feedback:  # the gain's coordinates are the last ones (it is tuned last)
+            x = np.concatenate([x, gain])
+        u = np.where(log, np.log(np.where(log, np.abs(x), 1.0)), x)
         frac = np.clip((u - lo) / (hi - lo), 1e-4, 1 - 1e-4)
         return np.log(frac / (1 - frac)).astype(np.float32)
 
@@ -120,17 +138,18 @@ class Space:
         )
 
 
-def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = None) -> Space:
+def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = None, feedback: bool = False) -> Space:
     """A :class:`Space` for ``controller``; default: tune every gain and the whole schedule.
 
-    ``fixed`` gives the values of what is not tuned (default: the seed's hand-tuned ones).
+    ``fixed`` gives the values of what is not tuned (default: the seed's hand-tuned ones);
+    ``feedback`` adds the stride feedback's gain (its coordinates come last).
     """
     if controller not in CONTROLLERS:
         raise jb.InputError(f"controller={controller!r} is not one of: {', '.join(CONTROLLERS)}")
     if int(stages) != stages or stages < 1:
         raise jb.InputError(f"stages={stages} must be an integer >= 1")
     gains = CONTROLLERS[controller][1]
-    tuned = tuple(gains + SCHEDULE) if tuned is None else tuple(tuned)
+    tuned = tuple(gains + SCHEDULE) if tuned is None else tuple(n for n in tuned if n != GAIN)
     for name in tuned:
         if name not in gains + SCHEDULE:
             raise jb.InputError(f"cannot tune {name!r} for {controller}; choose from: {', '.join(gains + SCHEDULE)}")
@@ -138,4 +157,4 @@ def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = Non
     if fixed:
         base.update({k: np.broadcast_to(np.asarray(v, float), np.shape(base[k])) for k, v in fixed.items()})
     frozen = tuple((k, tuple(float(x) for x in np.atleast_1d(v))) for k, v in base.items() if k not in tuned)
-    return Space(controller=controller, stages=int(stages), tuned=tuned, fixed=frozen)
+    return Space(controller=controller, stages=int(stages), tuned=tuned + ((GAIN,) if feedback else ()), fixed=frozen)

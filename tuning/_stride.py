@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import jaxbrach as jb
+from jaxbrach._params_file import provenance_now
 
 from ._objective import Task, evaluate
 from ._progress import Progress
@@ -62,7 +64,8 @@ def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max
     ``restarts`` Gauss-Newton candidates per stride start spread over :data:`RANGES` (a
     stratified design over the names in ``tuned``) and take ``iterations`` steps each. Returns the JSON-ready report: the replayed result
     (``stride_lengths``, ``max_error`` m, ``within_tol``), the schedule and its ``replay``
-    command, the rollouts used and the wall time. ``max_swings``: forward swings allowed per
+    command (``jaxbrach run --params``; the file is written in ``OUT/params``, or a temporary
+    folder without ``out``), the rollouts used and the wall time. ``max_swings``: forward swings allowed per
     stride (``None``: any number; 1: single-swing strides).
     """
     duration = float(2.0 * strides if duration is None else duration)
@@ -105,8 +108,11 @@ def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max
         z[:, k:] = best_zk[pick][:, None]
     z = z.reshape(-1)
     wall = bar.close()
-    rec = record(task, rounded(sp, z), float(slope))
-    seed_rec = record(task, plain(sp, base), float(slope))
+    folder = os.path.join(tempfile.mkdtemp(prefix="jaxbrach-stride-") if out is None else out, "params")
+    os.makedirs(folder, exist_ok=True)
+    rec = record(task, rounded(sp, z), float(slope), os.path.join(folder, f"stride-slope-{float(slope):.2f}.json"),
+                 file_dt=dt, provenance=provenance_now("python -m tuning stride", target=target))
+    seed_rec = record(task, plain(sp, base), float(slope), os.path.join(folder, "seed-values.json"), file_dt=dt)
     errors = [abs(v - target) for v in rec["stride_lengths"]]
     rec.update({
         "target": target,
@@ -118,7 +124,6 @@ def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max
         "wall_s": wall,
     })
     if out is not None:
-        os.makedirs(out, exist_ok=True)
         _atomic_text(os.path.join(out, "stride.json"), json.dumps(rec, indent=1) + "\n")
     return rec
 

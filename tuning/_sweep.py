@@ -21,24 +21,34 @@ wall times are reported.)
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import os
+import shlex
+import sys
+import tempfile
+import time
 
+import jax
 import numpy as np
 
-from . import _checkpoint
+import jaxbrach as jb
 from jaxbrach import InputError
+from jaxbrach._params_file import provenance_now
 
-from ._curriculum import Beam, curriculum
+from . import _checkpoint
+from ._curriculum import Beam, curriculum, nudges
 from ._objective import Task, perturbations
-from ._optimize import Settings, fingerprint, gradient_tune, random_search, values
+from ._optimize import Settings, fingerprint, gradient_tune, per_row, random_search, samples_of, values
 from ._replay import plain, record, rounded
 from ._space import seed_values, space
 
 REACH = 0.1  # rad, how far down the slope a continuation looks for a starting point
+DEFAULT_ROBUST = "mass=0.05,inertia=0.05,com=0.05,q0=0.016"  # +-5 % of each link's values, +-0.05 rad start
+HOLDOUT_OFFSET = 1_000_003  # the held-out seed's distance from the tuner's (which uses seed and seed + 1)
 FIELDS = ("slope", "strides", "success", "mean_stride", "climb_rate", "max_abs_torque", "objective",
-          "random_objective", "seed_objective", "success_rate")
+          "random_objective", "seed_objective", "success_rate", "params_file")
 
 
 def _atomic_text(path: str, text: str) -> None:
@@ -74,9 +84,18 @@ def centers(space, slopes, previous: dict | None, seed: np.ndarray) -> np.ndarra
     return out
 
 
+def _arms(robust: tuple, feedback: bool, compare: bool) -> tuple[str, ...]:
+    """The tuned arms, the main one (the sweep's result) first: ``nominal`` (no perturbation),
+    ``robust`` (the robust objective) and ``feedback`` (robust, with stride feedback)."""
+    main = "nominal" if not robust else "feedback" if feedback else "robust"
+    others = ("nominal", "robust", "feedback") if compare else ()
+    return (main,) + tuple(a for a in others if a != main)
+
+
 def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e-3, stages=None,
-          restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=0, seed=0, out=None, init=None,
-          max_swings=1, search="curriculum", beam=16, fan=64, progress=True) -> dict:
+          restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=DEFAULT_ROBUST, samples=16, cvar=1.0,
+          feedback=True, compare=True, holdout=1000, holdout_seed=None, file_dt=1e-3, seed=0, out=None,
+          init=None, max_swings=1, search="curriculum", beam=16, fan=64, devices=None, progress=True) -> dict:
     """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
 
     ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.5 s`` per
@@ -85,117 +104,243 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     stride: :mod:`._curriculum`, with ``beam`` members x ``fan`` draws per level and Adam from
     ``restarts`` of them for ``iterations``) or ``"global"`` (all parameters at once, with
     ``stages`` schedule entries, default 2: swing-up and climbing; ``init``: a previous sweep
-    report (dict) to continue from, see :func:`centers`). With ``out`` (a folder), the
-    optimiser state is checkpointed there and an interrupted sweep resumes; results are written
-    as ``sweep.json``, ``sweep.csv``, ``sweep.md`` and ``sweep.png``.
+    report (dict) to continue from, see :func:`centers`).
+
+    Robustness: ``robust`` (Monte-Carlo axes, ``jaxbrach.parse_axes`` syntax or its output;
+    ``"none"``/``()``: nominal tuning) perturbs ``samples`` training rollouts per evaluation,
+    scored by their mean ``J`` (``cvar`` < 1: the mean of that worst fraction); ``feedback``
+    tunes a stride feedback too (curriculum only). The main arm is the sweep's result, against a
+    random-search baseline at equal rollouts; with ``compare`` the other arms (``nominal``,
+    ``robust``, ``feedback``) are tuned too, for the comparison. Every arm's result per slope is
+    written as a parameter file ``OUT/params/ARM-slope-X.json`` at ``file_dt`` (s), replayed
+    through ``jaxbrach run --params``, and (``holdout`` > 0) run through the Monte-Carlo runner
+    on ``holdout`` fresh draws of the same protocol (seed ``holdout_seed``, default
+    ``seed + HOLDOUT_OFFSET``: never used by the tuner), as are the seed's parameters at 0.1 rad.
+    The optimiser state is checkpointed in ``out`` (default: a new temporary folder) and an
+    interrupted sweep resumes; results are written as ``sweep.json``, ``.csv``, ``.md``, ``.png``.
     """
     if search not in ("curriculum", "global"):
         raise InputError(f"search={search!r} is not one of: curriculum, global")
-    if search == "curriculum" and robust:
-        raise InputError("--robust needs --search global (the curriculum does not do robust tuning)")
+    robust = jb.parse_axes(robust) if isinstance(robust, str) else tuple(robust)
+    if search == "global" and robust and feedback:
+        raise InputError("stride feedback needs --search curriculum (use --no-feedback with --search global)")
+    if int(holdout) != holdout or holdout < 0:
+        raise InputError(f"holdout={holdout} must be an integer >= 0 (0: no held-out evaluation)")
     slopes = np.asarray(slopes, np.float32)
-    duration = float((2.0 if search == "curriculum" else 1.5) * strides if duration is None else duration)
+    duration = float((2.0 * strides if search == "curriculum" else 1.5 * strides) if duration is None else duration)
     stages = strides if search == "curriculum" else (2 if stages is None else stages)
-    task = Task(space=space(controller, stages), strides=strides, duration=duration, u_max=u_max, dt=dt,
-                robust=robust, max_swings=max_swings).validate()
+    protocol = robust or jb.parse_axes(DEFAULT_ROBUST)  # what the held-out evaluation perturbs
+    holdout_seed = seed + HOLDOUT_OFFSET if holdout_seed is None else int(holdout_seed)
+    if holdout_seed in (seed, seed + 1):
+        raise InputError(f"holdout_seed={holdout_seed} is a seed the tuner uses (seed and seed + 1); choose another")
+    # the protocol's sizes checked on the task's scenario at every slope, before anything compiles
+    probe = Task(space=space(controller, stages), strides=strides, duration=duration, u_max=u_max, dt=dt,
+                 max_swings=max_swings).validate()
+    for slope in slopes:
+        jb.Study(scenario=probe.scenario(float(slope)), n=1, design="random", axes=protocol).validate()
     settings = Settings(iterations=iterations, lr=lr)
-    pert = perturbations(robust, seed) if robust else None
-    n_slopes, dim = len(slopes), task.space.dim
-    seed_z = task.space.inverse(seed_values(controller, stages))
-    if out is not None:
-        os.makedirs(out, exist_ok=True)
-    if search == "curriculum":
-        sizes = Beam(beam, fan, restarts).validate()
-        key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), beam=repr(sizes),
-                          seed=seed)
-        arms = {arm: curriculum(task, slopes, seed_z, sizes, settings, arm=arm, seed=seed, pert=pert, folder=out,
-                                fingerprint=key, progress=progress) for arm in ("gradient", "random")}
-        # replay each arm's whole final beam
-        grad_cand, rand_cand = (arms[a]["beam_z"] for a in ("gradient", "random"))
-        budget = {"rollouts_per_slope": int(arms["gradient"]["rollouts"]), "beam": beam, "fan": fan,
-                  "restarts": restarts, "iterations": iterations, "robust_samples": robust}
-        wall = {arm: float(r["wall"]) for arm, r in arms.items()}
-    else:
-        center = centers(task.space, slopes, init, seed_z)
-        key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), sigma=sigma, seed=seed,
-                          center=center.tolist())
-        paths = {k: None if out is None else os.path.join(out, f"{k}.npz") for k in ("explore", "extra", "adam")}
+    out = tempfile.mkdtemp(prefix="jaxbrach-sweep-") if out is None else out
+    os.makedirs(os.path.join(out, "params"), exist_ok=True)
+    arms = _arms(robust, feedback and search == "curriculum", compare and search == "curriculum")
+    t_start = time.perf_counter()
+    tuned, wall, budget = {}, {}, {}
+    for arm in arms:
+        arm_axes = () if arm == "nominal" else protocol
+        task = Task(space=space(controller, stages, feedback=arm == "feedback"), strides=strides, duration=duration,
+                    u_max=u_max, dt=dt, robust=arm_axes, samples=samples if arm_axes else 0,
+                    cvar=cvar if arm_axes else 1.0, max_swings=max_swings).validate()
+        folder = os.path.join(out, arm)
+        os.makedirs(folder, exist_ok=True)
+        searches = ("gradient", "random") if arm == arms[0] else ("gradient",)
+        tuned[arm] = _tune(task, slopes, settings, search=search, searches=searches, beam=beam, fan=fan,
+                           restarts=restarts, iterations=iterations, sigma=sigma, seed=seed, init=init, folder=folder,
+                           progress=progress, label=arm)
+        wall[arm], budget[arm] = tuned[arm]["wall"], tuned[arm]["budget"]
 
-        def explore(label, rng_seed, include):
-            def run():
-                r = random_search(task, slopes, center, restarts * iterations, restarts, keep=restarts, sigma=sigma,
-                                  seed=rng_seed, include_center=include, pert=pert, progress=progress, label=label)
-                return {k: np.asarray(v) for k, v in r.items()}
-            return run() if out is None else _cached_random(paths[label], key, run)
+    def file_of(arm, slope):
+        return os.path.join(out, "params", f"{arm}-slope-{float(slope):.2f}.json")
 
-        first = explore("explore", seed, True)
-        extra = explore("extra", seed + 1, False)
-        z0 = first["top_z"].reshape(n_slopes * restarts, dim)
-        adam = gradient_tune(task, np.repeat(slopes, restarts), z0, settings, pert=pert, checkpoint=paths["adam"],
-                             fingerprint=key, progress=progress)
-        # Each method replays 2R candidates per slope, the best of each half of its budget, and
-        # reports its best replay: a batched and a single float32 rollout (and the eagerly computed
-        # parameter values) can differ in the last bits, which flips marginal grasps.
-        grad_cand = np.concatenate([adam["best_z"].reshape(n_slopes, restarts, dim), first["top_z"]], axis=1)
-        rand_cand = np.concatenate([first["top_z"], extra["top_z"]], axis=1)
-        budget = {"rollouts_per_slope": int(2 * restarts * iterations), "restarts": restarts,
-                  "iterations": iterations, "adam_iterations_run": int(adam["iterations"]),
-                  "robust_samples": robust}
-        wall = {"explore": float(first["wall"]), "random_extra": float(extra["wall"]), "adam": float(adam["wall"])}
-
-    def best_replay(cands, slope):
-        recs = [record(task, rounded(task.space, z), slope) for z in cands]
-        return max(recs, key=lambda r: r["objective"])
-
-    results, baseline, grad_z = [], [], []
+    command = ("python -m tuning " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+               if sys.argv[0].endswith(("tuning", "__main__.py")) else "tuning.sweep(...)")
+    provenance = provenance_now(command, seed=seed)
+    results, baseline, arm_results = [], [], {a: [] for a in arms}
+    for arm in arms:
+        t = tuned[arm]
+        for i, slope in enumerate(slopes):
+            path = file_of(arm, slope)
+            z = _select(t["task"], t["gradient"][i], float(slope), t["check"], file_dt, i)
+            rec = record(t["task"], rounded(t["task"].space, z), float(slope), path, file_dt=file_dt,
+                         provenance={**provenance, "arm": arm, "objective_tuned": float(t["value"][i])})
+            arm_results[arm].append(rec)
+    main = arms[0]
+    t = tuned[main]
     for i, slope in enumerate(slopes):
-        rec = best_replay(grad_cand[i], float(slope))
-        rnd = best_replay(rand_cand[i], float(slope))
-        ref = record(task, plain(task.space, seed_values(controller, stages)), float(slope))
+        rec = dict(arm_results[main][i])
+        z_rand = _select(t["task"], t["random"][i], float(slope), t["check"], file_dt, i)
+        rnd = record(t["task"], rounded(t["task"].space, z_rand), float(slope), file_of("random", slope),
+                     file_dt=file_dt, provenance={**provenance, "arm": f"{main} (random search)"})
+        ref = record(t["task"], plain(t["task"].space, seed_values(controller, stages)), float(slope),
+                     file_of("seed-values", slope), file_dt=file_dt, provenance={**provenance, "arm": "seed values"})
         rec["random_objective"] = rnd["objective"]
         rec["seed_objective"] = ref["objective"]
-        baseline.append({"slope": rnd["slope"], "strides": rnd["strides"], "objective": rnd["objective"],
-                         "params": rnd["params"], "replay": rnd["replay"]})
+        baseline.append({k: rnd[k] for k in ("slope", "strides", "objective", "params", "replay", "params_file")})
         results.append(rec)
-        grad_z.append(task.space.inverse(rec["params"]))
-    if robust:
-        rate = values(task, np.stack(grad_z), slopes, pert=pert, smooth=False)[1]
-        for rec, r in zip(results, rate):
-            rec["success_rate"] = float(r)
+    heldout = {}
+    if holdout:
+        heldout = _holdout(arm_results, slopes, protocol, holdout, holdout_seed, devices, progress)
+        for arm in arms:
+            for rec, h in zip(arm_results[arm], heldout["arms"][arm]):
+                rec["heldout"] = h
+        for rec, h in zip(results, heldout["arms"][main]):
+            rec["heldout"] = h
+            rec["success_rate"] = h["success_rate"]
     reached = [r["slope"] for r in results if r["success"]]
     wins = sum(r["objective"] > r["random_objective"] for r in results)
     ties = sum(r["objective"] == r["random_objective"] for r in results)
     report = {
         "results": results,
         "random_search": baseline,
+        "arms": {arm: [{k: r[k] for k in ("slope", "strides", "success", "objective", "params_file", "replay")}
+                       | ({"heldout": r["heldout"]} if "heldout" in r else {}) for r in arm_results[arm]]
+                 for arm in arms},
+        "seed_heldout": heldout.get("seed"),
         "highest_slope": max(reached) if reached else None,
-        "gradient_beats_random": {"wins": int(wins), "ties": int(ties), "slopes": n_slopes},
-        "budget": budget,
-        "wall_s": wall,
+        "gradient_beats_random": {"wins": int(wins), "ties": int(ties), "slopes": len(slopes)},
+        "budget": budget[main] | {"arms": budget},
+        "wall_s": {"tuning": wall, "total": time.perf_counter() - t_start},
         "task": {"controller": controller, "u_max": u_max, "strides": strides, "duration": duration, "dt": dt,
-                 "stages": stages, "max_swings": max_swings, "search": search, "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)"},
+                 "file_dt": file_dt, "stages": stages, "max_swings": max_swings, "search": search, "main_arm": main,
+                 "robust": _spec(robust), "samples": samples, "cvar": cvar, "holdout": holdout,
+                 "holdout_protocol": _spec(protocol), "holdout_seed": holdout_seed,
+                 "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)"},
+        "out": out,
     }
-    if out is not None:
-        write(report, out)
+    write(report, out)
     return report
 
 
+def _spec(axes: tuple) -> str:
+    """Axes back in ``--robust`` syntax (``none`` for none)."""
+    return ",".join(f"{a}={'/'.join(f'{v:g}' for v in sizes)}" for a, sizes in axes) or "none"
+
+
+def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iterations, sigma, seed, init, folder,
+          progress, label) -> dict:
+    """Run one arm's searches; per slope the candidates (z rows) of each search, best first."""
+    n_slopes, dim = len(slopes), task.space.dim
+    seed_z = task.space.inverse(seed_values(task.space.controller, task.space.stages))
+    pert = perturbations(task, slopes, seed) if task.robust else None
+    check = perturbations(task, slopes, seed + 1) if task.robust else nudges(task, slopes, seed)
+    if progress:
+        print(f"{label}: tuning {n_slopes} slope(s), robust {_spec(task.robust)} x {max(task.samples, 1)}", flush=True)
+    if search == "curriculum":
+        sizes = Beam(beam, fan, restarts).validate()
+        key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), beam=repr(sizes), seed=seed)
+        found = {arm: curriculum(task, slopes, seed_z, sizes, settings, arm=arm, seed=seed, pert=pert, check=check,
+                                 folder=folder, fingerprint=key, progress=progress) for arm in searches}
+        out = {arm: found[arm]["beam_z"] for arm in searches}
+        out["value"] = found["gradient"]["beam_value"][:, 0]
+        out["budget"] = {"rollouts_per_slope": int(found["gradient"]["rollouts"]), "beam": beam, "fan": fan,
+                         "restarts": restarts, "iterations": iterations, "robust_samples": task.samples}
+        out["wall"] = {arm: float(r["wall"]) for arm, r in found.items()}
+    else:
+        center = centers(task.space, slopes, init, seed_z)
+        key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), sigma=sigma, seed=seed,
+                          center=center.tolist())
+        paths = {k: os.path.join(folder, f"{k}.npz") for k in ("explore", "extra", "adam")}
+
+        def explore(name, rng_seed, include):
+            def run():
+                r = random_search(task, slopes, center, restarts * iterations, restarts, keep=restarts, sigma=sigma,
+                                  seed=rng_seed, include_center=include, pert=pert, progress=progress, label=name)
+                return {k: np.asarray(v) for k, v in r.items()}
+            return _cached_random(paths[name], key, run)
+
+        first = explore("explore", seed, True)
+        extra = explore("extra", seed + 1, False)
+        z0 = first["top_z"].reshape(n_slopes * restarts, dim)
+        adam = gradient_tune(task, np.repeat(slopes, restarts), z0, settings, pert=per_row(pert, restarts),
+                             checkpoint=paths["adam"], fingerprint=key, progress=progress)
+        # each method keeps 2R candidates per slope, the best of each half of its budget
+        out = {"gradient": np.concatenate([adam["best_z"].reshape(n_slopes, restarts, dim), first["top_z"]], axis=1),
+               "random": np.concatenate([first["top_z"], extra["top_z"]], axis=1),
+               "value": adam["best_value"].reshape(n_slopes, restarts).max(axis=1)}
+        out["budget"] = {"rollouts_per_slope": int(2 * restarts * iterations * max(task.samples, 1)),
+                         "restarts": restarts, "iterations": iterations,
+                         "adam_iterations_run": int(adam["iterations"]), "robust_samples": task.samples}
+        out["wall"] = {"explore": float(first["wall"]), "random_extra": float(extra["wall"]), "adam": float(adam["wall"])}
+    out["task"], out["check"] = task, check
+    return out
+
+
+def _select(task: Task, candidates, slope: float, check, file_dt: float, row: int):
+    """The candidate (row of ``candidates`` (C, D)) to keep: the best mean of its nominal ``J``
+    and its check-batch ``J`` at the file's step ``file_dt``, so that a result tuned at a coarse
+    step is chosen for how it does at the simulator's own."""
+    at_file_dt = dataclasses.replace(task, dt=file_dt, samples=samples_of(check))
+    n = len(candidates)
+    nominal, _ = values(at_file_dt, candidates, np.full(n, slope, np.float32))
+    checked, _ = values(at_file_dt, candidates, np.full(n, slope, np.float32),
+                        pert=per_row(jax.tree.map(lambda x: x[row:row + 1], check), n))
+    return candidates[int(np.argmax(0.5 * (nominal + checked)))]
+
+
+def _holdout(arm_results: dict, slopes, protocol: tuple, n: int, seed: int, devices, progress) -> dict:
+    """Held-out success (Wilson 95 % interval) of every arm's file on ``n`` fresh Monte-Carlo draws."""
+
+    def study_of(path, **extra):
+        sc = jb.load_params(path)
+        kind = {jb.FeedbackLinearization: "fl", jb.SlidingMode: "smc"}[type(sc.controller)]
+        result = jb.run_study(jb.Study(scenario=sc, n=n, seed=seed, design="random", axes=protocol,
+                                       controllers=(kind,), **extra), devices=devices, progress=progress)
+        (tally,) = result.tallies[kind]
+        low, high = jb.wilson(tally.successes, tally.n)
+        return {"success_rate": tally.successes / tally.n, "ci_low": low, "ci_high": high, "n": tally.n,
+                "successes": int(tally.successes), "params_file": path, "seed": seed, "protocol": _spec(protocol)}
+
+    out = {"arms": {arm: [study_of(r["params_file"]) for r in recs] for arm, recs in arm_results.items()}}
+    if any(abs(float(s) - 0.1) < 1e-6 for s in slopes):
+        folder = os.path.dirname(arm_results[next(iter(arm_results))][0]["params_file"])
+        path = os.path.join(folder, "seed-climb-fl.json")
+        jb.save_params(path, jb.scenario("climb-fl"))
+        out["seed"] = study_of(path) | {"note": "the seed's climb-fl as the seed runs it (6 strides, no swing limit)"}
+    return out
+
+
+def _rate(h) -> str:
+    return "-" if h is None else f"{h['success_rate']:.1%} [{h['ci_low']:.1%}, {h['ci_high']:.1%}]"
+
+
 def table(report: dict) -> str:
-    """Markdown table of a sweep report."""
+    """Markdown tables of a sweep report: the main arm's results, then held-out success per arm."""
     k = report["task"]["strides"]
     lines = [f"| slope (rad) | strides (of {k}) | mean stride (m) | climb rate (m/s) | peak torque (N m) "
-             "| J tuned | J random | J seed |", "|---|---|---|---|---|---|---|---|"]
+             "| J tuned | J random | J seed | held-out success |", "|---|---|---|---|---|---|---|---|---|"]
     for r in report["results"]:
         lines.append(f"| {r['slope']:.3f} | {r['strides']} | {r['mean_stride']:.3f} | {r['climb_rate']:.3f} "
                      f"| {r['max_abs_torque']:.2f} | {r['objective']:.3f} | {r['random_objective']:.3f} "
-                     f"| {r['seed_objective']:.3f} |")
+                     f"| {r['seed_objective']:.3f} | {_rate(r.get('heldout'))} |")
     best = report["highest_slope"]
     g = report["gradient_beats_random"]
-    swings = report["task"].get("max_swings")
+    task = report["task"]
+    swings = task.get("max_swings")
     kind = "single-swing strides" if swings == 1 else "strides" if swings is None else f"strides of <= {swings} swings"
-    lines += ["", f"Highest slope with {k} {kind}: {'none' if best is None else f'{best:.3f} rad'}. "
+    lines += ["", f"Highest slope with {k} {kind} (nominal replay at dt = {task['file_dt'] * 1e3:g} ms): "
+              f"{'none' if best is None else f'{best:.3f} rad'}. Main arm: {task['main_arm']}. "
               f"Gradient tuning beats random search on {g['wins']} of {g['slopes']} slopes "
               f"({g['ties']} ties) at {report['budget']['rollouts_per_slope']} rollouts per slope."]
+    if task.get("holdout"):
+        arms = list(report["arms"])
+        lines += ["", f"Held-out success (n = {task['holdout']}, seed {task['holdout_seed']}, "
+                  f"{task['holdout_protocol']}, dt = {task['file_dt'] * 1e3:g} ms; 95 % Wilson interval; "
+                  "nominal replay strides in parentheses):", "",
+                  "| slope (rad) | " + " | ".join(arms) + " |", "|---|" + "---|" * len(arms)]
+        for i, r in enumerate(report["results"]):
+            cells = [f"{_rate(report['arms'][a][i].get('heldout'))} ({report['arms'][a][i]['strides']})" for a in arms]
+            lines.append(f"| {r['slope']:.3f} | " + " | ".join(cells) + " |")
+        if report.get("seed_heldout"):
+            lines += ["", f"The seed's climb-fl (0.1 rad, as the seed runs it: 6 strides, no swing limit), "
+                      f"same protocol: {_rate(report['seed_heldout'])}."]
     return "\n".join(lines) + "\n"
 
 
@@ -203,12 +348,12 @@ def write(report: dict, out: str) -> None:
     """``sweep.json``, ``sweep.csv``, ``sweep.md`` and ``sweep.png`` in ``out`` (atomic writes)."""
     _atomic_text(os.path.join(out, "sweep.json"), json.dumps(report, indent=1) + "\n")
     buf = io.StringIO()
-    names = list(FIELDS) + [f"param_{k}" for k in report["results"][0]["params"]] + ["replay"]
+    names = list(FIELDS) + [f"param_{k}" for k in report["results"][0]["params"] if k != "gain"] + ["replay"]
     w = csv.writer(buf)
     w.writerow(names)
     for r in report["results"]:
         row = [r.get(f, "") for f in FIELDS]
-        row += [";".join(map(str, v)) if isinstance(v, list) else v for v in r["params"].values()]
+        row += [";".join(map(str, v)) if isinstance(v, list) else v for k, v in r["params"].items() if k != "gain"]
         w.writerow(row + [r["replay"]])
     _atomic_text(os.path.join(out, "sweep.csv"), buf.getvalue())
     _atomic_text(os.path.join(out, "sweep.md"), table(report))
@@ -216,28 +361,42 @@ def write(report: dict, out: str) -> None:
 
 
 def figure(report: dict, path: str) -> None:
-    """Strides achieved and climb rate against slope; the highest reachable slope marked."""
-    import matplotlib
+    """Held-out success against slope per arm (95 % intervals; the seed's at 0.1 rad; without a
+    held-out evaluation the nominal climb rate), and the main arm's strides (nominal replay)
+    against the random-search baseline."""
+    import matplotlib  # noqa: PLC0415 (only when a figure is written)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415
 
     res, rnd = report["results"], report["random_search"]
-    slopes = [r["slope"] for r in res]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
-    a.plot(slopes, [r["strides"] for r in res], "o-", label="gradient-tuned")
-    a.plot(slopes, [r["strides"] for r in rnd], "s--", label="random search (same budget)")
+    slopes = np.array([r["slope"] for r in res])
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10.5, 3.9))
+    if report["task"].get("holdout"):
+        width = 0.012 * (len(report["arms"]) - 1)
+        for j, (arm, recs) in enumerate(report["arms"].items()):
+            h = [r["heldout"] for r in recs]
+            rate = np.array([x["success_rate"] for x in h])
+            err = np.clip([[x["success_rate"] - x["ci_low"] for x in h], [x["ci_high"] - x["success_rate"] for x in h]], 0, 1)
+            a.errorbar(slopes + (j * 0.012 - width / 2), rate, yerr=err, fmt="o-", capsize=2, label=arm)
+        if report.get("seed_heldout"):
+            x = report["seed_heldout"]
+            a.errorbar([0.1], [x["success_rate"]], yerr=np.clip([[x["success_rate"] - x["ci_low"]], [x["ci_high"] - x["success_rate"]]], 0, 1),
+                       fmt="k*", ms=9, capsize=2, label="seed's climb-fl")
+        a.set_ylim(-0.03, 1.03)
+        a.set_ylabel(f"held-out success (n = {report['task']['holdout']})")
+        a.set_title(report["task"]["holdout_protocol"], fontsize=8)
+        a.legend(fontsize=7, loc="lower left")
+    else:  # no held-out evaluation: the climb rate of the nominal successes
+        a.plot(slopes, [r["climb_rate"] if r["success"] else np.nan for r in res], "o-")
+        a.set_ylabel("climb rate (m/s), nominal successes")
     a.set_xlabel("slope (rad)")
-    a.set_ylabel("strides achieved")
-    b.plot(slopes, [r["climb_rate"] if r["success"] else np.nan for r in res], "o-")
+    b.plot(slopes, [r["strides"] for r in res], "o-", label=f"{report['task']['main_arm']}, gradient")
+    b.plot(slopes, [r["strides"] for r in rnd], "s--", label="random search (same budget)")
     b.set_xlabel("slope (rad)")
-    b.set_ylabel("climb rate (m/s), successes")
-    best = report["highest_slope"]
-    if best is not None:
-        for ax in (a, b):
-            ax.axvline(best, color="k", lw=0.8, ls=":")
-        a.set_title(f"highest slope with {report['task']['strides']} strides: {best:.2f} rad")
-    a.legend(loc="lower left", fontsize=8)
+    b.set_ylabel("strides made, nominal replay")
+    b.set_ylim(-0.2, report["task"]["strides"] + 0.2)
+    b.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
     tmp = f"{path}.tmp{os.getpid()}.png"
     fig.savefig(tmp, dpi=110)
