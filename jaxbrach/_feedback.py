@@ -80,7 +80,7 @@ def stride_start_setting(osc: Oscillator, fb: StrideFeedback | None, k, q, dq) -
     if fb is None:
         return setting
     j = jnp.minimum(k, fb.gain.shape[-3] - 1)
-    gain, ref = fb.gain[j], fb.reference[j]
+    gain, ref = jnp.asarray(fb.gain)[j], jnp.asarray(fb.reference)[j]  # numpy leaves too (a scenario built by hand)
     deviation = (*wrap_angle(q - ref[:2]), *(dq - ref[2:]))
     # written out: under vmap a matrix product is a separate kernel call on XLA's CPU backend
     d_alpha0, d_nu0, d_omega = (sum((row[i] * deviation[i] for i in range(1, 4)), row[0] * deviation[0])
