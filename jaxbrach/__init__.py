@@ -6,7 +6,7 @@ hybrid grasps on a sloped member or ladder, batched RK4 rollouts in ``lax.scan``
 """
 
 from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics, limit_torque
-from ._disturbance import Disturbance
+from ._disturbance import Disturbance, Pulses
 from ._dynamics import (
     ModelTerms,
     acceleration,
@@ -35,6 +35,7 @@ from ._montecarlo import (
 from ._oscillator import Oscillator, oscillator
 from ._params_file import load_params, save_params
 from ._plot import animate_rollout, link_positions, plot_configurations, plot_panels
+from ._robustness import CRITERIA, robustness
 from ._robot import Chain, Link, Robot, chain, paper_robot, validate_robot
 from ._rollout import (
     FAILURES,
@@ -68,7 +69,9 @@ __all__ = [
     "FAILURES",
     "OMEGA_FLOOR",
     "Chain",
+    "CRITERIA",
     "Disturbance",
+    "Pulses",
     "Draw",
     "FeedbackLinearization",
     "InputError",
@@ -88,6 +91,7 @@ __all__ = [
     "State",
     "StrideFeedback",
     "Study",
+    "robustness",
     "StudyResult",
     "Summary",
     "TargetDynamics",

@@ -29,8 +29,21 @@ random design:
                  ``Study.impulse_window`` (default the first half of the horizon).
     ``slope``    slope error +- s rad of the member.
     ``capture``  grasp capture tolerance reduced to ``capture_tol (1 - s)``.
+    ``pulses``   three Gaussian elbow-torque pulses (:class:`~jaxbrach.Pulses`, external to the
+                 motor) per rollout, each of amplitude uniform in ``[s/10, s]`` N m with a random
+                 sign and width (std) uniform in [0.05, 0.1] s, beginning at least 1 s apart and
+                 ending within the horizon (the same draw in both designs).
 
-Any of ``noise, q_noise, dq_noise, torque_noise, delay, impulse`` in a study makes every rollout
+One-parameter axes (signed sizes s; the grid uses exactly s, which may be negative; the random
+design draws uniformly within +- s): ``mass0``, ``mass1``, ``inertia0``, ``inertia1``, ``com0``,
+``com1`` (relative error s of that link's value; link 0 holds at the start),
+``wrist_viscous``, ``wrist_coulomb``, ``elbow_viscous``, ``elbow_coulomb`` (relative error s of
+that friction coefficient; s = -1 removes it), all in the plant only; ``response``: the
+actuator gain ``k = 1 + s`` of :class:`~jaxbrach.Disturbance` (first-order actuator, k in (0, 2]).
+
+A grid study's ``counts`` may give each point its own number of rollouts (default ``n`` each).
+
+Any of ``noise, q_noise, dq_noise, torque_noise, delay, impulse, response, pulses`` in a study makes every rollout
 of it (nominal point included) use the sampled-data controller of :class:`Disturbance` (torque
 computed once per 1 ms step from the measurement and held).
 
@@ -65,7 +78,7 @@ from jax.sharding import PartitionSpec
 
 from . import _dynamics as dyn
 from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics, controller_kind
-from ._disturbance import Disturbance
+from ._disturbance import Disturbance, Pulses
 from ._errors import InputError
 from ._robot import Link, Robot, chain, validate_robot
 from ._params_file import canonical, document
@@ -78,16 +91,25 @@ from ._world import Member
 AXES = (
     "q0", "mass", "inertia", "com", "friction", "torque", "noise", "q_noise", "dq_noise",
     "torque_noise", "delay", "impulse", "slope", "capture",
+    "mass0", "mass1", "inertia0", "inertia1", "com0", "com1",
+    "wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "response", "pulses",
 )  # fixed order: axis k draws from fold_in(rollout key, k) whatever else the study perturbs
-_MODEL_AXES = ("mass", "inertia", "com", "friction")
-_DISTURBANCE_AXES = ("noise", "q_noise", "dq_noise", "torque_noise", "delay", "impulse")
+LINK_AXES = ("mass0", "mass1", "inertia0", "inertia1", "com0", "com1")
+FRICTION_AXES = ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb")  # Robot's field names
+_SIGNED_AXES = LINK_AXES + FRICTION_AXES + ("response",)
+_MODEL_AXES = ("mass", "inertia", "com", "friction") + LINK_AXES + FRICTION_AXES
+_DISTURBANCE_AXES = ("noise", "q_noise", "dq_noise", "torque_noise", "delay", "impulse", "response", "pulses")
 _MAGNITUDE_AXES = ("torque", "noise", "q_noise", "dq_noise", "torque_noise", "delay", "impulse", "capture")
 _UNITS = {
     "q0": "of the range", "mass": "relative", "inertia": "relative", "com": "relative",
     "friction": "relative", "torque": "relative", "noise": "rad, rad/s", "q_noise": "rad",
     "dq_noise": "rad/s", "torque_noise": "N m", "delay": "s", "impulse": "rad/s",
-    "slope": "rad", "capture": "relative",
+    "slope": "rad", "capture": "relative", **{a: "relative, signed" for a in LINK_AXES + FRICTION_AXES},
+    "response": "actuator gain - 1", "pulses": "N m",
 }
+PULSES = 3  # torque pulses per rollout on the pulses axis
+PULSE_WIDTH = (0.05, 0.1)  # s, range of each pulse's std
+PULSE_GAP = 1.0  # s, least time between two pulses' starts
 Q0_CANDIDATES = 32
 Q0_MARGIN = 0.02  # m, how far below the member the elbow and gripper must start
 Q2_LIMIT = 0.9 * math.pi  # rad, largest |theta2| of a start
@@ -114,6 +136,8 @@ class Study:
         duration: s, horizon (default: the scenario's).
         target_strides: grasps that make a success (default: the scenario's).
         impulse_window: s, ``(t0, t1)`` of the impulse time (default ``(0, duration/2)``).
+        counts: grid design only: rollouts at each point of :attr:`points` (integers >= 0),
+            replacing ``n`` (default ``n`` at every point).
     """
 
     scenario: str = "climb-fl"
@@ -125,6 +149,7 @@ class Study:
     duration: float | None = None
     target_strides: int | None = None
     impulse_window: tuple | None = None
+    counts: tuple | None = None
 
     def __post_init__(self):
         if self.controllers is None:  # the default comparison: every kind the scenario offers
@@ -166,7 +191,7 @@ class Study:
 
     @property
     def active(self) -> frozenset:
-        return frozenset(a for a, sizes in self.axes if any(s > 0 for s in sizes))
+        return frozenset(a for a, sizes in self.axes if any(s != 0 for s in sizes))
 
     @property
     def points(self) -> list[tuple[str, str, float]]:
@@ -191,7 +216,7 @@ class Study:
 
     @property
     def total(self) -> int:
-        return self.n * len(self.points)
+        return self.n * len(self.points) if self.counts is None else int(sum(self.counts))
 
     def validate(self) -> "Study":
         validate_study(self)
@@ -284,15 +309,32 @@ def validate_study(study: Study) -> None:
         t0, t1 = study.impulse_window
         if not (0 <= t0 <= t1 <= study.config.duration):
             raise InputError(f"impulse_window={study.impulse_window} must satisfy 0 <= t0 <= t1 <= duration")
+    if study.counts is not None:
+        if study.design != "grid" or not isinstance(study.counts, tuple) or len(study.counts) != len(study.points):
+            raise InputError(f"counts must be a tuple of {len(study.points)} integers (one per point of a grid study)")
+        for p, c in enumerate(study.counts):
+            _integer(f"counts[{p}]", c, 0)
+        if sum(study.counts) < 1:
+            raise InputError("counts must add up to at least one rollout")
     for p, row in enumerate(study.sizes_table()):
-        if any(row[AXES.index(a)] > 0 for a in _MODEL_AXES):
-            validate_robot(_corner_robots(sc.robot, row), f"plant at {study.points[p][0]} (worst case)")
+        if any(row[AXES.index(a)] != 0 for a in _MODEL_AXES):
+            validate_robot(_corner_robots(sc.robot, row, study.design == "grid"), f"plant at {study.points[p][0]} (worst case)")
 
 
 def _check_size(study: Study, axis: str, s) -> None:
     sc = study.base
-    if not isinstance(s, (int, float, np.floating, np.integer)) or not math.isfinite(s) or s < 0:
-        raise InputError(f"{axis}={s!r} must be a finite size >= 0 ({_UNITS[axis]})")
+    signed = axis in _SIGNED_AXES and study.design == "grid"
+    if not isinstance(s, (int, float, np.floating, np.integer)) or not math.isfinite(s) or (s < 0 and not signed):
+        raise InputError(f"{axis}={s!r} must be a finite size{'' if signed else ' >= 0'} ({_UNITS[axis]})")
+    if axis in _SIGNED_AXES:
+        for e in (s,) if study.design == "grid" else (-s, s):
+            _check_signed(sc, axis, e)
+        return
+    if axis == "pulses":
+        span = (PULSES - 1) * PULSE_GAP + 6 * PULSE_WIDTH[1]
+        if study.config.duration < span:
+            raise InputError(f"pulses={s:g}: {PULSES} pulses {PULSE_GAP:g} s apart need a horizon of at least "
+                             f"{span:g} s, not {study.config.duration:g} s")
     limits = {"mass": 1.0, "inertia": 1.0, "torque": 1.0, "capture": 1.0}
     if axis in limits and s >= limits[axis]:
         raise InputError(f"{axis}={s:g} must be < 1 (a {s:.0%} error makes the value <= 0)")
@@ -315,12 +357,33 @@ def _check_size(study: Study, axis: str, s) -> None:
         raise InputError(f"delay={s:g} s must be <= 1 s")
 
 
-def _corner_robots(robot: Robot, row: np.ndarray) -> Robot:
+def _check_signed(sc: Scenario, axis: str, e: float) -> None:
+    """A one-parameter axis at signed relative error (or actuator gain - 1) ``e``."""
+    if axis == "response" and not -1 < e <= 1:
+        raise InputError(f"response={e:g} gives the actuator gain k = {1 + e:g}; k must be in (0, 2], so response in (-1, 1]")
+    if axis in FRICTION_AXES and e < -1:
+        raise InputError(f"{axis}={e:g} must be >= -1 (-1 removes that friction; below, it would be negative)")
+    if axis in LINK_AXES[:4] and e <= -1:
+        raise InputError(f"{axis}={e:g} must be > -1 (a {e:.0%} error makes the value <= 0)")
+    if axis in LINK_AXES[4:]:
+        link = sc.robot.links[int(axis[-1])]
+        top = float(link.com) * (1 + e)
+        if not 0 < top <= float(link.length):
+            raise InputError(f"{axis}={e:g} puts link {axis[-1]}'s COM at {top:.4g} m, off the "
+                             f"{float(link.length):g} m link; use {axis} in (-1, {float(link.length) / float(link.com) - 1:.3g}]")
+
+
+def _corner_robots(robot: Robot, row: np.ndarray, grid_design: bool) -> Robot:
     """Every corner of the model-error box at ``row`` as one batched robot (for validation)."""
-    links_axes = [(a, row[AXES.index(a)]) for a in ("mass", "inertia", "com")]
-    factors = []  # 6 factors: (mass, inertia, com) x 2 links, each at 1 - s or 1 + s
-    for _, s in links_axes:
-        factors += [(1 - s, 1 + s)] * 2
+
+    def own(axis):  # the one-parameter axis' factors: exact in the grid, +- |s| in the random design
+        s = row[AXES.index(axis)]
+        return (1 + s,) if grid_design else (1 - abs(s), 1 + abs(s))
+
+    factors = []  # 6 factors: (mass, inertia, com) x 2 links, each at a corner of its box
+    for quantity in ("mass", "inertia", "com"):
+        s = row[AXES.index(quantity)]
+        factors += [sorted({a * b for a in (1 - s, 1 + s) for b in own(f"{quantity}{k}")}) for k in range(2)]
     grid = np.array(np.meshgrid(*factors, indexing="ij")).reshape(6, -1)
     f = row[AXES.index("friction")]
     links = tuple(
@@ -332,15 +395,8 @@ def _corner_robots(robot: Robot, row: np.ndarray) -> Robot:
         )
         for k, link in enumerate(robot.links)
     )
-    lo = 1 - f
-    return dataclasses.replace(
-        robot,
-        links=links,
-        wrist_viscous=float(robot.wrist_viscous) * lo,
-        wrist_coulomb=float(robot.wrist_coulomb) * lo,
-        elbow_viscous=float(robot.elbow_viscous) * lo,
-        elbow_coulomb=float(robot.elbow_coulomb) * lo,
-    )
+    lowest = {a: float(getattr(robot, a)) * (1 - f) * min(own(a)) for a in FRICTION_AXES}
+    return dataclasses.replace(robot, links=links, **lowest)
 
 
 # --- controllers -----------------------------------------------------------------------------
@@ -419,8 +475,15 @@ def draw(study: Study, key, sizes) -> Draw:
     def spread(axis, shape):
         return 1.0 + size(axis) * (2.0 * uniform(axis, shape) - 1.0)
 
+    def signed(axis):
+        return size(axis) if grid else size(axis) * (2.0 * uniform(axis, ()) - 1.0)
+
+    def factors(shared, own):  # the shared axis' factors times each one-parameter axis' own
+        return spread(shared, (len(own),)) * (1.0 + jnp.stack([signed(a) for a in own]))
+
     nominal = sc.robot
-    fm, fi, fc, ff = spread("mass", (2,)), spread("inertia", (2,)), spread("com", (2,)), spread("friction", (4,))
+    fm, fi, fc = (factors(q, (f"{q}0", f"{q}1")) for q in ("mass", "inertia", "com"))
+    ff = factors("friction", FRICTION_AXES)
     links = tuple(
         Link(mass=link.mass * fm[k], inertia=link.inertia * fi[k], length=jnp.asarray(link.length, dtype),
              com=link.com * fc[k])
@@ -467,9 +530,25 @@ def draw(study: Study, key, sizes) -> Draw:
             delay_steps=jnp.minimum(delay, steps).astype(jnp.int32),
             impulse_time=jnp.where(strength > 0, t0 + (t1 - t0) * u_time, jnp.inf),
             impulse_dq=strength * jnp.stack([jnp.cos(angle), jnp.sin(angle)]),
+            response=1.0 + signed("response") if "response" in study.active else None,
+            pulses=_pulses(size("pulses"), uniform("pulses", (PULSES, 4)), config.duration)
+            if "pulses" in study.active else None,
         )
     return Draw(q0=q0, robot=robot, u_max=u_max, world=world, disturbance=disturbance,
                 model_error=bool(study.active & set(_MODEL_AXES)))
+
+
+def _pulses(s, u, duration: float) -> Pulses:
+    """:data:`PULSES` pulses of largest amplitude ``s`` (N m) from uniforms ``u`` (PULSES, 4).
+
+    Starts: sorted uniforms over the slack the gaps and the last pulse's length leave, plus
+    ``j`` gaps, so they are ``PULSE_GAP`` apart and every pulse ends within ``duration``.
+    """
+    lo, hi = PULSE_WIDTH
+    slack = duration - (PULSES - 1) * PULSE_GAP - 6.0 * hi
+    sign = jnp.where(u[:, 2] < 0.5, -1.0, 1.0)
+    return Pulses(start=jnp.sort(u[:, 3]) * slack + PULSE_GAP * jnp.arange(PULSES, dtype=u.dtype),
+                  width=lo + (hi - lo) * u[:, 0], amplitude=sign * s * (0.1 + 0.9 * u[:, 1]))
 
 
 def _start(study: Study, world: Member, s, u) -> jax.Array:
@@ -520,7 +599,12 @@ def _draws(study: Study, table, indices):
 
 
 def _point_of(study: Study, indices):
-    return jnp.minimum(indices // study.n, len(study.points) - 1) if study.design == "grid" else 0 * indices
+    if study.design == "random":
+        return 0 * indices
+    if study.counts is not None:
+        ends = jnp.asarray(np.cumsum(study.counts), jnp.asarray(indices).dtype)
+        return jnp.minimum(jnp.searchsorted(ends, indices, side="right"), len(study.points) - 1)
+    return jnp.minimum(indices // study.n, len(study.points) - 1)
 
 
 def apply_draw(params: SimParams, d: Draw) -> SimParams:
@@ -803,6 +887,7 @@ class StudyResult:
         study = {
             "scenario": s.base.name, "n": s.n, "seed": s.seed, "design": s.design,
             "axes": {a: list(sizes) for a, sizes in s.axes}, "controllers": list(s.controllers),
+            **({"counts": list(s.counts)} if s.counts is not None else {}),
             "duration_s": s.config.duration, "dt_s": s.config.dt, "target_strides": s.config.target_strides,
             "controller_params": {k: {"type": type(ctrls[k][0]).__name__,
                                       **{f.name: float(getattr(ctrls[k][0], f.name))

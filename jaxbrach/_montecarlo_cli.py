@@ -88,14 +88,15 @@ def _devices(n):
     return None  # caller re-executes
 
 
-def _reexec(args):
+def _reexec(args, argv=None):
+    """Re-run the command (``argv``, default this montecarlo command's) with ``args.devices`` forced."""
     env = dict(os.environ)
     flags = [f for f in env.get("XLA_FLAGS", "").split() if "xla_force_host_platform_device_count" not in f]
     env["XLA_FLAGS"] = " ".join(flags + [f"--xla_force_host_platform_device_count={args.devices}"])
     env[_REEXEC] = str(args.devices)
     sys.stdout.flush()
     sys.stderr.flush()
-    os.execve(sys.executable, [sys.executable, "-m", "jaxbrach", *_argv(args)], env)
+    os.execve(sys.executable, [sys.executable, "-m", "jaxbrach", *(_argv(args) if argv is None else argv)], env)
 
 
 def table(doc: dict) -> str:
@@ -223,21 +224,27 @@ def run(args) -> int:
     doc = result.to_json()
     if args.params is not None:
         doc["study"]["params_file"] = os.path.abspath(args.params)
-    if args.json == "-":
-        json.dump(doc, sys.stdout, indent=1)
-        sys.stdout.write("\n")
-    else:
-        print(table(doc))
-        if args.json is not None:
-            write_json(doc, args.json)
-            print(f"wrote {args.json}")
-        run_info = doc["run"]
-        print(f"{study.total} rollouts x {len(study.controllers)} controllers in {run_info['wall_s']:.1f} s "
-              f"on {run_info['devices']} {run_info['platform']} device(s), chunk {run_info['chunk']}")
+    run_info = doc["run"]
+    report(doc, args.json, table(doc),
+           f"{study.total} rollouts x {len(study.controllers)} controllers in {run_info['wall_s']:.1f} s "
+           f"on {run_info['devices']} {run_info['platform']} device(s), chunk {run_info['chunk']}")
     if args.plot is not None:
         for path in plots(doc, args.plot):
             print(f"wrote {path}", file=sys.stderr if args.json == "-" else sys.stdout)
     return 0
+
+
+def report(doc: dict, json_path: str | None, text: str, summary: str) -> None:
+    """``json_path`` ``"-"``: the JSON on stdout; else ``text``, the JSON written to ``json_path`` (if any), ``summary``."""
+    if json_path == "-":
+        json.dump(doc, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+        return
+    print(text)
+    if json_path is not None:
+        write_json(doc, json_path)
+        print(f"wrote {json_path}")
+    print(summary)
 
 
 def add_parser(subparsers) -> None:

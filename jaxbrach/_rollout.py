@@ -26,7 +26,7 @@ from ._integrate import dense_state, hermite_peak, locate_crossing, rk4_stages
 from ._masked import where_any
 from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
 from ._oscillator import Oscillator, Stride, evaluate, validate_oscillator
-from ._disturbance import Disturbance, impulse, measure, validate_disturbance
+from ._disturbance import Disturbance, actuate, impulse, measure, pulse_torque, validate_disturbance
 from ._feedback import StrideFeedback, feedback_reference, stride_start_setting, validate_feedback, validate_gain
 from ._robot import Robot, chain, validate_robot
 from ._world import Ladder, Member, start_handhold, validate_world
@@ -381,11 +381,14 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
             delayed = history[(s.step - jnp.minimum(d.delay_steps, s.step)) % size]
             q_m, dq_m = delayed[:2], delayed[2:]
         held = dyn.model_terms(c if c_model is None else c_model, q_m, dq_m)
-        tau_held = limit_torque(control(held, q_m, dq_m, clock0) + tau_noise, params.u_max, config.smooth_limit)
+        commanded = actuate(d, s.tau, control(held, q_m, dq_m, clock0) + tau_noise)
+        tau_held = limit_torque(commanded, params.u_max, config.smooth_limit)
+        # external pulses act on the plant beside the motor: not limited, not in the recorded torque
+        tau_plant = tau_held if d.pulses is None else tau_held + pulse_torque(d.pulses, s.step.astype(h.dtype) * dt)
 
         def field(y, frac):
             q, dq = y
-            return (dq, dyn.acceleration(dyn.model_terms(c, q, dq), tau_held)), tau_held
+            return (dq, dyn.acceleration(dyn.model_terms(c, q, dq), tau_plant)), tau_held
 
     y0 = (s.q, s.dq)
     ks, taus = rk4_stages(field, y0, h)

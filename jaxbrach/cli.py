@@ -14,7 +14,8 @@ from ._errors import InputError
 
 # subcommand modules, each with ``add_parser(subparsers)`` setting ``func`` on its parser
 _SUBCOMMANDS = ("jaxbrach._cli_run",)
-_OPTIONAL = ("jaxbrach._sensitivity_cli", "jaxbrach._montecarlo_cli", "jaxbrach._bench_cli")
+_OPTIONAL = ("jaxbrach._sensitivity_cli", "jaxbrach._montecarlo_cli", "jaxbrach._robustness_cli",
+             "jaxbrach._bench_cli")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -14,6 +14,9 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import dataclasses  # noqa: E402
+import os  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -54,3 +57,14 @@ def climb_fl_runs():
         return cache[key]
 
     return get
+
+
+def two_device_process(script: str):
+    """Start ``python -c script`` with two forced CPU devices (stdout, stderr piped, text); a
+    generator for a fixture: it yields the process and kills it if it is still running at the end."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    yield proc
+    if proc.poll() is None:
+        proc.kill()

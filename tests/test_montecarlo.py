@@ -7,15 +7,13 @@ chunk size and lane count, concurrently with the other tests.
 
 import dataclasses
 import json
-import os
-import subprocess
-import sys
 
 import jax
 import numpy as np
 import pytest
 
 import jaxbrach as jb
+from conftest import two_device_process
 from jaxbrach import _montecarlo as mc
 from jaxbrach.cli import main
 
@@ -42,12 +40,7 @@ print(json.dumps({{"devices": r.run["devices"], "results": r.results()}}))
 
 @pytest.fixture(scope="module")
 def two_devices():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    proc = subprocess.Popen([sys.executable, "-c", _TWO_DEVICES], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
-    yield proc
-    if proc.poll() is None:
-        proc.kill()
+    yield from two_device_process(_TWO_DEVICES)
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,167 @@
+"""The robustness scorecard: scoring arithmetic, JSON shape, actuator and pulses, validation.
+
+One tiny scorecard (climb-fl, one stride in 3 s, 2 levels per criterion, 2 repeats, 3
+perturbation runs, FL and TD) is compiled once for the module; a subprocess with two forced CPU
+devices scores FL on the same study alongside the other tests.
+"""
+
+import dataclasses
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxbrach as jb
+from conftest import two_device_process
+from jaxbrach import _montecarlo as mc
+from jaxbrach import _robustness as rb
+from jaxbrach.cli import main
+
+SIZES = dict(seed=3, repeats=2, perturbation_runs=3, levels=2, duration=3.0, target_strides=1)
+
+_TWO_DEVICES = f"""
+import json, jax
+jax.config.update("jax_enable_x64", True)
+import jaxbrach as jb
+assert len(jax.devices()) == 2, jax.devices()
+doc = jb.robustness("climb-fl", controllers=("fl",), chunk=8, **{SIZES!r})
+print(json.dumps({{"devices": doc["run"]["devices"], "scores": doc["scores"]}}))
+"""
+
+
+@pytest.fixture(scope="module")
+def two_devices():
+    yield from two_device_process(_TWO_DEVICES)
+
+
+@pytest.fixture(scope="module")
+def doc(two_devices):  # start the subprocess first, so it runs alongside
+    return jb.robustness("climb-fl", controllers=("fl", "td"), **SIZES)
+
+
+def test_json_shape_and_scores_follow_the_level_counts(doc):
+    json.dumps(doc)  # JSON-ready
+    assert set(doc["scores"]) == {"fl", "td"}
+    assert doc["run"]["rollouts"] == 24 + 2 * 2 + 2 * 2 + 2 + 2 + 3
+    for kind, card in doc["scores"].items():
+        crit = card["criteria"]
+        assert list(crit) == list(jb.CRITERIA)
+        for name, c in crit.items():
+            levels = c["levels"]
+            wins = np.array([e["successes"] for e in levels])
+            runs = np.array([e["runs"] for e in levels])
+            assert np.all((0 <= wins) & (wins <= runs))
+            if name == "perturbation":
+                assert runs.tolist() == [3]
+                expect, ci = wins.sum() / 3, jb.wilson(wins.sum(), 3)
+            elif name in ("velocity_noise", "torque_noise"):
+                assert runs.tolist() == [2, 2]
+                expect, ci = np.mean(2 * wins > runs), jb.wilson(wins.sum(), runs.sum())
+            else:
+                assert set(runs.tolist()) == {1}
+                expect, ci = np.mean(wins == runs), jb.wilson(int(np.sum(wins == runs)), len(levels))
+            assert c["score"] == pytest.approx(expect)
+            assert (c["ci_low"], c["ci_high"]) == pytest.approx(ci)
+            assert c["ci_low"] <= c["score"] <= c["ci_high"]
+        model = crit["model"]["levels"]
+        assert len(model) == 10 * 2 + 4  # 10 parameters x 2 levels, and no friction for 4 of them
+        assert sorted(e["value"] for e in model if e["parameter"] == "elbow_coulomb") == pytest.approx([0, 0.75, 1.25])
+        assert card["total"] == pytest.approx(np.mean([c["score"] for c in crit.values()]))
+
+
+def test_td_scores_below_fl_on_model_error(doc):
+    # TD's target dynamics are reverse-time symmetric: from rest it never swings up, whatever
+    # the plant, while FL climbs the nominal robot (whose levels are in the sweep)
+    fl, td = (doc["scores"][k]["criteria"]["model"]["score"] for k in ("fl", "td"))
+    assert td < fl
+
+
+def test_one_and_two_devices_give_the_same_scores(doc, two_devices):
+    out, err = two_devices.communicate(timeout=600)
+    assert two_devices.returncode == 0, err[-2000:]
+    other = json.loads(out)
+    assert other["devices"] == 2
+    assert other["scores"]["fl"] == doc["scores"]["fl"]
+
+
+def test_leaderboard_and_figure(doc, tmp_path):
+    table = rb.leaderboard(doc).splitlines()
+    assert table[0].startswith("| controller | model |") and table[0].endswith("| total |")
+    assert [row.split("|")[1].strip() for row in table[2:]] == sorted(
+        doc["scores"], key=lambda k: -doc["scores"][k]["total"])
+    path = rb.figure(doc, str(tmp_path / "card.png"))
+    assert os.path.getsize(path) > 1000
+
+
+def _short(duration=1.0):
+    sc = jb.scenario("climb-fl")
+    return dataclasses.replace(sc.config, duration=duration, target_strides=1), sc
+
+
+def test_actuator_with_gain_one_is_the_ideal_sampled_data_actuator():
+    config, sc = _short()
+    key = jax.random.PRNGKey(1)
+    runs = {k: jb.simulate(config, dataclasses.replace(sc.params(), disturbance=jb.Disturbance(
+        key, dq_std=0.05, tau_std=0.1, response=k)), jnp.asarray(sc.q0)) for k in (None, 1.0, 0.5)}
+    for a, b in zip(runs[None], runs[1.0]):
+        if a is not None:
+            np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(runs[None].final_q, runs[0.5].final_q)  # a slow actuator does act
+
+
+def test_a_torque_pulse_acts_only_from_its_start():
+    config, sc = _short()
+    config = dataclasses.replace(config, output="trace", decimate=5)
+    start = 0.4
+
+    def trace(pulses):
+        d = jb.Disturbance(jax.random.PRNGKey(0), pulses=pulses)
+        return jb.simulate(config, dataclasses.replace(sc.params(), disturbance=d), jnp.asarray(sc.q0))[1]
+
+    pulse = jb.Pulses(start=jnp.array([start]), width=jnp.array([0.05]), amplitude=jnp.array([3.0]))
+    base, hit = trace(None), trace(pulse)
+    t = np.asarray(base.t)
+    before, after = t <= start, t > start + 0.02
+    np.testing.assert_array_equal(np.asarray(base.q)[before], np.asarray(hit.q)[before])
+    assert np.all(np.any(np.asarray(base.q)[after] != np.asarray(hit.q)[after], axis=1))
+
+
+def test_drawn_pulses_follow_the_protocol():
+    study, _ = rb.robustness_study("climb-fl", controllers=("fl",), criteria=("perturbation",), **SIZES)
+    assert study.counts[-1] == 3 and sum(study.counts[:-1]) == 0  # only the perturbation runs have rollouts
+    p = mc.draws(study, np.arange(3)).disturbance.pulses
+    start, width, amp = (np.asarray(x) for x in (p.start, p.width, p.amplitude))
+    assert start.shape == (3, mc.PULSES)
+    assert np.all(np.diff(start, axis=1) >= mc.PULSE_GAP - 1e-12) and np.all(start >= 0)
+    assert np.all(start + 6 * width <= study.config.duration + 1e-12)
+    assert np.all((0.05 <= width) & (width <= 0.1))
+    assert np.all((0.5 <= np.abs(amp)) & (np.abs(amp) <= 5.0))
+
+
+def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
+    def no_compile(*args, **kwargs):
+        raise AssertionError("compiled before validating")
+
+    monkeypatch.setattr(mc, "_runner", no_compile)
+    for change, text in ((dict(criteria=("model", "wind")), "wind"), (dict(repeats=0), "repeats=0"),
+                         (dict(perturbation_runs=-1), "perturbation_runs=-1"), (dict(levels=1), "levels=1"),
+                         (dict(duration=2.0), "horizon of at least")):
+        with pytest.raises(jb.InputError, match=text):
+            jb.robustness("climb-fl", **{**SIZES, **change})
+    with pytest.raises(jb.InputError, match="response=1.5"):
+        mc.validate_study(mc.Study(axes=(("response", (1.5,)),)))
+    with pytest.raises(jb.InputError, match="com0=0.25"):
+        mc.validate_study(mc.Study(axes=(("com0", (0.25,)),)))
+    with pytest.raises(jb.InputError, match="response=2.5"):
+        config, sc = _short()
+        jb.simulate(config, dataclasses.replace(sc.params(), disturbance=jb.Disturbance(
+            jax.random.PRNGKey(0), response=2.5)), jnp.asarray(sc.q0))
+    missing = str(tmp_path / "none.json")
+    assert main(["robustness", "--params", missing]) == 2
+    assert main(["robustness", "--repeats", "0"]) == 2
+    assert main(["robustness", "--criteria", "model,wind"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 3 and missing in err[0] and "repeats=0" in err[1] and "wind" in err[2]
