@@ -169,6 +169,11 @@ class Study:
         return frozenset(a for a, sizes in self.axes if any(s > 0 for s in sizes))
 
     @property
+    def nominal_only(self) -> bool:
+        """No axis of size > 0: every rollout is the scenario's nominal one (:func:`run_study` runs it once)."""
+        return not self.active
+
+    @property
     def points(self) -> list[tuple[str, str, float]]:
         """``(label, axis, size)`` of each point; the grid's point 0 is ``("nominal", "", 0)``."""
         if self.design == "random":
@@ -776,13 +781,16 @@ class StudyResult:
     """Statistics per controller and point, and how the run went (``run``: varies between runs).
 
     ``results()["paired"][point]`` counts the draws by the set of controllers that succeeded on
-    them (``"fl,smc"``: FL and SMC succeeded, TD failed; ``"none"``: all failed).
+    them (``"fl,smc"``: FL and SMC succeeded, TD failed; ``"none"``: all failed). ``study`` is
+    the study that ran: a nominal one asked for with ``n`` rollouts ran with ``n = 1``, and
+    ``n_requested`` holds the ``n`` asked for (JSON: ``study.n_requested``); else ``None``.
     """
 
     study: Study
     tallies: dict  # kind -> list[Tally], one per point
     paired: list  # per point: {"fl,smc": count, ...}, which controllers succeeded on each draw
     run: dict
+    n_requested: int | None = None
 
     def results(self) -> dict:
         q0_map = "q0" in self.study.active
@@ -812,6 +820,8 @@ class StudyResult:
                                       "omega": np.asarray(ctrls[k][1].omega).tolist()}
                                   for k in s.controllers},
         }
+        if self.n_requested is not None:
+            study["n_requested"] = self.n_requested
         if isinstance(s.scenario, Scenario):
             study["params"] = document(s.scenario)
         return {"study": study, "results": self.results(), "run": self.run}
@@ -834,6 +844,10 @@ def run_study(study: Study, *, chunk: int = 4096, lanes: int = 256, block: int =
               devices=None, progress=True) -> StudyResult:
     """Run every controller of ``study`` on the same draws; return the exact statistics.
 
+    A study without a perturbation (no axis of size > 0) runs its nominal rollout once per
+    controller, since all ``n`` would be the same: the result reports ``n = 1`` (and its Wilson
+    interval), with the ``n`` asked for in :attr:`StudyResult.n_requested`.
+
     Args:
         chunk: rollouts per device call (rounded up to a multiple of the device count); memory
             is O(chunk), independent of ``study.n``. The last chunk is padded and masked.
@@ -846,6 +860,9 @@ def run_study(study: Study, *, chunk: int = 4096, lanes: int = 256, block: int =
     validate_study(study)
     for name, value in (("chunk", chunk), ("lanes", lanes), ("block", block)):
         _integer(name, value, 1)
+    n_requested = None
+    if study.nominal_only and study.n > 1:
+        n_requested, study = study.n, dataclasses.replace(study, n=1)
     devices = tuple(jax.devices() if devices is None else devices)
     if not devices:
         raise InputError("devices must name at least one JAX device")
@@ -892,4 +909,4 @@ def run_study(study: Study, *, chunk: int = 4096, lanes: int = 256, block: int =
     run = {"wall_s": time.perf_counter() - t_all, "devices": ndev, "processes": jax.process_count(),
            "platform": devices[0].platform, "chunk": chunk, "lanes": width, "block": block,
            "per_controller": timing, "jax": jax.__version__}
-    return StudyResult(study, tallies, paired, run)
+    return StudyResult(study, tallies, paired, run, n_requested)

@@ -4,13 +4,15 @@ Examples::
 
     jaxbrach montecarlo --scenario climb-fl --n 1000 --grid mass=0.1/0.25,noise=0.02
     jaxbrach montecarlo --scenario climb-fl --n 5000 --random q0=1,mass=0.25 --json out.json
-    jaxbrach montecarlo --scenario climb-fl --n 100000 --controllers fl --duration 10 --devices 2
+    jaxbrach montecarlo --scenario climb-fl --n 100000 --controllers fl --duration 10
     jaxbrach montecarlo --params tuned.json --n 1000 --random mass=0.05,q0=0.016
 
 ``--grid`` takes ``axis=size[/size...]`` items (each axis alone at each size, plus the nominal
 point); ``--random`` takes ``axis=size`` items sampled jointly. Axes and their units are listed
 in :mod:`jaxbrach._montecarlo`. ``--params FILE`` studies the scenario of a parameter file
-(docs/params.md) instead of a named one, with the file's controller only.
+(docs/params.md) instead of a named one, with the file's controller only. ``--devices`` defaults
+to every local core (CPU: ``os.cpu_count()`` host devices) or every accelerator; a study
+without a perturbation runs one rollout per controller (:func:`~jaxbrach.run_study`).
 """
 
 from __future__ import annotations
@@ -57,8 +59,8 @@ def study_from_args(args) -> Study:
 def _argv(args) -> list[str]:
     """The options of ``args`` as a command line (for the re-exec that sets the device count)."""
     out = ["montecarlo", "--n", str(args.n), "--seed", str(args.seed), "--chunk", str(args.chunk),
-           "--lanes", str(args.lanes), "--devices", str(args.devices)]
-    for flag in ("scenario", "params", "controllers", "grid", "random", "duration", "strides", "plot"):
+           "--lanes", str(args.lanes)]
+    for flag in ("scenario", "params", "controllers", "grid", "random", "duration", "strides", "devices", "plot"):
         if getattr(args, flag) is not None:
             out += [f"--{flag}", str(getattr(args, flag))]
     if args.json is not None:
@@ -69,7 +71,9 @@ def _argv(args) -> list[str]:
 
 
 def _devices(n):
-    """The first ``n`` JAX devices; on CPU with too few, re-run this command with ``n`` forced.
+    """The first ``n`` JAX devices (default: every local core on CPU, every accelerator else);
+    the count ``n`` itself where the CPU has too few, for the caller to re-run this command with
+    ``n`` host devices forced.
 
     ``--xla_force_host_platform_device_count`` only acts before JAX starts its backend, and
     importing jaxbrach starts it, so the command re-executes itself once with ``XLA_FLAGS`` set.
@@ -78,17 +82,20 @@ def _devices(n):
 
     have = jax.devices()
     if n is None:
-        return have
+        if have[0].platform != "cpu":
+            return have
+        n = os.cpu_count() or 1
     if n < 1:
         raise InputError(f"--devices={n} must be >= 1")
     if n <= len(have):
         return have[:n]
     if have[0].platform != "cpu" or os.environ.get(_REEXEC) == str(n):
         raise InputError(f"--devices={n}: only {len(have)} {have[0].platform} device(s) available")
-    return None  # caller re-executes
+    return n  # caller re-executes
 
 
-def _reexec(args):
+def _reexec(args, n):
+    args.devices = n
     env = dict(os.environ)
     flags = [f for f in env.get("XLA_FLAGS", "").split() if "xla_force_host_platform_device_count" not in f]
     env["XLA_FLAGS"] = " ".join(flags + [f"--xla_force_host_platform_device_count={args.devices}"])
@@ -217,8 +224,11 @@ def run(args) -> int:
         if getattr(args, name) < 1:
             raise InputError(f"--{name}={getattr(args, name)} must be >= 1")
     devices = _devices(args.devices)
-    if devices is None:
-        _reexec(args)
+    if isinstance(devices, int):
+        _reexec(args, devices)
+    if study.nominal_only:
+        print(f"nominal study (no perturbation axis of size > 0): all {study.n} rollouts would be the same, "
+              f"so each controller runs it once (reported as n = 1)", file=sys.stderr)
     result = run_study(study, chunk=args.chunk, lanes=args.lanes, devices=devices, progress=not args.quiet)
     doc = result.to_json()
     if args.params is not None:
@@ -232,7 +242,7 @@ def run(args) -> int:
             write_json(doc, args.json)
             print(f"wrote {args.json}")
         run_info = doc["run"]
-        print(f"{study.total} rollouts x {len(study.controllers)} controllers in {run_info['wall_s']:.1f} s "
+        print(f"{result.study.total} rollouts x {len(study.controllers)} controllers in {run_info['wall_s']:.1f} s "
               f"on {run_info['devices']} {run_info['platform']} device(s), chunk {run_info['chunk']}")
     if args.plot is not None:
         for path in plots(doc, args.plot):
@@ -254,7 +264,8 @@ def add_parser(subparsers) -> None:
                    f"{','.join(CONTROLLERS)}, with --params the file's controller")
     p.add_argument("--duration", type=float, help="horizon in s (default: the scenario's)")
     p.add_argument("--strides", type=int, help="grasps that make a success (default: the scenario's)")
-    p.add_argument("--devices", type=int, help="JAX devices to shard over (CPU: forces N host devices)")
+    p.add_argument("--devices", type=int, help="JAX devices to shard over (default: every local core on CPU, "
+                   "forcing that many host devices, or every accelerator); --devices 1: one device")
     p.add_argument("--chunk", type=int, default=4096, help="rollouts per device call (memory bound)")
     p.add_argument("--lanes", type=int, default=256, help="rollouts simulated at once per device")
     p.add_argument("--json", nargs="?", const="-", metavar="PATH", help="write JSON (stdout without PATH)")

@@ -2,7 +2,8 @@
 
 One small study (climb-fl, one stride in 3 s, 4 grid points x 16 rollouts, FL only) is compiled
 once for the module; a subprocess with two forced CPU devices runs the same study with another
-chunk size and lane count, concurrently with the other tests.
+chunk size and lane count, and another runs the command line with its defaults on a nominal
+study, concurrently with the other tests.
 """
 
 import dataclasses
@@ -51,7 +52,20 @@ def two_devices():
 
 
 @pytest.fixture(scope="module")
-def result(two_devices):  # start the subprocess first, so it runs alongside
+def cli_defaults():
+    """``jaxbrach montecarlo`` with no --devices on a nominal study of 50 rollouts, as a user runs it."""
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXBRACH_MONTECARLO_DEVICES")}
+    argv = ["--scenario", "climb-fl", "--n", "50", "--controllers", "fl", "--duration", "3", "--strides", "1",
+            "--quiet", "--json"]
+    proc = subprocess.Popen([sys.executable, "-m", "jaxbrach", "montecarlo", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=dict(env, JAX_PLATFORMS="cpu"))
+    yield proc
+    if proc.poll() is None:
+        proc.kill()
+
+
+@pytest.fixture(scope="module")
+def result(two_devices, cli_defaults):  # start the subprocesses first, so they run alongside
     return mc.run_study(STUDY, chunk=CHUNK, lanes=LANES, progress=False)
 
 
@@ -129,6 +143,19 @@ def test_same_counts_for_other_chunk_size_lanes_and_two_devices(result, two_devi
     assert other["results"] == json.loads(json.dumps(result.results()))
 
 
+def test_cli_defaults_to_every_core_and_runs_a_nominal_study_once(result, cli_defaults):
+    out, err = cli_defaults.communicate(timeout=300)
+    assert cli_defaults.returncode == 0, err[-2000:]
+    assert "nominal study" in err and "all 50 rollouts would be the same" in err
+    doc = json.loads(out)
+    assert doc["run"]["devices"] == os.cpu_count()  # re-executed with that many host devices
+    assert doc["study"]["n"] == 1 and doc["study"]["n_requested"] == 50
+    (nominal,) = doc["results"]["fl"].values()
+    assert (nominal["n"], nominal["successes"]) == (1, 1)  # climb-fl grasps at about 2.6 s
+    assert nominal["ci_low"] == pytest.approx(mc.wilson(1, 1)[0])
+    assert "n_requested" not in result.to_json()["study"]  # a perturbed study runs every rollout
+
+
 def test_bad_studies_fail_before_compiling(monkeypatch):
     def no_compile(*args, **kwargs):
         raise AssertionError("compiled before validating")
@@ -162,13 +189,15 @@ def test_cli_errors_are_one_line(capsys):
     assert err.count("\n") == 1 and "n=-3" in err
     assert main(["montecarlo", "--grid", "mass=1.5"]) == 2
     assert "mass=1.5" in capsys.readouterr().err
+    assert main(["montecarlo", "--devices", "0"]) == 2
+    assert "--devices=0" in capsys.readouterr().err
 
 
 def test_cli_json_shape(result, tmp_path):
     path = tmp_path / "mc.json"
     argv = ["montecarlo", "--scenario", "climb-fl", "--n", "16", "--seed", "7", "--controllers", "fl",
             "--grid", "mass=0.25,noise=0.01,q0=1", "--duration", "3", "--strides", "1",
-            "--chunk", str(CHUNK), "--lanes", str(LANES), "--quiet", "--json", str(path)]
+            "--chunk", str(CHUNK), "--lanes", str(LANES), "--devices", "1", "--quiet", "--json", str(path)]
     assert main(argv) == 0
     doc = json.loads(path.read_text())
     assert set(doc) == {"study", "results", "run"}

@@ -229,7 +229,7 @@ def test_cli_source_errors_are_one_line_exit_2(argv, needle):
 def studies(saved, tmp_path_factory):
     """The same 8-rollout study run from the file and by name (JSON documents)."""
     folder = tmp_path_factory.mktemp("mc")
-    common = ["--n", "8", "--seed", "3", "--random", AXES, *SHORT, "--quiet"]
+    common = ["--n", "8", "--seed", "3", "--random", AXES, *SHORT, "--devices", "1", "--quiet"]
     docs = {}
     for label, source in (("file", ["--params", str(saved[NAME])]), ("name", ["--scenario", NAME, "--controllers", "fl"])):
         path = folder / f"{label}.json"
