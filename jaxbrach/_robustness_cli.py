@@ -35,8 +35,8 @@ def run(args) -> int:
                    perturbation_runs=args.perturbation_runs, criteria=_names(args.criteria) or CRITERIA)
     robustness_study(sc, **options)  # every check before jax compiles anything (or the re-exec)
     devices = _devices(args.devices)
-    if devices is None:
-        _reexec(args, args.argv)
+    if isinstance(devices, int):  # CPU host devices to force: re-run this command with them
+        _reexec(args, devices, args.argv)
     doc = robustness(sc, devices=devices, progress=not args.quiet, **options)
     if args.params is not None:
         doc["run"]["params_file"] = os.path.abspath(args.params)
