@@ -71,6 +71,7 @@ import time
 from typing import NamedTuple
 
 import jax
+import jax.extend.core
 import jax.numpy as jnp
 import numpy as np
 from jax.experimental import multihost_utils
@@ -461,6 +462,7 @@ def draw(study: Study, key, sizes) -> Draw:
     config = study.config
     grid = study.design == "grid"
     dtype = jnp.result_type(float)
+    active = study.active
 
     def size(axis):
         return sizes[AXES.index(axis)].astype(dtype)
@@ -472,10 +474,17 @@ def draw(study: Study, key, sizes) -> Draw:
         u = uniform(axis, (1 + extra,))
         return (size(axis) if grid else size(axis) * u[0]), u[1:]
 
+    # an axis the study does not perturb (size 0 at every point) gives exactly the factor 1 or
+    # the offset 0 its draw would: written as constants, they do not depend on the rollout, so
+    # the runner keeps what they make unbatched, shared by all lanes (as bench's shared params)
     def spread(axis, shape):
+        if axis not in active:
+            return jnp.ones(shape, dtype)
         return 1.0 + size(axis) * (2.0 * uniform(axis, shape) - 1.0)
 
     def signed(axis):
+        if axis not in active:
+            return jnp.zeros((), dtype)
         return size(axis) if grid else size(axis) * (2.0 * uniform(axis, ()) - 1.0)
 
     def factors(shared, own):  # the shared axis' factors times each one-parameter axis' own
@@ -499,13 +508,18 @@ def draw(study: Study, key, sizes) -> Draw:
     )
     robot = jax.tree.map(lambda x: jnp.asarray(x, dtype), robot)
 
-    torque_cut, _ = magnitude("torque")
-    u_max = jnp.asarray(sc.u_max, dtype) * (1.0 - torque_cut)
-    capture_cut, _ = magnitude("capture")
+    u_max = jnp.asarray(sc.u_max, dtype)
+    if "torque" in active:
+        u_max = u_max * (1.0 - magnitude("torque")[0])
     base_world = sc.world
+    slope, capture_tol = jnp.asarray(base_world.slope, dtype), jnp.asarray(base_world.capture_tol, dtype)
+    if "slope" in active:
+        slope = slope + size("slope") * (2.0 * uniform("slope", ()) - 1.0)
+    if "capture" in active:
+        capture_tol = capture_tol * (1.0 - magnitude("capture")[0])
     world = Member(
-        slope=jnp.asarray(base_world.slope, dtype) + size("slope") * (2.0 * uniform("slope", ()) - 1.0),
-        capture_tol=jnp.asarray(base_world.capture_tol, dtype) * (1.0 - capture_cut),
+        slope=slope,
+        capture_tol=capture_tol,
         min_stride=jnp.asarray(base_world.min_stride, dtype),
         start=jnp.asarray(base_world.start, dtype),
     )
@@ -658,6 +672,17 @@ def _select(mask, a, b):
     return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)
 
 
+def _rollout_dependent(study: Study, table) -> list[bool]:
+    """Per leaf of :func:`draw`'s result: whether it depends on the rollout's key or sizes."""
+    closed = jax.make_jaxpr(lambda k, z: draw(study, k, z))(rollout_key(study.seed, 0), table[0])
+    jaxpr = closed.jaxpr
+    dependent = set(jaxpr.invars)
+    for eqn in jaxpr.eqns:
+        if any(not isinstance(x, jax.extend.core.Literal) and x in dependent for x in eqn.invars):
+            dependent.update(eqn.outvars)
+    return [not isinstance(x, jax.extend.core.Literal) and x in dependent for x in jaxpr.outvars]
+
+
 def _pool(study: Study, kind: str, table, base, local: int, lanes: int, block: int):
     """Run global rollouts ``base + [0, local)`` through ``lanes`` vmapped lanes.
 
@@ -666,18 +691,32 @@ def _pool(study: Study, kind: str, table, base, local: int, lanes: int, block: i
     rollout lengths; the scan stops when every rollout has ended.
     """
     config = study.config
+    # leaves of a draw that depend on the rollout (its key or point) are carried per lane; the
+    # others (axes the study does not perturb) are shared constants, as bench's params are, so
+    # the step does not recompute per lane what is the same for all (e.g. the plant's model
+    # terms' constant parts when no model axis is active)
+    shared, treedef = jax.tree.flatten(draw(study, rollout_key(study.seed, 0), table[0]))
+    varies = _rollout_dependent(study, table)
 
-    def params_of(d):
-        return sim_params(study, kind, d)
+    def merge(v):  # per-lane leaves (in a vmap: one lane's) + shared ones -> a Draw
+        it = iter(v)
+        return jax.tree.unflatten(treedef, [next(it) if var else c for c, var in zip(shared, varies)])
+
+    def params_of(v):
+        return sim_params(study, kind, merge(v))
 
     def start(pos):
         index = base + pos
-        d = jax.vmap(lambda i, p: draw(study, rollout_key(study.seed, i), table[p]))(index, _point_of(study, index))
-        state = jax.vmap(lambda dd: initial_state(config, params_of(dd), dd.q0, jnp.zeros_like(dd.q0)))(d)
-        return d, state
 
-    def records(d, state):
-        return jax.vmap(lambda dd, s: _record(config, params_of(dd), s, dd.q0))(d, state)
+        def one(i, p):
+            d = draw(study, rollout_key(study.seed, i), table[p])
+            v = [x for x, var in zip(jax.tree.leaves(d), varies) if var]
+            return v, initial_state(config, params_of(v), d.q0, jnp.zeros_like(d.q0))
+
+        return jax.vmap(one)(index, _point_of(study, index))
+
+    def records(v, state):
+        return jax.vmap(lambda vv, s: _record(config, params_of(vv), s, merge(vv).q0))(v, state)
 
     def ended(s):
         return (s.status != RUNNING) | (s.step >= config.n_steps)
@@ -915,7 +954,7 @@ def _progress(label: str, done: int, total: int, t0: float, stream) -> None:
     stream.flush()
 
 
-def run_study(study: Study, *, chunk: int = 4096, lanes: int = 256, block: int = 100,
+def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int = 100,
               devices=None, progress=True) -> StudyResult:
     """Run every controller of ``study`` on the same draws; return the exact statistics.
 
