@@ -273,8 +273,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--strides", type=int, help="grasps that make a success (default: the scenario's)")
     p.add_argument("--devices", type=int, help="JAX devices to shard over (default: every local core on CPU, "
                    "forcing that many host devices, or every accelerator); --devices 1: one device")
-    p.add_argument("--chunk", type=int, default=4096, help="rollouts per device call (memory bound)")
-    p.add_argument("--lanes", type=int, default=256, help="rollouts simulated at once per device")
+    p.add_argument("--chunk", type=int, default=8192, help="rollouts per device call (memory bound)")
+    p.add_argument("--lanes", type=int, default=512, help="rollouts simulated at once per device")
     p.add_argument("--json", nargs="?", const="-", metavar="PATH", help="write JSON (stdout without PATH)")
     p.add_argument("--plot", metavar="DIR", help="write PNG plots into DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
