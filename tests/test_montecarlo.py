@@ -8,6 +8,9 @@ study, concurrently with the other tests.
 
 import dataclasses
 import json
+import os
+import subprocess
+import sys
 
 import jax
 import numpy as np
