@@ -35,6 +35,7 @@ import numpy as np
 
 import jaxbrach as jb
 from jaxbrach import InputError
+from jaxbrach._controllers import controller_kind
 from jaxbrach._params_file import provenance_now
 
 from . import _checkpoint
@@ -288,11 +289,11 @@ def _select(task: Task, candidates, slope: float, check, file_dt: float, row: in
 def _holdout(arm_results: dict, slopes, protocol: tuple, n: int, seed: int, devices, progress) -> dict:
     """Held-out success (Wilson 95 % interval) of every arm's file on ``n`` fresh Monte-Carlo draws."""
 
-    def study_of(path, **extra):
+    def study_of(path):
         sc = jb.load_params(path)
-        kind = {jb.FeedbackLinearization: "fl", jb.SlidingMode: "smc"}[type(sc.controller)]
+        kind = controller_kind(sc.controller)
         result = jb.run_study(jb.Study(scenario=sc, n=n, seed=seed, design="random", axes=protocol,
-                                       controllers=(kind,), **extra), devices=devices, progress=progress)
+                                       controllers=(kind,)), devices=devices, progress=progress)
         (tally,) = result.tallies[kind]
         low, high = jb.wilson(tally.successes, tally.n)
         return {"success_rate": tally.successes / tally.n, "ci_low": low, "ci_high": high, "n": tally.n,
