@@ -83,7 +83,7 @@ from ._disturbance import Disturbance, Pulses
 from ._errors import InputError
 from ._robot import Link, Robot, chain, validate_robot
 from ._params_file import canonical, document
-from ._rollout import FAILURES, RUNNING, SimConfig, SimParams, initial_state, step, summarize
+from ._rollout import FAILURES, RUNNING, SimConfig, SimParams, at_fixed_point, initial_state, step, summarize
 from ._scenarios import SCENARIOS, Scenario, scenario
 from ._world import Member
 
@@ -665,12 +665,14 @@ class Record(NamedTuple):
     peak_torque: jax.Array  # N m
     stride_lengths: jax.Array  # (K,) m
     q0: jax.Array  # (2,) rad
+    steps: jax.Array  # steps simulated (fewer than end_time / dt for a rollout ended at a fixed point)
+    settled: jax.Array  # bool, ended early at an exact fixed point (see jaxbrach._rollout.at_fixed_point)
 
 
-def _record(config, params, s, q0) -> Record:
+def _record(config, params, s, q0, settled) -> Record:
     sm = summarize(config, params, s)
     return Record(sm.success, sm.failure, sm.strides, sm.end_time, sm.grasp_times[0], sm.max_abs_torque,
-                  sm.stride_lengths, q0)
+                  sm.stride_lengths, q0, s.step, settled)
 
 
 def _select(mask, a, b):
@@ -693,14 +695,17 @@ def _pool(study: Study, kind: str, table, base, local: int, lanes: int, block: i
 
     A lane whose rollout has ended (success, failure or horizon) is refilled with the next
     rollout after each block of ``block`` steps, so lanes stay busy whatever the spread of
-    rollout lengths; the scan stops when every rollout has ended.
+    rollout lengths; the scan stops when every rollout has ended. A rollout whose last step of a
+    block reached an exact fixed point (:func:`~jaxbrach._rollout.at_fixed_point`, only without
+    a disturbance) has ended too: its record is the one the horizon would give.
     """
     config = study.config
     # leaves of a draw that depend on the rollout (its key or point) are carried per lane; the
     # others (axes the study does not perturb) are shared constants, as bench's params are, so
     # the step does not recompute per lane what is the same for all (e.g. the plant's model
     # terms' constant parts when no model axis is active)
-    shared, treedef = jax.tree.flatten(draw(study, rollout_key(study.seed, 0), table[0]))
+    first = draw(study, rollout_key(study.seed, 0), table[0])
+    shared, treedef = jax.tree.flatten(first)
     varies = _rollout_dependent(study, table)
 
     def merge(v):  # per-lane leaves (in a vmap: one lane's) + shared ones -> a Draw
@@ -720,14 +725,22 @@ def _pool(study: Study, kind: str, table, base, local: int, lanes: int, block: i
 
         return jax.vmap(one)(index, _point_of(study, index))
 
-    def records(v, state):
-        return jax.vmap(lambda vv, s: _record(config, params_of(vv), s, merge(vv).q0))(v, state)
+    def records(v, state, settled):
+        return jax.vmap(lambda vv, s, f: _record(config, params_of(vv), s, merge(vv).q0, f))(v, state, settled)
 
     def ended(s):
         return (s.status != RUNNING) | (s.step >= config.n_steps)
 
+    def advance(d, s):
+        return jax.vmap(lambda dd, x: step(config, params_of(dd), x))(d, s)
+
+    # without a disturbance the step is autonomous wherever the oscillator is zero: a rollout at
+    # an exact fixed point there ends now with the summary it would have at the horizon
+    autonomous = first.disturbance is None
+
     d, state = start(jnp.arange(lanes, dtype=jnp.int32))
-    out = jax.tree.map(lambda x: jnp.zeros((local,) + x.shape[1:], x.dtype), records(d, state))
+    no = jnp.zeros(lanes, bool)
+    out = jax.tree.map(lambda x: jnp.zeros((local,) + x.shape[1:], x.dtype), records(d, state, no))
     carry = (d, state, jnp.arange(lanes, dtype=jnp.int32), jnp.int32(lanes), out)
 
     def cond(c):
@@ -737,12 +750,14 @@ def _pool(study: Study, kind: str, table, base, local: int, lanes: int, block: i
         d, state, pos, next_pos, out = c
 
         def inner(s, _):
-            return jax.vmap(lambda dd, x: step(config, params_of(dd), x))(d, s), None
+            return advance(d, s), None
 
-        state, _ = jax.lax.scan(inner, state, None, length=block)
-        done = (pos >= 0) & jax.vmap(ended)(state)
+        state, _ = jax.lax.scan(inner, state, None, length=block - 1)
+        before, state = state, advance(d, state)
+        settled = jax.vmap(at_fixed_point)(before, state) if autonomous else no
+        done = (pos >= 0) & (jax.vmap(ended)(state) | settled)
         where = jnp.where(done, pos, local)
-        out = jax.tree.map(lambda o, r: o.at[where].set(r, mode="drop"), out, records(d, state))
+        out = jax.tree.map(lambda o, r: o.at[where].set(r, mode="drop"), out, records(d, state, settled))
         new_pos = next_pos + jnp.cumsum(done, dtype=jnp.int32) - 1
         take = done & (new_pos < local)
         fresh = jax.lax.cond(jnp.any(take), lambda: start(jnp.where(take, new_pos, 0)), lambda: (d, state))
@@ -1004,7 +1019,8 @@ def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int =
                    for _ in study.points] for k in study.controllers}
     paired = [dict() for _ in study.points]
     fns = {k: _runner(study, k, devices, local, width, block) for k in study.controllers}
-    timing = {k: {"wall_s": 0.0, "first_call_s": None, "rollout_steps": 0} for k in study.controllers}
+    timing = {k: {"wall_s": 0.0, "first_call_s": None, "rollout_steps": 0, "settled": 0}
+              for k in study.controllers}
     t_all = time.perf_counter()
     for start in range(0, total, chunk):
         m = min(chunk, total - start)
@@ -1018,7 +1034,8 @@ def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int =
             info = timing[kind]
             info["wall_s"] += lap
             info["first_call_s"] = info["first_call_s"] or lap
-            info["rollout_steps"] += int(np.rint(np.sum(rec["end_time"].astype(np.float64)) / config.dt))
+            info["rollout_steps"] += int(np.sum(rec["steps"], dtype=np.int64))
+            info["settled"] += int(np.sum(rec["settled"]))
             for p in np.unique(point):
                 sel = point == p
                 tallies[kind][p].add({k: v[sel] for k, v in rec.items()})

@@ -490,6 +490,23 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     )
 
 
+def at_fixed_point(before: State, after: State) -> jax.Array:
+    """Whether ``after = step(before)`` is an exact fixed point of an autonomous step.
+
+    True when both states are running on the grid (no lag), ``q`` and ``dq`` repeat bit for bit
+    and the stride's oscillator is identically zero (``alpha0 = nu0 = 0``, so the step does not
+    depend on the clock). Without a disturbance (whose noise and pulses depend on the step) the
+    step map then returns the same ``q, dq`` at every later step: no grasp, strike or failure
+    can follow, torque, guard and margin repeat, and the rollout times out at the horizon with
+    the summary it has now. (The target-dynamics baseline started from rest is such a case.)
+    """
+    return jnp.all(jnp.stack([
+        before.status == RUNNING, after.status == RUNNING, before.lag == 0, after.lag == 0,
+        before.stride == after.stride, jnp.all(before.q == after.q), jnp.all(before.dq == after.dq),
+        after.setting.alpha0 == 0, after.setting.nu0 == 0,
+    ]))
+
+
 def summarize(config: SimConfig, params: SimParams, s: State) -> Summary:
     """Summary of a final state (a rollout still running at the horizon has timed out)."""
     timed_out = s.status == RUNNING

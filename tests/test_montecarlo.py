@@ -131,6 +131,25 @@ def test_runner_matches_core_rollouts(result):
     assert sum(t.n - t.successes for t in result.tallies["fl"]) > 0  # the perturbations matter
 
 
+def test_rollouts_at_a_fixed_point_end_early_with_the_horizons_record():
+    # target dynamics from rest never leaves rest (the robot hangs at q = 0 whatever its masses):
+    # the runner ends those rollouts at their first block, with the record the horizon gives
+    study = dataclasses.replace(STUDY, axes=(("mass", (0.25,)),), controllers=("td",), n=8)
+    r = mc.run_study(study, chunk=16, lanes=8, block=50, progress=False)
+    d = mc.draws(study, np.arange(study.total))
+    params = jax.vmap(lambda dd: mc.sim_params(study, "td", dd))(d)
+    s = jb.simulate(study.config, params, d.q0, params_batched=True)
+    for p, tally in enumerate(r.tallies["td"]):
+        sel = slice(8 * p, 8 * p + 8)
+        np.testing.assert_array_equal(tally.failures, np.bincount(np.asarray(s.failure)[sel], minlength=len(jb.FAILURES)))
+        assert tally.successes == 0 and tally.failures[jb.FAILURES.index("timeout")] == 8
+        torque = np.asarray(s.max_abs_torque)[sel]
+        assert tally.sums["peak_torque"] == int(np.sum(np.rint(torque.astype(np.float64) * mc._FIXED)))
+    info = r.run["per_controller"]["td"]
+    assert info["settled"] == study.total
+    assert info["rollout_steps"] == 50 * study.total  # one block each, not the 3000-step horizon
+
+
 def test_same_counts_for_other_chunk_size_lanes_and_two_devices(result, two_devices):
     out, err = two_devices.communicate(timeout=300)
     assert two_devices.returncode == 0, err[-2000:]
