@@ -21,6 +21,7 @@ import tuning
 from jaxbrach import cli
 from tuning.__main__ import main as tuning_main, parse_slopes
 from tuning._curriculum import Beam, curriculum
+from tuning._optimize import per_row
 
 TASK = tuning.Task(space=tuning.space("fl", 2), strides=2, duration=3.2, u_max=5.0, dt=0.004)
 SEED_Z = TASK.space.inverse(tuning.seed_values("fl", 2))
@@ -164,19 +165,25 @@ def test_tiny_curriculum_sweep_end_to_end_and_resume(tmp_path):
     and an interrupted curriculum resumed."""
     out = str(tmp_path / "sweep")
     argv = ["sweep", "--slopes", "0.1", "--strides", "2", "--beam", "2", "--fan", "4", "--restarts", "1",
-            "--iterations", "2", "--samples", "2", "--no-compare", "--holdout", "6", "--dt", "0.004",
+            "--iterations", "2", "--samples", "2", "--generations", "2", "--population", "3", "--feedback", "--no-compare",
+            "--holdout", "6", "--dt", "0.004",
             "--duration", "3.2", "--file-dt", "0.002", "--out", out, "--json", "--quiet"]
     report = _sweep_json(argv)
-    for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png", "feedback/gradient.npz", "feedback/random.npz",
-                 "feedback/adam-1.npz", "params/feedback-slope-0.10.json"):
+    for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png", "curriculum/gradient.npz", "curriculum/random.npz",
+                 "curriculum/adam-1.npz", "feedback/polish-gradient.npz", "feedback/polish-random.npz",
+                 "params/feedback-slope-0.10.json"):
         assert os.path.getsize(os.path.join(out, name)) > 0
     task = report["task"]
     assert task["max_swings"] == 1 and task["search"] == "curriculum" and task["main_arm"] == "feedback"
     assert task["robust"] == "mass=0.05,inertia=0.05,com=0.05,q0=0.016" and task["holdout_seed"] != 0
-    # K ((B F + R N) samples + 2 B checks), the check batch as large as the training batch
-    assert report["budget"]["rollouts_per_slope"] == 2 * ((2 * 4 + 1 * 2) * 2 + 2 * 2 * 2)
+    # the nominal curriculum, K (B F + R N + 2 B checks), then the polish, (B + G P) samples
+    assert report["budget"]["rollouts_per_slope"] == 2 * (2 * 4 + 1 * 2 + 2 * 2 * 2) + (2 + 2 * 3) * 2
     (res,) = report["results"]
     assert len(res["params"]["nu0"]) == 2 and np.shape(res["params"]["gain"]) == (2, 3, 4)
+    # the result is the better search's pick; the searches are compared on their own picks
+    assert res["search"] in ("gradient", "random")
+    assert res["objective"] == res[f"{res['search']}_objective"]
+    assert jb.load_params(res["params_file"]).provenance["search"] == res["search"]
     sc = jb.load_params(res["params_file"])
     assert sc.config.dt == 0.002 and sc.config.max_swings == 1 and sc.feedback is not None
     run = json.loads(_run_json(res["replay"]))
@@ -200,6 +207,28 @@ def test_tiny_curriculum_sweep_end_to_end_and_resume(tmp_path):
     resumed = curriculum(task, slopes, center, sizes, settings, folder=folder, fingerprint="f", progress=False)
     np.testing.assert_array_equal(resumed["beam_z"], whole["beam_z"])
     np.testing.assert_array_equal(resumed["beam_value"], whole["beam_value"])
+
+
+def test_polish_keeps_the_best_and_resumes_bit_for_bit(tmp_path):
+    """The robust polish never returns worse than its start, and an interrupted one resumes to
+    the uninterrupted result."""
+    axes = jb.parse_axes("mass=0.05,q0=0.016")
+    task = tuning.Task(space=tuning.space("fl", 1), strides=1, duration=1.6, u_max=5.0, dt=0.004, robust=axes,
+                       samples=3)
+    slopes = np.array([0.1], np.float32)
+    pert = tuning.perturbations(task, slopes, seed=0)
+    start = np.random.default_rng(1).normal(0.0, 1.0, (1, 2, task.space.dim)).astype(np.float32)
+    start_value, _ = tuning.values(task, start[0], np.full(2, 0.1, np.float32), pert=per_row(pert, 2))
+    sizes = tuning.Polish(generations=3, population=4, keep=2)
+    whole = tuning.polish(task, slopes, start, sizes, pert, seed=5, progress=False)
+    assert whole["elite_value"][0, 0] >= start_value.max() and whole["elite_value"][0, 0] >= whole["elite_value"][0, 1]
+    assert whole["rollouts"] == (2 + 3 * 4) * 3
+    path = str(tmp_path / "polish.npz")
+    part = tuning.polish(task, slopes, start, sizes, pert, seed=5, checkpoint=path, progress=False, stop_after=1)
+    assert part["generations"] == 1
+    resumed = tuning.polish(task, slopes, start, sizes, pert, seed=5, checkpoint=path, progress=False)
+    np.testing.assert_array_equal(resumed["elite_z"], whole["elite_z"])
+    np.testing.assert_array_equal(resumed["elite_value"], whole["elite_value"])
 
 
 def test_robust_objective_is_the_batch_mean_of_independent_rollouts():

@@ -4,13 +4,15 @@
 * :class:`Task`, :func:`score`, :func:`evaluate`: the objective (K strides from rest, climb
   rate or commanded stride length, with gradients on failed strides via ``best_margin``);
 * :func:`gradient_tune` (Adam, batched over problems, early stopping, resumable checkpoint),
-  :func:`random_search` (the baseline at equal rollout budget);
+  :func:`random_search` (the baseline at equal rollout budget), :func:`polish` (an elitist
+  evolution strategy on the robust objective, from a search's beam);
 * :func:`sweep` (per slope) and :func:`stride_control` (per-stride ``nu0``), also as
   ``python -m tuning sweep|stride``; every result carries its ``jaxbrach run`` replay command.
 """
 
 from ._objective import MARGIN_SCALE, STRIDE_SCALE, Task, candidate_params, evaluate, perturbations, progress, score
 from ._optimize import Settings, gradient_tune, gradients, random_search, values
+from ._polish import Polish, polish
 from ._replay import command, record, replay, rounded
 from ._space import BOUNDS, CONTROLLERS, Space, seed_values, space
 from ._stride import stride_control
@@ -20,6 +22,7 @@ __all__ = [
     "BOUNDS",
     "CONTROLLERS",
     "MARGIN_SCALE",
+    "Polish",
     "STRIDE_SCALE",
     "Settings",
     "Space",
@@ -30,6 +33,7 @@ __all__ = [
     "gradient_tune",
     "gradients",
     "perturbations",
+    "polish",
     "progress",
     "random_search",
     "record",

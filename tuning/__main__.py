@@ -79,10 +79,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robust", default=DEFAULT_ROBUST,
                    help="training perturbations, Monte-Carlo axes as for `jaxbrach montecarlo --random` "
                         "(default %(default)s), or none: nominal tuning")
-    p.add_argument("--samples", type=int, default=16, help="perturbed rollouts per evaluation (default %(default)s)")
+    p.add_argument("--samples", type=int, default=64, help="perturbed rollouts per evaluation (default %(default)s)")
+    p.add_argument("--generations", type=int, default=16,
+                   help="curriculum, robust arms: generations of the robust polish (default %(default)s; 0: none)")
+    p.add_argument("--population", type=int, default=32,
+                   help="curriculum, robust arms: children per slope and polish generation (default %(default)s)")
     p.add_argument("--cvar", type=float, default=1.0,
                    help="score the mean J of this worst fraction of the batch (default 1: the plain mean)")
-    p.add_argument("--no-feedback", action="store_true", help="robust tuning without the stride feedback")
+    p.add_argument("--feedback", action="store_true",
+                   help="main arm: robust tuning with the stride feedback (default: without; tuned for comparison "
+                        "unless --no-compare)")
     p.add_argument("--no-compare", action="store_true",
                    help="tune the main arm only (default: also nominal and robust-without-feedback, for comparison)")
     p.add_argument("--holdout", type=int, default=1000,
@@ -141,7 +147,8 @@ def _sweep(args) -> int:
     report = sweep(parse_slopes(args.slopes), controller=args.controller, u_max=args.umax, strides=args.strides,
                    duration=args.duration, dt=args.dt, stages=args.stages, restarts=args.restarts,
                    iterations=args.iterations, lr=args.lr, robust=robust, samples=args.samples, cvar=args.cvar,
-                   feedback=not args.no_feedback, compare=not args.no_compare, holdout=args.holdout,
+                   generations=args.generations, population=args.population,
+                   feedback=args.feedback, compare=not args.no_compare, holdout=args.holdout,
                    holdout_seed=args.holdout_seed, file_dt=args.file_dt, seed=args.seed,
                    out=args.out or os.path.join("out", "tuning"), init=init, max_swings=_swings(args.max_swings, 1),
                    search=args.search, beam=args.beam, fan=args.fan, devices=_devices(args.devices),

@@ -158,3 +158,16 @@ def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = Non
         base.update({k: np.broadcast_to(np.asarray(v, float), np.shape(base[k])) for k, v in fixed.items()})
     frozen = tuple((k, tuple(float(x) for x in np.atleast_1d(v))) for k, v in base.items() if k not in tuned)
     return Space(controller=controller, stages=int(stages), tuned=tuned + ((GAIN,) if feedback else ()), fixed=frozen)
+
+
+def open_loop(sp: Space) -> Space:
+    """``sp`` without the stride feedback's gain (the same space if it has none)."""
+    return dataclasses.replace(sp, tuned=tuple(n for n in sp.tuned if n != GAIN))
+
+
+def with_feedback(sp: Space, z) -> np.ndarray:
+    """Points ``z`` (..., D) of ``open_loop(sp)`` as points of ``sp``: the feedback gain's
+    coordinates (the last ones) appended at ``z = 0``, gain 0 (unchanged without feedback)."""
+    z = np.asarray(z, np.float32)
+    extra = sp.dim - z.shape[-1]
+    return np.concatenate([z, np.zeros(z.shape[:-1] + (extra,), np.float32)], axis=-1)

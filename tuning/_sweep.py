@@ -3,19 +3,20 @@
 Two searches, each against a random-search baseline at the same number of rollouts per slope:
 
 * ``"curriculum"`` (default; :mod:`._curriculum`): a per-stride oscillator schedule tuned
-  stride by stride, a beam search whose levels are refined by Adam (gradient arm) or by as many
-  extra random draws (random arm), finalists rerun from perturbed starts;
-  ``K (B F + R N + 4 B)`` rollouts per slope and arm.
+  stride by stride, a beam search whose levels are refined by Adam (gradient search) or by as
+  many extra random draws (random search), finalists rerun from perturbed starts;
+  ``K (B F + R N + 4 B)`` rollouts per slope and search. Nominal, shared by every arm; the
+  robust arms then polish both searches' final beams on the robust objective
+  (:mod:`._polish`, ``(B + G P) R`` more rollouts per slope and search).
 * ``"global"``: all parameters at once with a short schedule (swing-up, climbing); ``2 R N``
   rollouts per slope: ``R N`` random points around the seed's hand-tuned parameters
-  (exploration), then Adam from the best ``R`` of them for ``N`` iterations (gradient arm), or
-  ``R N`` more random points (random arm).
+  (exploration), then Adam from the best ``R`` of them for ``N`` iterations (gradient search),
+  or ``R N`` more random points (random search).
 
-Each arm's candidates per slope (curriculum: its final beam; global: its ``2 R`` best) are
-replayed one by one through their
-``jaxbrach run`` command (:mod:`._replay`) and its best replay is reported. (A gradient rollout
-costs more compute than a plain one, by about the number of tuned coordinates in forward mode;
-wall times are reported.)
+Per arm and slope, each search's final candidates are scored at the file's step (nominal and
+validation ``J``); the better search's pick is the arm's result (``search`` in its record),
+written as a parameter file and replayed through ``jaxbrach run --params`` (:mod:`._replay`).
+The searches are compared on their own picks (``gradient_objective``, ``random_objective``).
 """
 
 from __future__ import annotations
@@ -42,14 +43,15 @@ from . import _checkpoint
 from ._curriculum import Beam, curriculum, nudges
 from ._objective import Task, perturbations
 from ._optimize import Settings, fingerprint, gradient_tune, per_row, random_search, samples_of, values
+from ._polish import Polish, polish
 from ._replay import plain, record, rounded
-from ._space import seed_values, space
+from ._space import open_loop, seed_values, space, with_feedback
 
 REACH = 0.1  # rad, how far down the slope a continuation looks for a starting point
 DEFAULT_ROBUST = "mass=0.05,inertia=0.05,com=0.05,q0=0.016"  # +-5 % of each link's values, +-0.05 rad start
 HOLDOUT_OFFSET = 1_000_003  # the held-out seed's distance from the tuner's (which uses seed and seed + 1)
-FIELDS = ("slope", "strides", "success", "mean_stride", "climb_rate", "max_abs_torque", "objective",
-          "random_objective", "seed_objective", "success_rate", "params_file")
+FIELDS = ("slope", "strides", "success", "mean_stride", "climb_rate", "max_abs_torque", "objective", "search",
+          "gradient_objective", "random_objective", "seed_objective", "success_rate", "params_file")
 
 
 def _atomic_text(path: str, text: str) -> None:
@@ -94,8 +96,8 @@ def _arms(robust: tuple, feedback: bool, compare: bool) -> tuple[str, ...]:
 
 
 def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e-3, stages=None,
-          restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=DEFAULT_ROBUST, samples=16, cvar=1.0,
-          feedback=True, compare=True, holdout=1000, holdout_seed=None, file_dt=1e-3, seed=0, out=None,
+          restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=DEFAULT_ROBUST, samples=64, cvar=1.0,
+          generations=16, population=32, feedback=False, compare=True, holdout=1000, holdout_seed=None, file_dt=1e-3, seed=0, out=None,
           init=None, max_swings=1, search="curriculum", beam=16, fan=64, devices=None, progress=True) -> dict:
     """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
 
@@ -110,8 +112,12 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     Robustness: ``robust`` (Monte-Carlo axes, ``jaxbrach.parse_axes`` syntax or its output;
     ``"none"``/``()``: nominal tuning) perturbs ``samples`` training rollouts per evaluation,
     scored by their mean ``J`` (``cvar`` < 1: the mean of that worst fraction); ``feedback``
-    tunes a stride feedback too (curriculum only). The main arm is the sweep's result, against a
-    random-search baseline at equal rollouts; with ``compare`` the other arms (``nominal``,
+    makes the main arm the one that tunes a stride feedback too (curriculum only; by default it
+    is the robust arm without, which held out better in the fifth session's run). With the curriculum, the robust arms start
+    from the nominal curriculum's final beams (one search shared by every arm) and polish them
+    on the robust objective for ``generations`` of ``population`` children per slope
+    (:mod:`._polish`); the global search scores every evaluation on the robust objective. The
+    main arm is the sweep's result, against a random-search baseline at equal rollouts; with ``compare`` the other arms (``nominal``,
     ``robust``, ``feedback``) are tuned too, for the comparison. Every arm's result per slope is
     written as a parameter file ``OUT/params/ARM-slope-X.json`` at ``file_dt`` (s), replayed
     through ``jaxbrach run --params``, and (``holdout`` > 0) run through the Monte-Carlo runner
@@ -124,7 +130,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
         raise InputError(f"search={search!r} is not one of: curriculum, global")
     robust = jb.parse_axes(robust) if isinstance(robust, str) else tuple(robust)
     if search == "global" and robust and feedback:
-        raise InputError("stride feedback needs --search curriculum (use --no-feedback with --search global)")
+        raise InputError("stride feedback needs --search curriculum (drop --feedback with --search global)")
     if int(holdout) != holdout or holdout < 0:
         raise InputError(f"holdout={holdout} must be an integer >= 0 (0: no held-out evaluation)")
     slopes = np.asarray(slopes, np.float32)
@@ -140,6 +146,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     for slope in slopes:
         jb.Study(scenario=probe.scenario(float(slope)), n=1, design="random", axes=protocol).validate()
     settings = Settings(iterations=iterations, lr=lr)
+    sizes = Polish(generations=generations, population=population).validate()
     out = tempfile.mkdtemp(prefix="jaxbrach-sweep-") if out is None else out
     os.makedirs(os.path.join(out, "params"), exist_ok=True)
     arms = _arms(robust, feedback and search == "curriculum", compare and search == "curriculum")
@@ -152,10 +159,11 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
                     cvar=cvar if arm_axes else 1.0, max_swings=max_swings).validate()
         folder = os.path.join(out, arm)
         os.makedirs(folder, exist_ok=True)
-        searches = ("gradient", "random") if arm == arms[0] else ("gradient",)
+        # the curriculum's searches are shared by every arm, so each arm polishes and picks from both
+        searches = ("gradient", "random") if arm == arms[0] or search == "curriculum" else ("gradient",)
         tuned[arm] = _tune(task, slopes, settings, search=search, searches=searches, beam=beam, fan=fan,
                            restarts=restarts, iterations=iterations, sigma=sigma, seed=seed, init=init, folder=folder,
-                           progress=progress, label=arm)
+                           shared=os.path.join(out, "curriculum"), polish_sizes=sizes, progress=progress, label=arm)
         wall[arm], budget[arm] = tuned[arm]["wall"], tuned[arm]["budget"]
 
     def file_of(arm, slope):
@@ -165,25 +173,34 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
                if sys.argv[0].endswith(("tuning", "__main__.py")) else "tuning.sweep(...)")
     provenance = provenance_now(command, seed=seed)
     results, baseline, arm_results = [], [], {a: [] for a in arms}
+    picks = {a: [] for a in arms}
     for arm in arms:
         t = tuned[arm]
         for i, slope in enumerate(slopes):
-            path = file_of(arm, slope)
-            z = _select(t["task"], t["gradient"][i], float(slope), t["check"], file_dt, i)
-            rec = record(t["task"], rounded(t["task"].space, z), float(slope), path, file_dt=file_dt,
-                         provenance={**provenance, "arm": arm, "objective_tuned": float(t["value"][i])})
-            arm_results[arm].append(rec)
+            # each search's pick at the file's step; the arm's result is the better one (gradient on ties)
+            pick = {name: _select(t["task"], t[name][i], float(slope), t["check"], file_dt, i)
+                    for name in ("gradient", "random") if name in t}
+            found = max(pick, key=lambda name: pick[name][1])
+            rec = record(t["task"], rounded(t["task"].space, pick[found][0]), float(slope), file_of(arm, slope),
+                         file_dt=file_dt, provenance={**provenance, "arm": arm, "search": found,
+                                                      "objective_tuned": float(t["value"][i])})
+            arm_results[arm].append(rec | {"search": found})
+            picks[arm].append(pick)
     main = arms[0]
     t = tuned[main]
     for i, slope in enumerate(slopes):
         rec = dict(arm_results[main][i])
-        z_rand = _select(t["task"], t["random"][i], float(slope), t["check"], file_dt, i)
-        rnd = record(t["task"], rounded(t["task"].space, z_rand), float(slope), file_of("random", slope),
-                     file_dt=file_dt, provenance={**provenance, "arm": f"{main} (random search)"})
+        # the searches compared on their own picks, each replayed from its own file
+        own = {name: rec if rec["search"] == name else
+               record(t["task"], rounded(t["task"].space, picks[main][i][name][0]), float(slope), file_of(name, slope),
+                      file_dt=file_dt, provenance={**provenance, "arm": f"{main} ({name} search)"})
+               for name in ("gradient", "random")}
         ref = record(t["task"], plain(t["task"].space, seed_values(controller, stages)), float(slope),
                      file_of("seed-values", slope), file_dt=file_dt, provenance={**provenance, "arm": "seed values"})
-        rec["random_objective"] = rnd["objective"]
+        rec["gradient_objective"] = own["gradient"]["objective"]
+        rec["random_objective"] = own["random"]["objective"]
         rec["seed_objective"] = ref["objective"]
+        rnd = own["random"]
         baseline.append({k: rnd[k] for k in ("slope", "strides", "objective", "params", "replay", "params_file")})
         results.append(rec)
     heldout = {}
@@ -196,8 +213,8 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
             rec["heldout"] = h
             rec["success_rate"] = h["success_rate"]
     reached = [r["slope"] for r in results if r["success"]]
-    wins = sum(r["objective"] > r["random_objective"] for r in results)
-    ties = sum(r["objective"] == r["random_objective"] for r in results)
+    wins = sum(r["gradient_objective"] > r["random_objective"] for r in results)
+    ties = sum(r["gradient_objective"] == r["random_objective"] for r in results)
     report = {
         "results": results,
         "random_search": baseline,
@@ -211,7 +228,8 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
         "wall_s": {"tuning": wall, "total": time.perf_counter() - t_start},
         "task": {"controller": controller, "u_max": u_max, "strides": strides, "duration": duration, "dt": dt,
                  "file_dt": file_dt, "stages": stages, "max_swings": max_swings, "search": search, "main_arm": main,
-                 "robust": _spec(robust), "samples": samples, "cvar": cvar, "holdout": holdout,
+                 "robust": _spec(robust), "samples": samples, "cvar": cvar, "generations": generations,
+                 "population": population, "holdout": holdout,
                  "holdout_protocol": _spec(protocol), "holdout_seed": holdout_seed,
                  "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)"},
         "out": out,
@@ -226,8 +244,11 @@ def _spec(axes: tuple) -> str:
 
 
 def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iterations, sigma, seed, init, folder,
-          progress, label) -> dict:
-    """Run one arm's searches; per slope the candidates (z rows) of each search, best first."""
+          shared, polish_sizes, progress, label) -> dict:
+    """Run one arm's searches; per slope the candidates (z rows) of each search, best first.
+
+    The curriculum is always the nominal one, run once in ``shared`` for every arm (resumed
+    from its checkpoints); a robust arm then polishes each search's beam (:mod:`._polish`)."""
     n_slopes, dim = len(slopes), task.space.dim
     seed_z = task.space.inverse(seed_values(task.space.controller, task.space.stages))
     pert = perturbations(task, slopes, seed) if task.robust else None
@@ -236,14 +257,31 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
         print(f"{label}: tuning {n_slopes} slope(s), robust {_spec(task.robust)} x {max(task.samples, 1)}", flush=True)
     if search == "curriculum":
         sizes = Beam(beam, fan, restarts).validate()
-        key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), beam=repr(sizes), seed=seed)
-        found = {arm: curriculum(task, slopes, seed_z, sizes, settings, arm=arm, seed=seed, pert=pert, check=check,
-                                 folder=folder, fingerprint=key, progress=progress) for arm in searches}
+        nominal = dataclasses.replace(task, space=open_loop(task.space), robust=(), samples=0, cvar=1.0)
+        key = fingerprint(slopes=slopes.tolist(), task=repr(nominal), settings=repr(settings), beam=repr(sizes), seed=seed)
+        os.makedirs(shared, exist_ok=True)
+        found = {arm: curriculum(nominal, slopes, nominal.space.inverse(seed_values(task.space.controller, task.space.stages)),
+                                 sizes, settings, arm=arm, seed=seed, folder=shared, fingerprint=key,
+                                 progress=progress) for arm in searches}
         out = {arm: found[arm]["beam_z"] for arm in searches}
         out["value"] = found["gradient"]["beam_value"][:, 0]
-        out["budget"] = {"rollouts_per_slope": int(found["gradient"]["rollouts"]), "beam": beam, "fan": fan,
-                         "restarts": restarts, "iterations": iterations, "robust_samples": task.samples}
+        rollouts = int(found["gradient"]["rollouts"])
         out["wall"] = {arm: float(r["wall"]) for arm, r in found.items()}
+        if task.robust:
+            pkey = fingerprint(curriculum=key, task=repr(task), polish=repr(polish_sizes), seed=seed)
+            for arm in searches:
+                start = with_feedback(task.space, out[arm])
+                res = polish(task, slopes, start, polish_sizes, pert, seed=seed,
+                             checkpoint=os.path.join(folder, f"polish-{arm}.npz"), fingerprint=pkey,
+                             progress=progress, label=f"{label} polish ({arm})")
+                out[arm] = res["elite_z"]
+                out["wall"][f"{arm}_polish"] = float(res["wall"])
+                if arm == "gradient":
+                    out["value"], rollouts = res["elite_value"][:, 0], rollouts + int(res["rollouts"])
+        out["budget"] = {"rollouts_per_slope": rollouts, "beam": beam, "fan": fan, "restarts": restarts,
+                         "iterations": iterations, "robust_samples": task.samples,
+                         "polish_generations": polish_sizes.generations if task.robust else 0,
+                         "polish_population": polish_sizes.population if task.robust else 0}
     else:
         center = centers(task.space, slopes, init, seed_z)
         key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), sigma=sigma, seed=seed,
@@ -275,15 +313,17 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
 
 
 def _select(task: Task, candidates, slope: float, check, file_dt: float, row: int):
-    """The candidate (row of ``candidates`` (C, D)) to keep: the best mean of its nominal ``J``
-    and its check-batch ``J`` at the file's step ``file_dt``, so that a result tuned at a coarse
-    step is chosen for how it does at the simulator's own."""
+    """The candidate (row of ``candidates`` (C, D)) to keep and its score: the best mean of its
+    nominal ``J`` and its check-batch ``J`` at the file's step ``file_dt``, so that a result tuned
+    at a coarse step is chosen for how it does at the simulator's own."""
     at_file_dt = dataclasses.replace(task, dt=file_dt, samples=samples_of(check))
     n = len(candidates)
     nominal, _ = values(at_file_dt, candidates, np.full(n, slope, np.float32))
     checked, _ = values(at_file_dt, candidates, np.full(n, slope, np.float32),
                         pert=per_row(jax.tree.map(lambda x: x[row:row + 1], check), n))
-    return candidates[int(np.argmax(0.5 * (nominal + checked)))]
+    value = 0.5 * (nominal + checked)
+    best = int(np.argmax(value))
+    return candidates[best], float(value[best])
 
 
 def _holdout(arm_results: dict, slopes, protocol: tuple, n: int, seed: int, devices, progress) -> dict:
@@ -316,10 +356,11 @@ def table(report: dict) -> str:
     """Markdown tables of a sweep report: the main arm's results, then held-out success per arm."""
     k = report["task"]["strides"]
     lines = [f"| slope (rad) | strides (of {k}) | mean stride (m) | climb rate (m/s) | peak torque (N m) "
-             "| J tuned | J random | J seed | held-out success |", "|---|---|---|---|---|---|---|---|---|"]
+             "| J (search) | J gradient | J random | J seed | held-out success |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in report["results"]:
         lines.append(f"| {r['slope']:.3f} | {r['strides']} | {r['mean_stride']:.3f} | {r['climb_rate']:.3f} "
-                     f"| {r['max_abs_torque']:.2f} | {r['objective']:.3f} | {r['random_objective']:.3f} "
+                     f"| {r['max_abs_torque']:.2f} | {r['objective']:.3f} ({r['search']}) "
+                     f"| {r['gradient_objective']:.3f} | {r['random_objective']:.3f} "
                      f"| {r['seed_objective']:.3f} | {_rate(r.get('heldout'))} |")
     best = report["highest_slope"]
     g = report["gradient_beats_random"]
@@ -364,7 +405,7 @@ def write(report: dict, out: str) -> None:
 def figure(report: dict, path: str) -> None:
     """Held-out success against slope per arm (95 % intervals; the seed's at 0.1 rad; without a
     held-out evaluation the nominal climb rate), and the main arm's strides (nominal replay)
-    against the random-search baseline."""
+    against the random-search baseline's own pick."""
     import matplotlib  # noqa: PLC0415 (only when a figure is written)
 
     matplotlib.use("Agg")
@@ -392,7 +433,7 @@ def figure(report: dict, path: str) -> None:
         a.plot(slopes, [r["climb_rate"] if r["success"] else np.nan for r in res], "o-")
         a.set_ylabel("climb rate (m/s), nominal successes")
     a.set_xlabel("slope (rad)")
-    b.plot(slopes, [r["strides"] for r in res], "o-", label=f"{report['task']['main_arm']}, gradient")
+    b.plot(slopes, [r["strides"] for r in res], "o-", label=f"{report['task']['main_arm']} (the better search's pick)")
     b.plot(slopes, [r["strides"] for r in rnd], "s--", label="random search (same budget)")
     b.set_xlabel("slope (rad)")
     b.set_ylabel("strides made, nominal replay")
