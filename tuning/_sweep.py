@@ -183,7 +183,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
             found = max(pick, key=lambda name: pick[name][1])
             rec = record(t["task"], rounded(t["task"].space, pick[found][0]), float(slope), file_of(arm, slope),
                          file_dt=file_dt, provenance={**provenance, "arm": arm, "search": found,
-                                                      "objective_tuned": float(t["value"][i])})
+                                                      "objective_tuned": float(t["value"][found][i])})
             arm_results[arm].append(rec | {"search": found})
             picks[arm].append(pick)
     main = arms[0]
@@ -264,7 +264,7 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
                                  sizes, settings, arm=arm, seed=seed, folder=shared, fingerprint=key,
                                  progress=progress) for arm in searches}
         out = {arm: found[arm]["beam_z"] for arm in searches}
-        out["value"] = found["gradient"]["beam_value"][:, 0]
+        out["value"] = {arm: found[arm]["beam_value"][:, 0] for arm in searches}
         rollouts = int(found["gradient"]["rollouts"])
         out["wall"] = {arm: float(r["wall"]) for arm, r in found.items()}
         if task.robust:
@@ -276,8 +276,9 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
                              progress=progress, label=f"{label} polish ({arm})")
                 out[arm] = res["elite_z"]
                 out["wall"][f"{arm}_polish"] = float(res["wall"])
+                out["value"][arm] = res["elite_value"][:, 0]
                 if arm == "gradient":
-                    out["value"], rollouts = res["elite_value"][:, 0], rollouts + int(res["rollouts"])
+                    rollouts += int(res["rollouts"])
         out["budget"] = {"rollouts_per_slope": rollouts, "beam": beam, "fan": fan, "restarts": restarts,
                          "iterations": iterations, "robust_samples": task.samples,
                          "polish_generations": polish_sizes.generations if task.robust else 0,
@@ -303,7 +304,8 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
         # each method keeps 2R candidates per slope, the best of each half of its budget
         out = {"gradient": np.concatenate([adam["best_z"].reshape(n_slopes, restarts, dim), first["top_z"]], axis=1),
                "random": np.concatenate([first["top_z"], extra["top_z"]], axis=1),
-               "value": adam["best_value"].reshape(n_slopes, restarts).max(axis=1)}
+               "value": {"gradient": adam["best_value"].reshape(n_slopes, restarts).max(axis=1),
+                         "random": np.maximum(first["top_value"], extra["top_value"]).max(axis=1)}}
         out["budget"] = {"rollouts_per_slope": int(2 * restarts * iterations * max(task.samples, 1)),
                          "restarts": restarts, "iterations": iterations,
                          "adam_iterations_run": int(adam["iterations"]), "robust_samples": task.samples}
