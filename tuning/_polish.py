@@ -31,6 +31,7 @@ import numpy as np
 from jaxbrach import InputError
 
 from . import _checkpoint
+from ._curriculum import _best
 from ._objective import Task
 from ._optimize import per_row, samples_of, values
 from ._progress import Progress
@@ -87,9 +88,7 @@ def polish(task: Task, slopes, start, sizes: Polish, pert, *, seed: int = 0, che
         return v.reshape(n, m)
 
     def best(z, v):
-        order = np.argsort(-v, axis=1, kind="stable")[:, :sizes.keep]
-        rows = np.arange(n)[:, None]
-        return z[rows, order], v[rows, order]
+        return _best(z, v, n, sizes.keep)
 
     done, wall = 0, 0.0
     if checkpoint is not None and os.path.exists(checkpoint):
