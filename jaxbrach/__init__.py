@@ -1,7 +1,7 @@
 """jaxbrach: a differentiable, batched simulator of a two-link brachiating robot.
 
 Implements Nguyen & Liu, "Robust Control of a Brachiating Robot" with the conventions of
-DESIGN.md: physics, the feedback-linearization, sliding-mode and target-dynamics controllers,
+docs/design.md: physics, the feedback-linearization, sliding-mode and target-dynamics controllers,
 hybrid grasps on a sloped member or ladder, batched RK4 rollouts in ``lax.scan``.
 """
 
@@ -53,6 +53,7 @@ from ._rollout import (
     validate,
 )
 from ._scenarios import SCENARIOS, Scenario, scenario
+from ._tail import TailChain, TailPoints, tail_chain, tail_points
 from ._sensitivity import (
     Quantities,
     Sensitivity,
@@ -94,6 +95,8 @@ __all__ = [
     "robustness",
     "StudyResult",
     "Summary",
+    "TailChain",
+    "TailPoints",
     "TargetDynamics",
     "Trace",
     "acceleration",
@@ -134,6 +137,8 @@ __all__ = [
     "step",
     "study_controllers",
     "swap_coordinates",
+    "tail_chain",
+    "tail_points",
     "validate",
     "validate_robot",
     "wilson",

@@ -1,6 +1,6 @@
 """Equations of motion of the two-link brachiator hanging from one handhold.
 
-Coordinates (DESIGN.md): ``q = (theta1, theta2)``, theta1 the holding link's angle from the
+Coordinates (docs/design.md): ``q = (theta1, theta2)``, theta1 the holding link's angle from the
 downward vertical at the handhold, theta2 the relative elbow angle, counter-clockwise positive,
 x forward, y up. A direction at angle ``phi`` from the downward vertical is
 ``u(phi) = (sin phi, -cos phi)``.
@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _tail
 from ._robot import Chain, Robot, chain
 
 
@@ -182,21 +183,28 @@ def forward_dynamics(robot: Robot, q, dq, tau, support=0):
     """Joint accelerations ``qdd`` (rad/s^2, shape (2,)) for elbow torque ``tau`` (N m).
 
     ``support`` 0: the robot's ``links[0]`` holds (the paper's case, heavy link); 1: after one
-    role swap, ``links[1]`` holds.
+    role swap, ``links[1]`` holds. With a tail (``robot.tail``): ``q, dq`` and ``qdd`` have
+    shape (3,) and ``tau = (elbow, tail)`` (N m); see :mod:`jaxbrach._tail`.
     """
     q = jnp.asarray(q)
     dq = jnp.asarray(dq)
+    if robot.tail is not None:
+        return _tail.acceleration(_tail.tail_terms(_tail.tail_chain(robot, support), q, dq), jnp.asarray(tau))
     return acceleration(model_terms(chain(robot, support), q, dq), tau)
 
 
 def mass_matrix(robot: Robot, q, support=0):
-    """``M(q)``, shape (2, 2), kg m^2."""
+    """``M(q)``, shape (2, 2) ((3, 3) with a tail), kg m^2."""
+    if robot.tail is not None:
+        return _tail.mass_matrix(_tail.tail_chain(robot, support), jnp.asarray(q))
     t = model_terms(chain(robot, support), jnp.asarray(q), jnp.zeros(2))
     return jnp.array([[t.m11, t.m12], [t.m12, t.m22]])
 
 
 def bias(robot: Robot, q, dq, support=0):
-    """``N(q, dq)`` (N m, shape (2,)): Coriolis, gravity and friction."""
+    """``N(q, dq)`` (N m, shape (2,), (3,) with a tail): Coriolis, gravity and friction."""
+    if robot.tail is not None:
+        return _tail.tail_terms(_tail.tail_chain(robot, support), jnp.asarray(q), jnp.asarray(dq)).n
     t = model_terms(chain(robot, support), jnp.asarray(q), jnp.asarray(dq))
     return jnp.stack([t.n1, t.n2])
 
@@ -238,10 +246,12 @@ def gripper_velocity(c: Chain, q, dq):
 
 
 def energy(robot: Robot, q, dq, support=0):
-    """Mechanical energy ``T + V`` (J), potential zero at the handhold height."""
-    c = chain(robot, support)
+    """Mechanical energy ``T + V`` (J), potential zero at the handhold height (with a tail: its too)."""
     q = jnp.asarray(q)
     dq = jnp.asarray(dq)
+    if robot.tail is not None:
+        return _tail.energy(_tail.tail_chain(robot, support), q, dq)
+    c = chain(robot, support)
     t = model_terms(c, q, dq)
     kinetic = 0.5 * (t.m11 * dq[0] ** 2 + 2.0 * t.m12 * dq[0] * dq[1] + t.m22 * dq[1] ** 2)
     p = points_from_trig(c, t.sin1, t.cos1, t.sin12, t.cos12)
@@ -275,7 +285,7 @@ def wrap_angle(a):
 
 
 def swap_coordinates(q, dq):
-    """Relabel the state for the other gripper holding (DESIGN.md); an involution up to 2 pi."""
+    """Relabel the state for the other gripper holding (docs/design.md); an involution up to 2 pi."""
     q_new = jnp.stack([wrap_angle(q[0] + q[1] - jnp.pi), -q[1]])
     dq_new = jnp.stack([dq[0] + dq[1], -dq[1]])
     return q_new, dq_new

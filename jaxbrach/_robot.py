@@ -42,7 +42,12 @@ class Link:
 class Robot:
     """The brachiator: two physical links, joint friction and gravity.
 
-    ``links[0]`` holds the bar at the start (support 0); ``links[1]`` swings. Friction is
+    ``links[0]`` holds the bar at the start (support 0); ``links[1]`` swings. ``tail`` (optional)
+    is a third rigid body pivoting at the elbow, driven by its own motor mounted on ``links[0]``;
+    its ``com`` is measured from its pivot, ``length`` is pivot to tip, and its joint has its own
+    friction (``tail_viscous``, ``tail_coulomb``; by default the elbow motor's). The dynamics
+    with a tail are in :mod:`jaxbrach._tail` (``forward_dynamics``, ``energy`` and friends take
+    them; rollouts do not yet). Friction is
     viscous (N m s/rad) plus Coulomb (N m) smoothed as ``c * tanh(v / coulomb_scale)`` with
     ``coulomb_scale`` in rad/s, so RK4 and gradients see a smooth vector field. Both wrists share
     one set of coefficients; the free wrist carries no load, so only the holding wrist's friction
@@ -56,22 +61,25 @@ class Robot:
     elbow_coulomb: jax.Array | float = 0.45
     coulomb_scale: jax.Array | float = 0.01
     gravity: jax.Array | float = GRAVITY
+    tail: Link | None = None
+    tail_viscous: jax.Array | float = 0.14
+    tail_coulomb: jax.Array | float = 0.45
 
 
-def paper_robot(*, friction: bool = True) -> Robot:
+def paper_robot(*, friction: bool = True, tail: Link | None = None) -> Robot:
     """The seed's robot (its ref. [15]): heavy link holding, light link swinging.
 
     Heavy: 3.499 kg, 0.090 kg m^2, 0.5 m, COM 0.414 m from its gripper. Light: 1.232 kg,
     0.033 kg m^2, 0.5 m, COM 0.333 m from the elbow (0.167 m from its gripper).
+    ``tail``: a tail pivoting at the elbow (``com`` from its pivot), its motor on the heavy link.
     ``friction=False`` zeroes all joint friction (for conservation checks).
     """
     heavy = Link(mass=3.499, inertia=0.090, length=0.5, com=0.414)
     light = Link(mass=1.232, inertia=0.033, length=0.5, com=0.5 - 0.333)
-    robot = Robot(links=(heavy, light))
+    robot = Robot(links=(heavy, light), tail=tail)
     if not friction:
-        robot = dataclasses.replace(
-            robot, wrist_viscous=0.0, wrist_coulomb=0.0, elbow_viscous=0.0, elbow_coulomb=0.0
-        )
+        robot = dataclasses.replace(robot, wrist_viscous=0.0, wrist_coulomb=0.0, elbow_viscous=0.0,
+                                    elbow_coulomb=0.0, tail_viscous=0.0, tail_coulomb=0.0)
     return robot
 
 
@@ -158,8 +166,17 @@ def validate_robot(robot: Robot, name: str = "robot") -> Robot:
             raise InputError(
                 f"{where}.com={first:g} must lie on the link, in [0, length={float(np.max(length)):g}] m"
             )
-    for field in ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb"):
+    for field in ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "tail_viscous", "tail_coulomb"):
         check_nonnegative(f"{name}.{field}", getattr(robot, field))
+    if robot.tail is not None:  # a massless, inertia-free tail is the two-link robot
+        check_nonnegative(f"{name}.tail.mass", robot.tail.mass)
+        check_nonnegative(f"{name}.tail.inertia", robot.tail.inertia)
+        length = check_positive(f"{name}.tail.length", robot.tail.length)
+        com = np.asarray(robot.tail.com, dtype=float)
+        bad = ~np.isfinite(com) | (com < 0) | (com > length)
+        if np.any(bad):
+            first = float(np.broadcast_to(com, bad.shape)[bad].ravel()[0])
+            raise InputError(f"{name}.tail.com={first:g} must lie on the tail, in [0, length={float(np.max(length)):g}] m")
     check_positive(f"{name}.coulomb_scale", robot.coulomb_scale)
     check_positive(f"{name}.gravity", robot.gravity)
     for support in (0, 1):

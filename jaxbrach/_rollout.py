@@ -588,6 +588,10 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
     validate_robot(params.robot, "robot")
     if params.model is not None:
         validate_robot(params.model, "model")
+    for name, robot in (("robot", params.robot), ("model", params.model)):
+        if robot is not None and robot.tail is not None:
+            raise InputError(f"{name}.tail: rollouts of a robot with a tail are not supported yet "
+                             "(forward_dynamics, mass_matrix, bias and energy take one)")
     validate_controller(params.controller)
     validate_world(params.world)
     validate_oscillator(params.oscillator)

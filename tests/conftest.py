@@ -68,3 +68,24 @@ def two_device_process(script: str):
     yield proc
     if proc.poll() is None:
         proc.kill()
+
+
+def rk4_energy_run(robot, q0, dq0, support, tau, dt=1e-3, steps=10_000):
+    """Energy at start and after ``steps`` RK4 steps (s ``dt``) of the robot under constant
+    ``tau`` (0 for the passive robot), from ``(q0, dq0)`` (any number of coordinates)."""
+    n = q0.shape[0]
+
+    def f(y):
+        q, dq = y[:n], y[n:]
+        return jnp.concatenate([dq, jb.forward_dynamics(robot, q, dq, tau, support)])
+
+    def rk4(y, _):
+        k1 = f(y)
+        k2 = f(y + 0.5 * dt * k1)
+        k3 = f(y + 0.5 * dt * k2)
+        k4 = f(y + dt * k3)
+        return y + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4), None
+
+    y0 = jnp.concatenate([q0, dq0])
+    y1, _ = jax.lax.scan(rk4, y0, None, length=steps)
+    return jb.energy(robot, y0[:n], y0[n:], support), jb.energy(robot, y1[:n], y1[n:], support), y1

@@ -18,6 +18,7 @@ from hypothesis import given
 
 import jaxbrach as jb
 from jaxbrach import _dynamics as dyn
+from conftest import rk4_energy_run
 
 G = 9.81
 
@@ -266,30 +267,11 @@ def test_energy_is_kinetic_plus_potential(support):
     assert close(got, want, 1e-12)
 
 
-def _rk4_energy_run(robot, q0, dq0, support, dt=1e-3, steps=10_000):
-    """Energy at start and after ``steps`` RK4 steps of the passive (tau = 0) robot."""
-
-    def f(y):
-        q, dq = y[:2], y[2:]
-        return jnp.concatenate([dq, jb.forward_dynamics(robot, q, dq, 0.0, support)])
-
-    def rk4(y, _):
-        k1 = f(y)
-        k2 = f(y + 0.5 * dt * k1)
-        k3 = f(y + 0.5 * dt * k2)
-        k4 = f(y + dt * k3)
-        return y + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4), None
-
-    y0 = jnp.concatenate([q0, dq0])
-    y1, _ = jax.lax.scan(rk4, y0, None, length=steps)
-    return jb.energy(robot, y0[:2], y0[2:], support), jb.energy(robot, y1[:2], y1[2:], support)
-
-
 @pytest.fixture(scope="module")
 def energy_runs():
     """10 s of passive motion from a lively start, both supports, with and without friction."""
     q0, dq0 = jnp.array([1.0, -0.8]), jnp.array([1.5, 3.0])
-    run = jax.jit(jax.vmap(_rk4_energy_run, in_axes=(None, None, None, 0)))
+    run = jax.jit(jax.vmap(lambda r, q, dq, s: rk4_energy_run(r, q, dq, s, 0.0), in_axes=(None, None, None, 0)))
     supports = jnp.array([0, 1])
     return {
         "frictionless": run(jb.paper_robot(friction=False), q0, dq0, supports),
@@ -302,14 +284,14 @@ def test_passive_frictionless_energy_drift_is_bounded(energy_runs):
     # time scales (~0.1 s), the energy error over 10 s is ~1e-9 of the energy scale. 1e-6 leaves
     # three orders of margin and still catches a wrong sign or term in the dynamics or the energy
     # (those drift at O(1) over 10 s).
-    e0, e1 = energy_runs["frictionless"]
+    e0, e1, _ = energy_runs["frictionless"]
     scale = sum(k["m"] for k in (HEAVY, LIGHT)) * G * (HEAVY["l"] + LIGHT["l"])  # J
     drift = np.abs(np.asarray(e1 - e0)) / scale
     assert np.all(drift < 1e-6), drift
 
 
 def test_friction_dissipates_energy(energy_runs):
-    e0, e1 = energy_runs["friction"]
+    e0, e1, _ = energy_runs["friction"]
     assert np.all(np.asarray(e1) < np.asarray(e0) - 1.0)  # J; the paper's friction is strong
 
 
@@ -520,7 +502,7 @@ def _control_gains(robot, p, support, q, dq):
 
 @pytest.mark.parametrize("support", [0, 1])
 def test_control_gain_matches_corrected_eq9_and_is_positive(support):
-    """g = mbar12 + mbar22/2 = (m1 lc1^2 + m2 (l1^2 - lc2^2) + I1 - I2) / (2 det M) (DESIGN.md)."""
+    """g = mbar12 + mbar22/2 = (m1 lc1^2 + m2 (l1^2 - lc2^2) + I1 - I2) / (2 det M) (docs/design.md)."""
     robot, chains = robot_and_chains("paper")
     assert _gain_numerator(PAPER_CHAINS[support]) > 0
     q, dq, _ = random_states(30, 64)
