@@ -182,3 +182,29 @@ def energy(c: TailChain, q, dq):
     p = tail_points(c, q)
     potential = c.gravity * (c.m1 * p.com1[1] + c.m2 * p.com2[1] + c.mt * p.com_tail[1])
     return 0.5 * jnp.dot(dq, m_dq) + potential
+
+
+def swap_coordinates(q, dq):
+    """Relabel a tailed state for the other gripper holding: ``theta1, theta2`` as for two links;
+    ``theta3`` is measured from physical link 0, so it and its rate are unchanged."""
+    q2, dq2 = dyn.swap_coordinates(q[:2], dq[:2])
+    return jnp.concatenate([q2, q[2:]]), jnp.concatenate([dq2, dq[2:]])
+
+
+def plastic_impact(c_old: TailChain, c_new: TailChain, q, dq):
+    """Grasp at the free gripper, the old handhold released at the same instant (the two-link
+    :func:`jaxbrach.plastic_impact` with the tail as a third body).
+
+    With the floating base at the new handhold the momenta conjugate to the three joint angles
+    are conserved: ``M'(q') dq'+ = M'(q') dq'- + S^T (d(sum m_i c_i)/dphi)^T v_g``, ``v_g`` the
+    gripper's pre-impact velocity, ``dq'-`` the relabelled pre-impact rate. Conserves the
+    angular momentum about the new handhold. Returns ``(q', dq'+)`` in the new labelling.
+    """
+    v_g = dyn.gripper_velocity(c_old, q[:2], dq[:2])  # the tail does not move the gripper
+    q_new, dq_minus = swap_coordinates(q, dq)
+    t = tail_terms(c_new, q_new, jnp.zeros_like(dq))
+    (s1, s2, s3), (k1, k2, k3) = dyn.sincos(*absolute_angles(c_new, q_new))
+    # d(sum m_i c_i)/dphi_k . v_g, with d u(phi)/dphi = (cos phi, sin phi)
+    levers = (c_new.m1 * c_new.lc1 + (c_new.m2 + c_new.mt) * c_new.l1, c_new.m2 * c_new.lc2, c_new.mt * c_new.lct)
+    push = [lever * (k * v_g[0] + s_ * v_g[1]) for lever, k, s_ in zip(levers, (k1, k2, k3), (s1, s2, s3))]
+    return q_new, dq_minus + solve(t, _to_q(c_new, push))

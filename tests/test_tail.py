@@ -16,6 +16,7 @@ import pytest
 import jaxbrach as jb
 
 from conftest import rk4_energy_run
+from jaxbrach._tail import plastic_impact as tail_impact
 
 TAILS = (jb.Link(mass=0.6, inertia=0.012, length=0.5, com=0.35), jb.Link(mass=1.0, inertia=0.03, length=0.3, com=0.3))
 
@@ -160,3 +161,52 @@ def test_bad_tail_and_tailed_rollouts_refused():
     params = dataclasses.replace(sc.params(), robot=jb.paper_robot(tail=TAILS[0]))
     with pytest.raises(jb.InputError, match="robot.tail: rollouts of a robot with a tail are not supported yet"):
         jb.simulate(sc.config, params, jnp.zeros(2))
+
+
+def _momentum_about(robot, support, q, dq, point):
+    """Angular momentum (kg m^2/s) of the three bodies about ``point`` (relative to the handhold)."""
+    def geometry(qq):
+        b = _bodies(robot, qq, support)
+        return jnp.stack([x[2] for x in b]), jnp.stack([x[3] for x in b])
+
+    (pos, _), (vel, rate) = jax.jvp(geometry, (q,), (dq,))
+    masses = jnp.array([x[0] for x in _bodies(robot, q, support)])
+    inertias = jnp.array([x[1] for x in _bodies(robot, q, support)])
+    r = pos - point
+    return jnp.sum(masses * (r[:, 0] * vel[:, 1] - r[:, 1] * vel[:, 0])) + jnp.sum(inertias * rate)
+
+
+@pytest.mark.parametrize("support", [0, 1])
+def test_plastic_impact_conserves_momentum_about_the_new_handhold(support):
+    robot = jb.paper_robot(tail=TAILS[0])
+    q, dq, _ = _states(30, 21 + support)
+
+    @jax.jit
+    @jax.vmap
+    def check(q, dq):
+        c_old, c_new = jb.tail_chain(robot, support), jb.tail_chain(robot, 1 - support)
+        grip = jb.tail_points(c_old, q).gripper
+        q_new, dq_new = tail_impact(c_old, c_new, q, dq)
+        before = _momentum_about(robot, support, q, dq, grip)
+        after = _momentum_about(robot, 1 - support, q_new, dq_new, jnp.zeros(2))
+        # the same bodies in the new labelling, seen from the new handhold
+        moved = jnp.stack([x[2] for x in _bodies(robot, q, support)])[jnp.array([1, 0, 2])] - grip  # holding <-> swinging
+        relabelled = jnp.stack([x[2] for x in _bodies(robot, q_new, 1 - support)])
+        return before, after, jnp.max(jnp.abs(moved - relabelled))
+
+    before, after, offset = check(q, dq)
+    np.testing.assert_allclose(after, before, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(offset, 0.0, atol=1e-12)
+    assert np.all(np.abs(before) > 1e-3)  # not a trivial zero
+
+
+def test_impact_with_a_massless_tail_is_the_two_link_impact():
+    two = jb.paper_robot()
+    tailed = dataclasses.replace(two, tail=jb.Link(mass=0.0, inertia=0.02, length=0.4, com=0.2))
+    q, dq, _ = _states(20, 31)
+    for support in (0, 1):
+        got_q, got_dq = jax.vmap(lambda a, b: tail_impact(jb.tail_chain(tailed, support), jb.tail_chain(tailed, 1 - support), a, b))(q, dq)
+        want_q, want_dq = jax.vmap(lambda a, b: jb.plastic_impact(jb.chain(two, support), jb.chain(two, 1 - support), a[:2], b[:2]))(q, dq)
+        np.testing.assert_allclose(got_q[:, :2], want_q, atol=1e-12)
+        np.testing.assert_allclose(got_dq[:, :2], want_dq, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(got_q[:, 2], q[:, 2])  # theta3 is relative to physical link 0
