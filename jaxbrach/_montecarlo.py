@@ -770,29 +770,51 @@ def _pool(study: Study, kind: str, table, base, local: int, lanes: int, block: i
 
 
 _RUNNERS: dict = {}
+_TRACED = ("robot", "world", "u_max", "q0")  # the scenario's numbers a rollout reads, besides the controller's
+
+
+def _inputs(study: Study, kind: str) -> dict:
+    """The numbers of ``study``'s scenario that controller ``kind``'s rollouts read, as a pytree.
+
+    The runner takes them as arguments, not constants, so studies that differ only in numbers
+    (the parameter files of a tuning sweep: gains, schedules, slopes) share one compile."""
+    controller, oscillator, feedback = study_controllers(study.scenario)[kind]
+    numbers = {name: getattr(study.base, name) for name in _TRACED}
+    return jax.tree.map(np.asarray, numbers | {"controller": controller, "oscillator": oscillator, "feedback": feedback})
+
+
+def _with_inputs(study: Study, inputs: dict) -> Study:
+    """``study`` on a scenario object carrying ``inputs`` (tracers inside the runner)."""
+    return dataclasses.replace(study, scenario=study.base.replace(**inputs))
 
 
 def _runner(study: Study, kind: str, devices: tuple, local: int, lanes: int, block: int):
-    key = (study, kind, devices, local, lanes, block)
+    """``run(table, start) -> Record`` of ``lanes`` x ``block`` pools of ``local`` rollouts per
+    device, compiled once per study *structure*: the scenario's numbers are arguments."""
+    inputs = _inputs(study, kind)
+    leaves, tree = jax.tree.flatten(inputs)
+    others = tuple(getattr(study, f.name) for f in dataclasses.fields(study) if f.name != "scenario")
+    key = (others, study.config, tree, tuple((x.shape, x.dtype.str) for x in leaves), kind, devices, local, lanes, block)
     if key not in _RUNNERS:
         mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
 
-        def per_device(table, start):
+        def per_device(table, start, numbers):
             base = start + jax.lax.axis_index("batch").astype(jnp.int32) * local
-            return _pool(study, kind, table, base, local, lanes, block)
+            return _pool(_with_inputs(study, numbers), kind, table, base, local, lanes, block)
 
         # no collective inside: each device runs its slice to the end on its own
-        fn = jax.jit(jax.shard_map(per_device, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec()),
+        fn = jax.jit(jax.shard_map(per_device, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec(), PartitionSpec()),
                                    out_specs=PartitionSpec("batch"), check_vma=False))
 
-        def gathered(table, start):
-            out = fn(table, start)
+        def gathered(table, start, numbers):
+            out = fn(table, start, numbers)
             if jax.process_count() > 1:  # the other hosts' slices
                 out = multihost_utils.process_allgather(out, tiled=True)
             return jax.device_get(out)
 
         _RUNNERS[key] = gathered
-    return _RUNNERS[key]
+    compiled = _RUNNERS[key]
+    return lambda table, start: compiled(table, start, inputs)
 
 
 # --- scores ----------------------------------------------------------------------------------
@@ -989,7 +1011,8 @@ def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int =
 
     Args:
         chunk: rollouts per device call (rounded up to a multiple of the device count); memory
-            is O(chunk), independent of ``study.n``. The last chunk is padded and masked.
+            is O(chunk), independent of ``study.n``. The last chunk is padded and masked; a
+            study of fewer rollouts than ``chunk`` runs in one call of its own size.
         lanes: rollouts simulated at once per device (vmap width); finished lanes are refilled.
         block: steps between refills.
         devices: JAX devices to shard over (default all, on every host after
@@ -1006,12 +1029,12 @@ def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int =
     if not devices:
         raise InputError("devices must name at least one JAX device")
     ndev = len(devices)
-    local = -(-chunk // ndev)
+    total = study.total
+    local = -(-min(chunk, total) // ndev)  # a study smaller than a chunk simulates no padding lanes
     width = min(lanes, local)
     chunk = local * ndev
     stream = (sys.stderr if progress is True else progress) or None
     table = jnp.asarray(study.sizes_table())
-    total = study.total
     config = study.config
     u_max = float(study.base.u_max)
     torque_top = 2 * u_max if math.isfinite(u_max) else 20.0

@@ -226,3 +226,25 @@ def test_cli_json_shape(result, tmp_path):
     flat = json.dumps(doc["results"])
     assert "wall" not in flat and "chunk" not in flat and "devices" not in flat
     assert doc["results"] == json.loads(json.dumps(result.results()))  # same seed, same numbers
+
+
+def test_studies_differing_only_in_numbers_share_one_compile():
+    # the runner takes the scenario's numbers as arguments: a second study of another file of the
+    # same shape (here: another slope, gain and schedule) reuses the compile, with its own numbers
+    base = jb.scenario("climb-fl").replace(config=dataclasses.replace(jb.scenario("climb-fl").config, duration=3.0,
+                                                                        target_strides=1))
+    other = base.replace(world=jb.Member(slope=0.2), controller=jb.FeedbackLinearization(lam1=4.0, lam2=6.0),
+                         oscillator=jb.oscillator(-1.7, 1.4, 3.6))
+    studies = [mc.Study(scenario=sc, n=24, seed=5, design="random", axes=(("mass", (0.2,)), ("q0", (0.05,))))
+               for sc in (base, other)]
+    before = len(mc._RUNNERS)
+    results = [mc.run_study(st, progress=False) for st in studies]
+    assert len(mc._RUNNERS) == before + 1
+    for st, r in zip(studies, results):
+        d = mc.draws(st, np.arange(st.total))
+        params = jax.vmap(lambda dd: mc.sim_params(st, "fl", dd))(d)
+        s = jb.simulate(st.config, params, d.q0, params_batched=True)
+        (tally,) = r.tallies["fl"]
+        assert tally.successes == int(np.asarray(s.success).sum())
+        np.testing.assert_array_equal(tally.failures, np.bincount(np.asarray(s.failure), minlength=len(jb.FAILURES)))
+    assert results[0].tallies["fl"][0].failures.tolist() != results[1].tallies["fl"][0].failures.tolist()
