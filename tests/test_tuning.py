@@ -232,10 +232,13 @@ def test_polish_keeps_the_best_and_resumes_bit_for_bit(tmp_path):
 
 
 def test_robust_objective_is_the_batch_mean_of_independent_rollouts():
-    """The robust J equals the mean (and the CVaR the worst mean) of J over the Monte-Carlo
-    draws, each rolled out on its own with the drawn plant, start and the nominal model."""
+    """The robust J equals the mean (and the CVaR the worst mean) of J + (K + 1) success over
+    the Monte-Carlo draws, each rolled out on its own with the drawn plant, start and the
+    nominal model."""
     axes = jb.parse_axes("mass=0.1,com=0.1,q0=0.02")
-    task = tuning.Task(space=TASK.space, strides=2, duration=3.2, u_max=5.0, dt=0.004, robust=axes, samples=4)
+    # the seed's parameters make both strides (with more than one swing) on one of these draws
+    task = tuning.Task(space=TASK.space, strides=2, duration=6.0, u_max=5.0, dt=0.004, robust=axes, samples=4,
+                       max_swings=None)
     pert = tuning.perturbations(task, [0.1], seed=3)
     batch = jax.tree.map(lambda x: x[0], pert)
     z = jnp.asarray(SEED_Z)
@@ -246,9 +249,11 @@ def test_robust_objective_is_the_batch_mean_of_independent_rollouts():
         d = jax.tree.map(lambda x: x[i], batch)
         p = jb.apply_draw(params, d)
         assert p.model is not None and float(p.robot.links[0].mass) != float(params.robot.links[0].mass)
-        singles.append(float(tuning.score(task, jb.rollout(task.config(), p, d.q0), 0.1)))
+        alone = jb.rollout(task.config(), p, d.q0)
+        singles.append(float(tuning.score(task, alone, 0.1)) + 3.0 * float(alone.success))
     assert float(value) == pytest.approx(np.mean(singles), abs=1e-5)
     assert len(set(np.round(singles, 6))) > 1  # the draws matter
+    assert 0 < np.mean(np.asarray(summaries.success)) < 1  # and the bonus separates them
     worst = dataclasses.replace(task, cvar=0.5)
     assert float(tuning.evaluate(worst, z, jnp.float32(0.1), batch)[0]) == pytest.approx(np.mean(sorted(singles)[:2]), abs=1e-5)
 

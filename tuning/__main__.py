@@ -74,8 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--search", default="curriculum",
                    help="curriculum (per-stride schedule, stride by stride; default) or global (all at once)")
     p.add_argument("--stages", type=int, default=None, help="global search: oscillator schedule length (default 2: swing-up, climbing)")
-    p.add_argument("--beam", type=int, default=16, help="curriculum: beam members kept per stride (default %(default)s)")
-    p.add_argument("--fan", type=int, default=64, help="curriculum: random draws per beam member and stride (default %(default)s)")
+    p.add_argument("--beam", type=int, default=32, help="curriculum: beam members kept per stride (default %(default)s)")
+    p.add_argument("--fan", type=int, default=128, help="curriculum: random draws per beam member and stride (default %(default)s)")
     p.add_argument("--robust", default=DEFAULT_ROBUST,
                    help="training perturbations, Monte-Carlo axes as for `jaxbrach montecarlo --random` "
                         "(default %(default)s), or none: nominal tuning")

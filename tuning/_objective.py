@@ -19,11 +19,15 @@ Score ``J`` (to maximise) of one rollout that made ``n`` of ``K`` strides:
 So any success beats any failure, more strides beat fewer, and within a class ``J`` is smooth
 almost everywhere. The margin's ``scale`` is :data:`MARGIN_SCALE`.
 
-Robust tuning scores a candidate by the mean of ``J`` (or its lower tail, CVaR) over a fixed
-training batch of ``R`` perturbed rollouts drawn with the Monte-Carlo protocol
-(:func:`jaxbrach.draw_batch`, axes as in ``jaxbrach montecarlo --random``), the same batch at
-every iteration (common random numbers), so the objective stays deterministic and its gradient
-runs through the whole batch. The controller keeps the nominal model.
+Robust tuning scores a candidate by the mean (or its lower tail, CVaR) of ``J + (K + 1) s``
+over a fixed training batch of ``R`` perturbed rollouts (``s`` = 1 where a draw succeeds),
+drawn with the Monte-Carlo protocol (:func:`jaxbrach.draw_batch`, axes as in ``jaxbrach
+montecarlo --random``), the same batch at every iteration (common random numbers), so the
+objective stays deterministic and its gradient runs through the whole batch. The controller
+keeps the nominal model. The success bonus makes one more successful draw outweigh any partial
+progress on another (a failed draw's ``J`` is below ``K``): with the plain mean, a schedule that
+makes 4 of 5 strides on every draw outscored one that makes all 5 on a third of them (measured
+at 0.5 rad in the sixth session), and the goal is the success rate.
 
 With stride feedback (``Task.feedback``) each candidate's reference start states are those of
 its own nominal rollout (with the feedback off), so the nominal rollout is the open-loop one and
@@ -183,8 +187,8 @@ def evaluate(task: Task, z, slope, pert: jb.Draw | None = None, smooth: bool | N
     """``(J, summary)`` at ``z`` (shape (dim,)) on the member at ``slope`` (rad), from rest.
 
     With ``pert`` (Monte-Carlo draws, leading axis R) ``J`` is the mean (or CVaR, ``task.cvar``)
-    over the perturbed rollouts and the summary has the leading axis R; without it, one nominal
-    rollout. Pure: vmap and jacfwd it.
+    of ``J + (K + 1) success`` over the perturbed rollouts (the module docstring says why) and the
+    summary has the leading axis R; without it, one nominal rollout. Pure: vmap and jacfwd it.
     """
     config = task.config(smooth)
     params, nominal = candidate_params(task, z, slope, smooth)
@@ -197,4 +201,4 @@ def evaluate(task: Task, z, slope, pert: jb.Draw | None = None, smooth: bool | N
         return score(task, s, d.world.slope), s
 
     values, summaries = jax.vmap(one)(jb.cast(pert, z.dtype))
-    return _tail_mean(values, task.cvar), summaries
+    return _tail_mean(values + (task.strides + 1.0) * summaries.success, task.cvar), summaries

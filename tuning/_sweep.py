@@ -98,7 +98,7 @@ def _arms(robust: tuple, feedback: bool, compare: bool) -> tuple[str, ...]:
 def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e-3, stages=None,
           restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=DEFAULT_ROBUST, samples=64, cvar=1.0,
           generations=16, population=32, feedback=False, compare=True, holdout=1000, holdout_seed=None, file_dt=1e-3, seed=0, out=None,
-          init=None, max_swings=1, search="curriculum", beam=16, fan=64, devices=None, progress=True) -> dict:
+          init=None, max_swings=1, search="curriculum", beam=32, fan=128, devices=None, progress=True) -> dict:
     """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
 
     ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.5 s`` per
