@@ -788,19 +788,25 @@ def _with_inputs(study: Study, inputs: dict) -> Study:
     return dataclasses.replace(study, scenario=study.base.replace(**inputs))
 
 
-def _runner(study: Study, kind: str, devices: tuple, local: int, lanes: int, block: int):
+def _runner(study: Study, kind: str, devices: tuple, local: int, lanes: int, block: int, shared: bool = False):
     """``run(table, start) -> Record`` of ``lanes`` x ``block`` pools of ``local`` rollouts per
-    device, compiled once per study *structure*: the scenario's numbers are arguments."""
+    device. Compiled once per study, the scenario's numbers constants; with ``shared``, once per
+    study *structure*, the numbers arguments (one compile for many same-shaped files, at about
+    15 % more time per rollout-step: measured on climb-fl, 20 000 rollouts, ±25 % mass)."""
     inputs = _inputs(study, kind)
     leaves, tree = jax.tree.flatten(inputs)
-    others = tuple(getattr(study, f.name) for f in dataclasses.fields(study) if f.name != "scenario")
-    key = (others, study.config, tree, tuple((x.shape, x.dtype.str) for x in leaves), kind, devices, local, lanes, block)
+    if shared:
+        others = tuple(getattr(study, f.name) for f in dataclasses.fields(study) if f.name != "scenario")
+        key = (others, study.config, tree, tuple((x.shape, x.dtype.str) for x in leaves))
+    else:
+        key = (study,)
+    key += (kind, devices, local, lanes, block)
     if key not in _RUNNERS:
         mesh = jax.sharding.Mesh(np.asarray(devices), ("batch",))
 
         def per_device(table, start, numbers):
             base = start + jax.lax.axis_index("batch").astype(jnp.int32) * local
-            return _pool(_with_inputs(study, numbers), kind, table, base, local, lanes, block)
+            return _pool(_with_inputs(study, numbers) if shared else study, kind, table, base, local, lanes, block)
 
         # no collective inside: each device runs its slice to the end on its own
         fn = jax.jit(jax.shard_map(per_device, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec(), PartitionSpec()),
@@ -1002,7 +1008,7 @@ def _progress(label: str, done: int, total: int, t0: float, stream) -> None:
 
 
 def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int = 100,
-              devices=None, progress=True) -> StudyResult:
+              devices=None, progress=True, share_compile: bool = False) -> StudyResult:
     """Run every controller of ``study`` on the same draws; return the exact statistics.
 
     A study without a perturbation (no axis of size > 0) runs its nominal rollout once per
@@ -1018,6 +1024,11 @@ def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int =
         devices: JAX devices to shard over (default all, on every host after
             ``jax.distributed.initialize``).
         progress: a progress bar on stderr (or a text stream, or False).
+        share_compile: compile the runner once per study *structure* (the scenario's numbers
+            passed as arguments), so that studies of many same-shaped parameter files (a
+            tuning sweep's) share one compile; each rollout-step then costs about 15 % more,
+            and results can differ from the default's in the last bits (constants folded
+            differently). Default: one compile per study, its numbers constants.
     """
     validate_study(study)
     for name, value in (("chunk", chunk), ("lanes", lanes), ("block", block)):
@@ -1041,7 +1052,7 @@ def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int =
     tallies = {k: [Tally(config.target_strides, config.duration, torque_top, float(study.base.world.slope))
                    for _ in study.points] for k in study.controllers}
     paired = [dict() for _ in study.points]
-    fns = {k: _runner(study, k, devices, local, width, block) for k in study.controllers}
+    fns = {k: _runner(study, k, devices, local, width, block, share_compile) for k in study.controllers}
     timing = {k: {"wall_s": 0.0, "first_call_s": None, "rollout_steps": 0, "settled": 0}
               for k in study.controllers}
     t_all = time.perf_counter()

@@ -229,8 +229,9 @@ def test_cli_json_shape(result, tmp_path):
 
 
 def test_studies_differing_only_in_numbers_share_one_compile():
-    # the runner takes the scenario's numbers as arguments: a second study of another file of the
-    # same shape (here: another slope, gain and schedule) reuses the compile, with its own numbers
+    # with share_compile the runner takes the scenario's numbers as arguments: a second study of
+    # another file of the same shape (another slope, gain and schedule) reuses the compile, with
+    # its own numbers
     base = jb.scenario("climb-fl").replace(config=dataclasses.replace(jb.scenario("climb-fl").config, duration=3.0,
                                                                         target_strides=1))
     other = base.replace(world=jb.Member(slope=0.2), controller=jb.FeedbackLinearization(lam1=4.0, lam2=6.0),
@@ -238,7 +239,7 @@ def test_studies_differing_only_in_numbers_share_one_compile():
     studies = [mc.Study(scenario=sc, n=24, seed=5, design="random", axes=(("mass", (0.2,)), ("q0", (0.05,))))
                for sc in (base, other)]
     before = len(mc._RUNNERS)
-    results = [mc.run_study(st, progress=False) for st in studies]
+    results = [mc.run_study(st, progress=False, share_compile=True) for st in studies]
     assert len(mc._RUNNERS) == before + 1
     for st, r in zip(studies, results):
         d = mc.draws(st, np.arange(st.total))

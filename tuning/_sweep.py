@@ -335,7 +335,8 @@ def _holdout(arm_results: dict, slopes, protocol: tuple, n: int, seed: int, devi
         sc = jb.load_params(path)
         kind = controller_kind(sc.controller)
         result = jb.run_study(jb.Study(scenario=sc, n=n, seed=seed, design="random", axes=protocol,
-                                       controllers=(kind,)), devices=devices, progress=progress)
+                                       controllers=(kind,)), devices=devices, progress=progress,
+                             share_compile=True)  # one compile for every file of an arm
         (tally,) = result.tallies[kind]
         low, high = jb.wilson(tally.successes, tally.n)
         return {"success_rate": tally.successes / tally.n, "ci_low": low, "ci_high": high, "n": tally.n,
