@@ -41,14 +41,20 @@ def _bodies(robot, q, support):
     ]
 
 
-def _lagrangian(robot, support, q, dq):
+def _motion(robot, support, q, dq):
+    """Masses, inertias, centre-of-mass positions and velocities and absolute angular rates of the
+    three bodies (velocities by ``jax.jvp`` of the positions)."""
     def geometry(qq):
         b = _bodies(robot, qq, support)
         return jnp.stack([x[2] for x in b]), jnp.stack([x[3] for x in b])
 
-    (pos, ang), (vel, rate) = jax.jvp(geometry, (q,), (dq,))
-    masses = jnp.array([x[0] for x in _bodies(robot, q, support)])
-    inertias = jnp.array([x[1] for x in _bodies(robot, q, support)])
+    (pos, _), (vel, rate) = jax.jvp(geometry, (q,), (dq,))
+    bodies = _bodies(robot, q, support)
+    return jnp.array([x[0] for x in bodies]), jnp.array([x[1] for x in bodies]), pos, vel, rate
+
+
+def _lagrangian(robot, support, q, dq):
+    masses, inertias, pos, vel, rate = _motion(robot, support, q, dq)
     kinetic = 0.5 * jnp.sum(masses * jnp.sum(vel**2, axis=1)) + 0.5 * jnp.sum(inertias * rate**2)
     potential = robot.gravity * jnp.sum(masses * pos[:, 1])
     return kinetic - potential
@@ -165,13 +171,7 @@ def test_bad_tail_and_tailed_rollouts_refused():
 
 def _momentum_about(robot, support, q, dq, point):
     """Angular momentum (kg m^2/s) of the three bodies about ``point`` (relative to the handhold)."""
-    def geometry(qq):
-        b = _bodies(robot, qq, support)
-        return jnp.stack([x[2] for x in b]), jnp.stack([x[3] for x in b])
-
-    (pos, _), (vel, rate) = jax.jvp(geometry, (q,), (dq,))
-    masses = jnp.array([x[0] for x in _bodies(robot, q, support)])
-    inertias = jnp.array([x[1] for x in _bodies(robot, q, support)])
+    masses, inertias, pos, vel, rate = _motion(robot, support, q, dq)
     r = pos - point
     return jnp.sum(masses * (r[:, 0] * vel[:, 1] - r[:, 1] * vel[:, 0])) + jnp.sum(inertias * rate)
 
