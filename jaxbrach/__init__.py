@@ -5,15 +5,12 @@ docs/design.md: physics, the feedback-linearization, sliding-mode and target-dyn
 hybrid grasps on a sloped member or ladder, batched RK4 rollouts in ``lax.scan``.
 """
 
-from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics, limit_torque
+from ._body import Tailed, TwoLink, bias, body_of, energy, forward_dynamics, mass_matrix
+from ._controllers import FeedbackLinearization, PhaseLockedTail, SlidingMode, TargetDynamics, limit_torque, tail_law
 from ._disturbance import Disturbance, Pulses
 from ._dynamics import (
     ModelTerms,
     acceleration,
-    bias,
-    energy,
-    forward_dynamics,
-    mass_matrix,
     model_terms,
     plastic_impact,
     points,
@@ -109,6 +106,11 @@ __all__ = [
     "energy",
     "feedback_reference",
     "forward_dynamics",
+    "body_of",
+    "PhaseLockedTail",
+    "Tailed",
+    "TwoLink",
+    "tail_law",
     "get_parameters",
     "jacobian",
     "ladder",

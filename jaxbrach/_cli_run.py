@@ -204,8 +204,9 @@ def build_run(args: argparse.Namespace) -> Scenario:
     q0 = sc.q0
     if args.q0 is not None:
         values = _numbers("--q0", args.q0)
-        if len(values) != 2:
-            raise InputError(f"--q0={args.q0!r} must be two numbers TH1,TH2 (rad)")
+        if len(values) != len(sc.q0):
+            spelled = "two numbers TH1,TH2" if len(sc.q0) == 2 else "three numbers TH1,TH2,TH3 (the robot has a tail)"
+            raise InputError(f"--q0={args.q0!r} must be {spelled} (rad)")
         q0 = tuple(float(v) for v in check_finite("--q0", np.asarray(values)))
 
     config.validate()  # the remaining rules (dt not too coarse, duration >= dt)
@@ -232,7 +233,8 @@ def summary_record(name: str, summary) -> dict:
         "stride_lengths": [float(v) for v in s.stride_lengths[:k]],
         "swings": [int(v) for v in s.swings[:k]],
         "first_grasp_time": times[0] if times else None,
-        "max_abs_torque": float(s.max_abs_torque),
+        "max_abs_torque": float(np.atleast_1d(s.max_abs_torque)[0]),  # the elbow's
+        **({"max_abs_tail_torque": float(s.max_abs_torque[1])} if s.max_abs_torque.ndim else {}),
         "success": bool(s.success),
         "failure": None if failure == "none" else failure,
         "end_time": float(s.end_time),
@@ -248,6 +250,9 @@ def _report(sc: Scenario, rec: dict) -> str:
         f"  seed reports: {sc.seed_result}",
         f"  peak |tau| {rec['max_abs_torque']:.2f} N m (limit {limit}); climbed {rec['climb']:.3f} m",
     ]
+    if "max_abs_tail_torque" in rec:
+        tail_limit = "none" if math.isinf(sc.tail_u_max) else f"+-{sc.tail_u_max:g} N m"
+        lines.append(f"  tail: peak |tau| {rec['max_abs_tail_torque']:.2f} N m (limit {tail_limit})")
     if rec["strides"]:
         lines.append("  stride  grasp t [s]  grasp point x, y [m]  length [m]  swings")
         for k, (t, (x, y), d, n) in enumerate(

@@ -1,9 +1,10 @@
 """Elbow controllers that synchronise ``theta = theta1 + theta2/2`` with the oscillator.
 
-All controllers read the shared :class:`~jaxbrach._dynamics.ModelTerms` of the current state, so
-the model is evaluated once per RK4 stage for both the plant and the controller (unless the
-controller is given a model of its own, as in model-error studies). Gains are pytree leaves, so
-they batch under ``vmap`` and differentiate.
+All controllers read the shared model terms of the current state (the body's ``terms``, see
+:mod:`jaxbrach._body`), so the model is evaluated once per RK4 stage for both the plant and the
+controller (unless the controller is given a model of its own, as in model-error studies). Gains
+are pytree leaves, so they batch under ``vmap`` and differentiate. A robot with a tail adds a
+tail law (:class:`PhaseLockedTail`) beside the elbow controller.
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from ._dynamics import ModelTerms
-from ._errors import InputError, check_positive, is_concrete
+import numpy as np
+
+from ._dynamics import ModelTerms, sincos
+from ._errors import InputError, check_finite, check_positive, is_concrete
 from ._oscillator import Stride
 
 
@@ -33,11 +36,11 @@ class FeedbackLinearization:
     lam1: jax.Array | float = 5.0
     lam2: jax.Array | float = 5.0
 
-    def torque(self, terms: ModelTerms, q, dq, alpha, dalpha, ddalpha):
+    def torque(self, terms: ModelTerms, q, dq, alpha, dalpha, ddalpha, tau_tail=None):
+        """Elbow torque (N m); with a tail, ``tau_tail`` (N m) is the tail motor's, compensated."""
         _, de, x = sync_error(q, dq, alpha, dalpha, self.lam1)
-        g = terms.inv12 + 0.5 * terms.inv22  # mbar12 + mbar22/2 > 0 (validated)
-        drift = (terms.inv11 + 0.5 * terms.inv12) * terms.n1
-        return terms.n2 + (drift + ddalpha - self.lam1 * de - self.lam2 * x) / g
+        gain, drift, offset = terms.theta_channel(tau_tail)
+        return offset + (drift + ddalpha - self.lam1 * de - self.lam2 * x) / gain
 
     def stride_start(self, setting: Stride, q, dq) -> Stride:
         return setting
@@ -58,7 +61,8 @@ class SlidingMode:
     c2: jax.Array | float = 0.1
     eps: jax.Array | float = 0.01
 
-    def torque(self, terms: ModelTerms, q, dq, alpha, dalpha, ddalpha):
+    def torque(self, terms: ModelTerms, q, dq, alpha, dalpha, ddalpha, tau_tail=None):
+        """Elbow torque (N m); model-free, so a tail's torque is not compensated."""
         _, _, x = sync_error(q, dq, alpha, dalpha, self.lam1)
         gain = self.k0 + self.c2 * (dq[0] ** 2 + dq[1] ** 2)
         return -gain * jnp.clip(x / self.eps, -1.0, 1.0)
@@ -94,6 +98,62 @@ def controller_kind(ctrl) -> str:
         if type(ctrl) is cls:
             return kind
     raise InputError(f"controller {type(ctrl).__name__} is not one of: {', '.join(c.__name__ for c in CONTROLLER_TYPES.values())}")
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PhaseLockedTail:
+    """Tail motor tracking a reference phase-locked to the stride's oscillator, with PD gains.
+
+    ``beta(t) = offset_k + amplitude_k sin(omega_k t + phase_k)``, ``t`` the oscillator's clock
+    (reset at every grasp) and ``omega_k`` the oscillator's frequency in stride ``k``, so the tail
+    swings at the arm's rhythm with a tunable lead ``phase_k``; the torque is
+    ``kp (beta - theta3) + kd (beta' - theta3')``. Stride ``k`` uses entry ``min(k, S - 1)`` of
+    the ``(S,)`` arrays ``amplitude`` (rad), ``phase`` (rad), ``offset`` (rad; ``theta3`` is
+    measured from physical link 0, so alternate strides want different offsets). ``kp``
+    (N m/rad), ``kd`` (N m s/rad) are scalars. Why this law: the tail is a reaction mass, and
+    swinging it in phase with the arm moves the robot's centre of mass along the swing and
+    returns reaction torque to the arm at the oscillator's frequency, which is where the
+    energy is pumped; the phase and amplitude are what the tuner chooses.
+    """
+
+    amplitude: jax.Array
+    phase: jax.Array
+    offset: jax.Array
+    kp: jax.Array | float = 20.0
+    kd: jax.Array | float = 2.0
+
+    def torque(self, q, dq, stride, setting: Stride, clock):
+        """Tail torque (N m) at ``clock`` s into stride ``stride`` (int) with oscillator ``setting``."""
+        k = jnp.minimum(stride, self.amplitude.shape[-1] - 1)
+        amplitude, phase, offset = (jnp.asarray(x)[k] for x in (self.amplitude, self.phase, self.offset))
+        (sin_p,), (cos_p,) = sincos(setting.omega * clock + phase)
+        beta = offset + amplitude * sin_p
+        dbeta = amplitude * setting.omega * cos_p
+        return self.kp * (beta - q[2]) + self.kd * (dbeta - dq[2])
+
+
+def tail_law(amplitude, phase=0.0, offset=0.0, kp=20.0, kd=2.0) -> PhaseLockedTail:
+    """A :class:`PhaseLockedTail` from scalars or per-stride sequences (broadcast to one length)."""
+    a, p, o = (jnp.atleast_1d(jnp.asarray(x, dtype=float)) for x in (amplitude, phase, offset))
+    length = max(a.shape[-1], p.shape[-1], o.shape[-1])
+    a, p, o = (jnp.broadcast_to(x, x.shape[:-1] + (length,)) for x in (a, p, o))
+    return PhaseLockedTail(a, p, o, kp, kd)
+
+
+def validate_tail_law(law, name: str = "tail_controller"):
+    if not isinstance(law, PhaseLockedTail):
+        raise InputError(f"{name} must be a jaxbrach.PhaseLockedTail or None, not {type(law).__name__}")
+    if not all(is_concrete(x) for x in jax.tree_util.tree_leaves(law)):
+        return law
+    shapes = {np.shape(x)[-1:] for x in (law.amplitude, law.phase, law.offset)}
+    if len(shapes) != 1 or shapes == {()}:
+        raise InputError(f"{name}: amplitude, phase and offset must be arrays of one length S >= 1")
+    for field in ("amplitude", "phase", "offset"):
+        check_finite(f"{name}.{field}", getattr(law, field))
+    check_positive(f"{name}.kp", law.kp)
+    check_positive(f"{name}.kd", law.kd)
+    return law
 
 
 def limit_torque(tau, u_max, smooth: bool = False):

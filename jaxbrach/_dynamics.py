@@ -19,8 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _tail
-from ._robot import Chain, Robot, chain
+from ._robot import Chain
 
 
 class ModelTerms(NamedTuple):
@@ -42,6 +41,18 @@ class ModelTerms(NamedTuple):
     cos1: jax.Array
     sin12: jax.Array
     cos12: jax.Array
+
+    @property
+    def bias(self):
+        """``N``, shape (2,)."""
+        return jnp.stack([self.n1, self.n2])
+
+    def theta_channel(self, tau_tail=None):
+        """``(gain, drift, offset)`` with ``theta'' = gain (tau - offset) - drift`` (N m, 1/(kg m^2)):
+        how the elbow torque ``tau`` drives ``theta = theta1 + theta2/2`` (seed eq. 8); the
+        feedback linearization inverts it. ``gain = mbar12 + mbar22/2`` (> 0, validated);
+        ``tau_tail`` is for bodies with a tail and must be ``None`` here."""
+        return self.inv12 + 0.5 * self.inv22, (self.inv11 + 0.5 * self.inv12) * self.n1, self.n2
 
 
 def smooth_coulomb(coefficient, velocity, scale):
@@ -179,36 +190,6 @@ def acceleration(terms: ModelTerms, tau):
     return jnp.stack(materialise(terms.inv11 * r1 + terms.inv12 * r2, terms.inv12 * r1 + terms.inv22 * r2))
 
 
-def forward_dynamics(robot: Robot, q, dq, tau, support=0):
-    """Joint accelerations ``qdd`` (rad/s^2, shape (2,)) for elbow torque ``tau`` (N m).
-
-    ``support`` 0: the robot's ``links[0]`` holds (the paper's case, heavy link); 1: after one
-    role swap, ``links[1]`` holds. With a tail (``robot.tail``): ``q, dq`` and ``qdd`` have
-    shape (3,) and ``tau = (elbow, tail)`` (N m); see :mod:`jaxbrach._tail`.
-    """
-    q = jnp.asarray(q)
-    dq = jnp.asarray(dq)
-    if robot.tail is not None:
-        return _tail.acceleration(_tail.tail_terms(_tail.tail_chain(robot, support), q, dq), jnp.asarray(tau))
-    return acceleration(model_terms(chain(robot, support), q, dq), tau)
-
-
-def mass_matrix(robot: Robot, q, support=0):
-    """``M(q)``, shape (2, 2) ((3, 3) with a tail), kg m^2."""
-    if robot.tail is not None:
-        return _tail.mass_matrix(_tail.tail_chain(robot, support), jnp.asarray(q))
-    t = model_terms(chain(robot, support), jnp.asarray(q), jnp.zeros(2))
-    return jnp.array([[t.m11, t.m12], [t.m12, t.m22]])
-
-
-def bias(robot: Robot, q, dq, support=0):
-    """``N(q, dq)`` (N m, shape (2,), (3,) with a tail): Coriolis, gravity and friction."""
-    if robot.tail is not None:
-        return _tail.tail_terms(_tail.tail_chain(robot, support), jnp.asarray(q), jnp.asarray(dq)).n
-    t = model_terms(chain(robot, support), jnp.asarray(q), jnp.asarray(dq))
-    return jnp.stack([t.n1, t.n2])
-
-
 def direction(angle):
     """Unit vector at ``angle`` from the downward vertical, shape (..., 2)."""
     return jnp.stack([jnp.sin(angle), -jnp.cos(angle)], axis=-1)
@@ -243,20 +224,6 @@ def gripper_velocity(c: Chain, q, dq):
     (sin1, sin12), (cos1, cos12) = sincos(q[0], q[0] + q[1])
     v1 = c.l1 * dq[0] * jnp.stack([cos1, sin1])
     return v1 + c.l2 * (dq[0] + dq[1]) * jnp.stack([cos12, sin12])
-
-
-def energy(robot: Robot, q, dq, support=0):
-    """Mechanical energy ``T + V`` (J), potential zero at the handhold height (with a tail: its too)."""
-    q = jnp.asarray(q)
-    dq = jnp.asarray(dq)
-    if robot.tail is not None:
-        return _tail.energy(_tail.tail_chain(robot, support), q, dq)
-    c = chain(robot, support)
-    t = model_terms(c, q, dq)
-    kinetic = 0.5 * (t.m11 * dq[0] ** 2 + 2.0 * t.m12 * dq[0] * dq[1] + t.m22 * dq[1] ** 2)
-    p = points_from_trig(c, t.sin1, t.cos1, t.sin12, t.cos12)
-    potential = c.gravity * (c.m1 * p.com1[1] + c.m2 * p.com2[1])
-    return kinetic + potential
 
 
 # 2 pi as a sum of two floats per dtype (Cody-Waite), so that subtracting whole turns is exact

@@ -78,10 +78,11 @@ from jax.experimental import multihost_utils
 from jax.sharding import PartitionSpec
 
 from . import _dynamics as dyn
+from ._body import body_of
 from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics, controller_kind
 from ._disturbance import Disturbance, Pulses
 from ._errors import InputError
-from ._robot import Link, Robot, chain, validate_robot
+from ._robot import Link, Robot, validate_robot
 from ._params_file import canonical, document
 from ._rollout import FAILURES, RUNNING, SimConfig, SimParams, at_fixed_point, initial_state, step, summarize
 from ._scenarios import SCENARIOS, Scenario, scenario
@@ -436,7 +437,7 @@ class Draw:
     """One rollout's perturbation: start (rad, from rest), plant, motor limit, world, disturbance.
 
     Attributes:
-        q0: (2,) rad, start configuration (from rest).
+        q0: (n,) rad, start configuration (from rest; n = 3 with a tail).
         robot: the perturbed plant.
         u_max: N m, motor limit.
         world: the perturbed member.
@@ -571,15 +572,20 @@ def _pulses(s, u, duration: float) -> Pulses:
 
 
 def _start(study: Study, world: Member, s, u) -> jax.Array:
-    """First reachable candidate of ``q0 + s pi (2u - 1)`` (u: (C, 2)), else the scenario's q0."""
+    """First reachable candidate of ``q0 + s pi (2u - 1)`` (u: (C, 2)), else the scenario's q0.
+
+    The arm's angles are perturbed; a tail's angle keeps the scenario's value (and its tip,
+    like the elbow and the gripper, must start below the member)."""
     sc = study.base
     nominal_q0 = jnp.asarray(sc.q0, u.dtype)
-    candidates = dyn.wrap_angle(nominal_q0 + s * jnp.pi * (2.0 * u - 1.0))
-    c = chain(sc.robot, 0)
-    pts = jax.vmap(lambda q: dyn.points(c, q))(candidates)
-    below = jax.vmap(lambda e, g: (world.height(e) <= -Q0_MARGIN) & (world.height(g) <= -Q0_MARGIN))(
-        pts.elbow, pts.gripper
-    )
+    shift = s * jnp.pi * (2.0 * u - 1.0)
+    shift = jnp.pad(shift, ((0, 0), (0, nominal_q0.shape[-1] - shift.shape[-1])))
+    candidates = dyn.wrap_angle(nominal_q0 + shift)
+    body = body_of(sc.robot)
+    c = body.chain(sc.robot, 0)
+    pts = jax.vmap(lambda q: body.points(c, q))(candidates)
+    below = jax.vmap(lambda p: functools.reduce(
+        jnp.logical_and, [world.height(x) <= -Q0_MARGIN for x in (p.elbow, p.gripper, *body.strikers(p))]))(pts)
     ok = below & (jnp.abs(candidates[:, 1]) <= Q2_LIMIT)
     return jnp.where(jnp.any(ok), candidates[jnp.argmax(ok)], nominal_q0)
 
@@ -662,16 +668,17 @@ class Record(NamedTuple):
     strides: jax.Array
     end_time: jax.Array  # s
     first_grasp: jax.Array  # s, nan without a grasp
-    peak_torque: jax.Array  # N m
+    peak_torque: jax.Array  # N m, the elbow's
     stride_lengths: jax.Array  # (K,) m
-    q0: jax.Array  # (2,) rad
+    q0: jax.Array  # (n,) rad
     steps: jax.Array  # steps simulated (fewer than end_time / dt for a rollout ended at a fixed point)
     settled: jax.Array  # bool, ended early at an exact fixed point (see jaxbrach._rollout.at_fixed_point)
 
 
 def _record(config, params, s, q0, settled) -> Record:
     sm = summarize(config, params, s)
-    return Record(sm.success, sm.failure, sm.strides, sm.end_time, sm.grasp_times[0], sm.max_abs_torque,
+    elbow_peak = sm.max_abs_torque if sm.max_abs_torque.ndim == 0 else sm.max_abs_torque[0]
+    return Record(sm.success, sm.failure, sm.strides, sm.end_time, sm.grasp_times[0], elbow_peak,
                   sm.stride_lengths, q0, s.step, settled)
 
 

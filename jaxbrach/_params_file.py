@@ -21,7 +21,7 @@ import os
 import jax.numpy as jnp
 import numpy as np
 
-from ._controllers import CONTROLLER_TYPES, controller_kind
+from ._controllers import CONTROLLER_TYPES, PhaseLockedTail, controller_kind
 from ._errors import InputError
 from ._feedback import StrideFeedback
 from ._oscillator import Oscillator
@@ -32,10 +32,14 @@ from ._scenarios import Scenario
 from ._world import Ladder, Member
 
 SCHEMA = "jaxbrach.params"
-VERSION = 1  # a reader refuses files of a newer version; fields are only ever added with a new version
+VERSION = 2  # a reader refuses files of a newer version; fields are only ever added with a new version
+TAIL_VERSION = 2  # the tail's fields (robot.tail, tail_controller, tail_u_max) came with version 2
 SCHEDULE = ("alpha0", "nu0", "omega")
 LINK = ("mass", "inertia", "length", "com")
 FRICTION = ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "coulomb_scale", "gravity")
+TAIL_FRICTION = ("tail_viscous", "tail_coulomb")
+TAIL_LAW = ("amplitude", "phase", "offset")  # per-stride lists; then the gains kp, kd
+TAIL_FIELDS = ("tail_controller", "tail_u_max")  # top-level fields of version 2
 SIM = ("dt", "duration", "target_strides", "max_strides", "max_swings", "impact", "swap", "event", "smooth_limit")
 _RUN_TIME = ("output", "decimate", "checkpoint", "max_delay_steps")  # SimConfig fields a file does not keep
 
@@ -67,11 +71,15 @@ def _or_null(value: float, null: float) -> float | None:
 
 
 def _robot(robot: Robot) -> dict:
-    return {
+    out = {
         "links": [{f: _scalar(f"robot.links[{k}].{f}", getattr(link, f)) for f in LINK}
                   for k, link in enumerate(robot.links)],
         **{f: _scalar(f"robot.{f}", getattr(robot, f)) for f in FRICTION},
     }
+    if robot.tail is not None:  # a two-link robot's file stays a version-1 file
+        out["tail"] = {f: _scalar(f"robot.tail.{f}", getattr(robot.tail, f)) for f in LINK}
+        out.update({f: _scalar(f"robot.{f}", getattr(robot, f)) for f in TAIL_FRICTION})
+    return out
 
 
 def _world(world) -> dict:
@@ -96,9 +104,10 @@ def _sim(config: SimConfig) -> dict:
 def document(sc: Scenario) -> dict:
     """The JSON-ready parameter document of ``sc`` (see docs/params.md; not validated here)."""
     ctrl = sc.controller
+    tailed = sc.robot.tail is not None
     doc = {
         "schema": SCHEMA,
-        "version": VERSION,
+        "version": TAIL_VERSION if tailed else 1,
         "name": sc.name,
         "summary": sc.summary,
         "seed_result": sc.seed_result,
@@ -118,6 +127,12 @@ def document(sc: Scenario) -> dict:
     robot = _robot(sc.robot)
     if robot != _robot(paper_robot()):  # absent: the paper's robot
         doc["robot"] = robot
+    if tailed:
+        law = sc.tail_controller
+        doc["tail_controller"] = None if law is None else {
+            "kind": "phase-locked", **{f: _list(getattr(law, f)) for f in TAIL_LAW},
+            "kp": _scalar("tail_controller.kp", law.kp), "kd": _scalar("tail_controller.kd", law.kd)}
+        doc["tail_u_max"] = _or_null(_scalar("tail_u_max", sc.tail_u_max), math.inf)
     return doc
 
 
@@ -270,10 +285,11 @@ def _kind(value, where, kinds) -> str:
     return value["kind"]
 
 
-def _pair(value, where):
+def _angles(value, where):
     q = _nested(1)(value, where)
-    if q.shape != (2,):
-        raise InputError(f"{where}: expected two numbers (theta1, theta2), got {q.size}")
+    if q.shape not in ((2,), (3,)):
+        raise InputError(f"{where}: expected two numbers (theta1, theta2), or three with a tail "
+                         f"(theta3), got {q.size}")
     return tuple(float(v) for v in value)
 
 
@@ -306,7 +322,19 @@ def _links(value, where):
     return tuple(read(v, f"{where}[{k}]") for k, v in enumerate(value))
 
 
-_ROBOT = _object({"links": _required(_links), **{f: _optional(_number) for f in FRICTION}}, Robot)
+_ROBOT = _object({"links": _required(_links), **{f: _optional(_number) for f in FRICTION},
+                  "tail": _optional(_object({f: _required(_number) for f in LINK}, Link)),
+                  **{f: _optional(_number) for f in TAIL_FRICTION}}, Robot)
+
+
+def _tail_law(value, where):
+    _kind(value, where, ("phase-locked",))
+    fields = _object({"kind": _required(_string), **{f: _required(_nested(1)) for f in TAIL_LAW},
+                      "kp": _required(_number), "kd": _required(_number)})(value, where)
+    del fields["kind"]
+    return PhaseLockedTail(**fields)
+
+
 _SIM = _object({"dt": _required(_number), "duration": _required(_number), "target_strides": _required(_integer),
                 "max_strides": _optional(_nullable(_integer)), "max_swings": _optional(_nullable(_integer)),
                 "impact": _optional(_string), "swap": _optional(_string), "event": _optional(_string),
@@ -326,8 +354,10 @@ _DOCUMENT = _object({
     "u_max": _required(_nullable(_number, math.inf)),
     "robot": _optional(_ROBOT),
     "sim": _required(_SIM),
-    "q0": _required(_pair),
+    "q0": _required(_angles),
     "provenance": _optional(_nullable(_free)),
+    "tail_controller": _optional(_nullable(_tail_law)),
+    "tail_u_max": _optional(_nullable(_number, math.inf)),
 })
 
 
@@ -344,6 +374,12 @@ def _check_version(doc) -> None:
                          f"upgrade jaxbrach (installed {package_version()})")
     if doc["version"] < 1:
         raise InputError(f"version: {doc['version']} must be an integer in [1, {VERSION}]")
+    if doc["version"] < TAIL_VERSION:
+        robot = doc.get("robot")
+        tail = [f"robot.{f}" for f in ("tail",) + TAIL_FRICTION if isinstance(robot, dict) and f in robot]
+        for field in tail + [f for f in TAIL_FIELDS if f in doc]:
+            raise InputError(f"{field}: a field of version {TAIL_VERSION} in a version-{doc['version']} file "
+                             f"(write \"version\": {TAIL_VERSION})")
 
 
 def _bad_constant(name):
@@ -372,6 +408,8 @@ def scenario_of(doc) -> Scenario:
         robot=fields["robot"] if "robot" in fields else paper_robot(),
         feedback=fields.get("feedback"),
         provenance=fields.get("provenance"),
+        tail_controller=fields.get("tail_controller"),
+        tail_u_max=fields.get("tail_u_max", math.inf),
     )
     return sc.validate()
 

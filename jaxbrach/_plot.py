@@ -20,12 +20,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._dynamics import points
-from ._robot import chain
+from ._body import body_of
 from ._rollout import FAILURES, SimConfig, SimParams, Summary, Trace
 from ._world import Ladder
 
 LINK_COLORS = ("#1d4f91", "#e3842b")  # physical link 0 (holds at the start), link 1
+TAIL_COLOR = "#2a9d5c"
 THETA_COLOR, ALPHA_COLOR, TAU_COLOR, LIMIT_COLOR = "#1d4f91", "#e3842b", "#2a7f62", "#c0392b"
 MEMBER_COLOR, GRASP_COLOR = "#6b6b6b", "#111111"
 
@@ -76,7 +76,8 @@ def _save(fig, path: str | None, dpi: int = 110):
 
 
 def link_positions(trace: Trace, robot, swap: str = "physical") -> np.ndarray:
-    """Global handhold, elbow and free-gripper positions (m) of every sample, shape (T, 3, 2).
+    """Global handhold, elbow and free-gripper positions (m) of every sample, shape (T, 3, 2);
+    with a tail, its tip too, shape (T, 4, 2).
 
     ``swap`` must be the ``SimConfig.swap`` the trace was run with (``"relabel"`` keeps the
     start's link parameters on every swing).
@@ -87,9 +88,11 @@ def link_positions(trace: Trace, robot, swap: str = "physical") -> np.ndarray:
 
 @functools.partial(jax.jit, static_argnames="swap")
 def _positions(robot, q, support, handhold, *, swap):
+    body = body_of(robot)
+
     def one(q, support, handhold):
-        p = points(chain(robot, support if swap == "physical" else 0), q)
-        return jnp.stack([handhold, handhold + p.elbow, handhold + p.gripper])
+        p = body.points(body.chain(robot, support if swap == "physical" else 0), q)
+        return jnp.stack([handhold, handhold + p.elbow, handhold + p.gripper, *(handhold + x for x in body.strikers(p))])
 
     return jax.vmap(one)(q, support, handhold)
 
@@ -108,7 +111,8 @@ def _grasps(summary: Summary):
 
 def _outcome(summary: Summary) -> str:
     k = int(summary.strides)
-    peak = f"peak |τ| {float(summary.max_abs_torque):.2f} N m"
+    peaks = np.atleast_1d(np.asarray(summary.max_abs_torque))
+    peak = f"peak |τ| {float(peaks[0]):.2f} N m" + (f" (tail {float(peaks[1]):.2f})" if peaks.size > 1 else "")
     if bool(summary.success):
         first = float(np.asarray(summary.grasp_times)[0])
         what = f"bar at {first:.2f} s" if k == 1 else f"{k} strides in {float(summary.end_time):.2f} s"
@@ -148,9 +152,10 @@ def plot_panels(summary: Summary, trace: Trace, params: SimParams, *, title: str
     is a red line. Returns the matplotlib ``Figure``; writes it to ``path`` if given.
     """
     n = _samples(summary, trace)
-    t, theta, alpha, tau = _broken(np.asarray(trace.t)[:n], np.asarray(trace.stride)[:n],
-                                   np.asarray(trace.theta)[:n], np.asarray(trace.alpha)[:n],
-                                   np.asarray(trace.tau)[:n])
+    torques = np.asarray(trace.tau)[:n].reshape(n, -1)  # (T, motors): the elbow, then a tail
+    t, theta, alpha, tau, *tail_tau = _broken(np.asarray(trace.t)[:n], np.asarray(trace.stride)[:n],
+                                              np.asarray(trace.theta)[:n], np.asarray(trace.alpha)[:n],
+                                              *torques.T)
     times, _ = _grasps(summary)
     fig = _figure(9.0, 5.2)
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
@@ -160,6 +165,9 @@ def plot_panels(summary: Summary, trace: Trace, params: SimParams, *, title: str
     top.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=2, fontsize=8, frameon=False,
                borderaxespad=0.1)
     bottom.plot(t, tau, color=TAU_COLOR, lw=1.3, label="elbow torque τ")
+    for extra in tail_tau:
+        bottom.plot(t, extra, color=TAIL_COLOR, lw=1.1, label="tail torque")
+        bottom.legend(loc="lower right", fontsize=8, frameon=False)
     u_max = float(np.max(np.asarray(params.u_max)))
     if math.isfinite(u_max):
         for sign in (1, -1):
@@ -198,9 +206,11 @@ def _link_legend(ax, robot, below: bool = True):
                label=f"link {k}, {float(robot.links[k].mass):.2f} kg" + (" (holds at the start)" if k == 0 else ""))
         for k in (0, 1)
     ]
+    if robot.tail is not None:
+        handles.append(Line2D([], [], color=TAIL_COLOR, lw=3, label=f"tail, {float(robot.tail.mass):.2f} kg"))
     handles.append(Line2D([], [], marker="o", ls="", mfc="white", mec=GRASP_COLOR, label="grasp"))
     if below:  # under the axes, outside the data
-        ax.figure.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
+        ax.figure.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8, frameon=False)
     else:
         ax.legend(handles=handles, loc="lower right", fontsize=7, framealpha=0.9)
 
@@ -245,6 +255,9 @@ def plot_configurations(summary: Summary, trace: Trace, params: SimParams, confi
         ax.add_collection(LineCollection(np.concatenate([hold, swing]), colors=c_hold + c_swing,
                                          linewidths=lw, alpha=alpha, capstyle="round", zorder=2))
         ax.plot(pos[idx, 1, 0], pos[idx, 1, 1], "o", ms=lw + 1, color="#333333", alpha=alpha, zorder=3)
+        if pos.shape[1] > 3:  # the tail, elbow to tip
+            ax.add_collection(LineCollection(pos[idx][:, [1, 3]], colors=TAIL_COLOR, linewidths=lw, alpha=alpha,
+                                             capstyle="round", zorder=1.8))
     _, gx, gy = _broken(np.zeros(n), stride, pos[:, 2, 0], pos[:, 2, 1])
     ax.plot(gx, gy, color="#999999", lw=0.7, zorder=1.5)
     ax.plot([0.0], [0.0], "s", ms=7, color=GRASP_COLOR, zorder=4)
@@ -252,7 +265,7 @@ def plot_configurations(summary: Summary, trace: Trace, params: SimParams, confi
         ax.plot(x, y, "o", ms=8, mfc="white", mec=GRASP_COLOR, mew=1.6, zorder=4)
         ax.annotate(f"{k + 1}", (x, y), xytext=(0, 7), textcoords="offset points", ha="center",
                     fontsize=8)
-    struck = {"elbow_strike": 1, "gripper_strike": 2}.get(FAILURES[int(summary.failure)])
+    struck = {"elbow_strike": 1, "gripper_strike": 2, "tail_strike": 3}.get(FAILURES[int(summary.failure)])
     if struck is not None:  # where the bar was hit
         ax.plot(*pos[-1, struck], "X", ms=13, color=LIMIT_COLOR, mec="white", zorder=5)
     ax.set_aspect("equal")
@@ -297,6 +310,7 @@ def animate_rollout(summary: Summary, trace: Trace, params: SimParams, config: S
     hold_line, = ax.plot([], [], lw=4, solid_capstyle="round", zorder=3)
     swing_line, = ax.plot([], [], lw=4, solid_capstyle="round", zorder=3)
     elbow, = ax.plot([], [], "o", ms=5, color="#333333", zorder=4)
+    tail_line, = ax.plot([], [], lw=3, color=TAIL_COLOR, solid_capstyle="round", zorder=2.5)
     grasps, = ax.plot([], [], "o", ms=7, mfc="white", mec=GRASP_COLOR, mew=1.5, ls="", zorder=4)
     clock = ax.text(0.01, 0.97, "", transform=ax.transAxes, va="top", fontsize=9, family="monospace")
     ax.set_aspect("equal")
@@ -315,6 +329,8 @@ def animate_rollout(summary: Summary, trace: Trace, params: SimParams, config: S
         swing_line.set_data(pos[i, 1:3, 0], pos[i, 1:3, 1])
         swing_line.set_color(LINK_COLORS[1 - s])
         elbow.set_data(pos[i, 1:2, 0], pos[i, 1:2, 1])
+        if pos.shape[1] > 3:
+            tail_line.set_data(pos[i, [1, 3], 0], pos[i, [1, 3], 1])
         lo = max(0, i - keep)
         lo += int(np.searchsorted(stride[lo : i + 1], stride[i]))  # this stride's path only
         trail.set_data(pos[lo : i + 1, 2, 0], pos[lo : i + 1, 2, 1])

@@ -168,7 +168,7 @@ def validate_robot(robot: Robot, name: str = "robot") -> Robot:
             )
     for field in ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "tail_viscous", "tail_coulomb"):
         check_nonnegative(f"{name}.{field}", getattr(robot, field))
-    if robot.tail is not None:  # a massless, inertia-free tail is the two-link robot
+    if robot.tail is not None:  # a massless tail with inertia (a free rotor) acts as the two-link robot
         check_nonnegative(f"{name}.tail.mass", robot.tail.mass)
         check_nonnegative(f"{name}.tail.inertia", robot.tail.inertia)
         length = check_positive(f"{name}.tail.length", robot.tail.length)
@@ -177,6 +177,10 @@ def validate_robot(robot: Robot, name: str = "robot") -> Robot:
         if np.any(bad):
             first = float(np.broadcast_to(com, bad.shape)[bad].ravel()[0])
             raise InputError(f"{name}.tail.com={first:g} must lie on the tail, in [0, length={float(np.max(length)):g}] m")
+        pivot_inertia = np.asarray(robot.tail.inertia + robot.tail.mass * robot.tail.com**2, dtype=float)
+        if np.any(~(pivot_inertia > 0)):
+            raise InputError(f"{name}.tail: inertia + mass * com^2 = {float(np.min(pivot_inertia)):g} kg m^2 (about "
+                             "its pivot) must be > 0, else the mass matrix is singular; give it some inertia")
     check_positive(f"{name}.coulomb_scale", robot.coulomb_scale)
     check_positive(f"{name}.gravity", robot.gravity)
     for support in (0, 1):

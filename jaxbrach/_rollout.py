@@ -21,19 +21,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _dynamics as dyn
-from ._controllers import Controller, limit_torque, validate_controller
+from ._body import body_of
+from ._controllers import Controller, PhaseLockedTail, limit_torque, validate_controller, validate_tail_law
 from ._integrate import dense_state, hermite_peak, locate_crossing, rk4_stages
 from ._masked import where_any
 from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
 from ._oscillator import Oscillator, Stride, evaluate, validate_oscillator
 from ._disturbance import Disturbance, actuate, impulse, measure, pulse_torque, validate_disturbance
 from ._feedback import StrideFeedback, feedback_reference, stride_start_setting, validate_feedback, validate_gain
-from ._robot import Robot, chain, validate_robot
+from ._robot import Robot, validate_robot
 from ._world import Ladder, Member, start_handhold, validate_world
 
 RUNNING, SUCCESS, FAILED = 0, 1, 2
-FAILURES = ("none", "gripper_strike", "elbow_strike", "non_finite", "timeout", "multi_swing")
-NO_FAILURE, GRIPPER_STRIKE, ELBOW_STRIKE, NON_FINITE, TIMEOUT, MULTI_SWING = range(6)
+FAILURES = ("none", "gripper_strike", "elbow_strike", "non_finite", "timeout", "multi_swing", "tail_strike")
+NO_FAILURE, GRIPPER_STRIKE, ELBOW_STRIKE, NON_FINITE, TIMEOUT, MULTI_SWING, TAIL_STRIKE = range(7)
 # rad/s: hysteresis of the swing counter, so that a gripper at rest does not count swings
 SWING_RATE = 0.05
 
@@ -153,6 +154,9 @@ class SimParams:
             the controller runs in continuous time).
         feedback: stride-to-stride feedback on the oscillator setting (``None``: the open-loop
             schedule); see :class:`~jaxbrach.StrideFeedback`.
+        tail_controller: the tail motor's law (:class:`~jaxbrach.PhaseLockedTail`) for a robot
+            with a tail (``None``: a passive tail, no tail torque); must be ``None`` without one.
+        tail_u_max: N m, tail torque limit (``inf`` for none).
     """
 
     robot: Robot
@@ -163,13 +167,19 @@ class SimParams:
     model: Robot | None = None
     disturbance: Disturbance | None = None
     feedback: StrideFeedback | None = None
+    tail_controller: PhaseLockedTail | None = None
+    tail_u_max: jax.Array | float = float("inf")
 
 
 class State(NamedTuple):
-    """Rollout state carried through the scan (one rollout; shapes without batch)."""
+    """Rollout state carried through the scan (one rollout; shapes without batch).
 
-    q: jax.Array  # (2,) rad
-    dq: jax.Array  # (2,) rad/s
+    ``n`` is the body's number of coordinates (2; 3 with a tail), ``m`` its motors: torques have
+    shape ``()`` for one motor and ``(m,)`` for several (see :mod:`jaxbrach._body`).
+    """
+
+    q: jax.Array  # (n,) rad
+    dq: jax.Array  # (n,) rad/s
     support: jax.Array  # int, physical link holding
     handhold: jax.Array  # (2,) m, global
     stride: jax.Array  # int, grasps made
@@ -181,17 +191,17 @@ class State(NamedTuple):
     status: jax.Array  # int: RUNNING, SUCCESS, FAILED
     failure: jax.Array  # int: index into FAILURES
     end_time: jax.Array  # s, time of success or failure (nan while running)
-    peak_torque: jax.Array  # N m, max |tau| over all RK4 stages so far
-    tau: jax.Array  # N m, torque at the end of the last step
+    peak_torque: jax.Array  # N m, max |tau| over all RK4 stages so far, per motor
+    tau: jax.Array  # N m, torque at the end of the last step, per motor
     grasp_times: jax.Array  # (K,) s
     grasp_points: jax.Array  # (K, 2) m
     best_margin: jax.Array  # m, best grasp margin of the current stride (see Summary)
     forward: jax.Array  # bool, the gripper's polar angle is increasing (with hysteresis)
     swings: jax.Array  # int, forward swings begun in the current stride
     stride_swings: jax.Array  # (K,) int, forward swings of each stride made
-    history: jax.Array  # (D, 4) past (q, dq) for the sensing delay; D = 0 without one
+    history: jax.Array  # (D, 2n) past (q, dq) for the sensing delay; D = 0 without one
     guard: jax.Array  # (2,) guard value (m) and rate (m/s) at this state: the next step's start
-    starts: jax.Array | None  # (K + 1, 4) (q, dq) each stride started from (record_starts), nan beyond
+    starts: jax.Array | None  # (K + 1, 2n) (q, dq) each stride started from (record_starts), nan beyond
 
 
 class Summary(NamedTuple):
@@ -200,13 +210,14 @@ class Summary(NamedTuple):
     ``grasp_times`` (s), ``grasp_points`` (m, global) and ``stride_lengths`` (m, distance from
     the previous handhold) have ``K = config.slots`` entries, ``nan`` beyond ``strides``.
     ``failure`` indexes :data:`FAILURES`; ``end_time`` is when the rollout succeeded or failed.
-    ``climb`` (m) is the height of the last handhold above the first; ``max_abs_torque`` (N m).
+    ``climb`` (m) is the height of the last handhold above the first; ``max_abs_torque`` (N m;
+    with a tail, shape (2,): elbow, tail).
     ``best_margin`` (m) is the largest grasp margin (world's ``margin``: negative, reaching 0
     where a grasp happens) reached during the stride in progress at the end, inside steps too
     (the guard's interpolated peak), ``-inf`` right after a grasp: a smooth measure of how close
     a failed stride came, for optimisation.
     ``stride_starts`` (with ``SimConfig(record_starts=True)``, else ``None``), shape
-    ``(K + 1, 4)``: row ``j`` the state ``(theta1, theta2, theta1', theta2')`` (rad, rad/s)
+    ``(K + 1, 4)`` (``(K + 1, 6)`` with a tail): row ``j`` the state ``(q, q')`` (rad, rad/s)
     stride ``j`` started from (row 0 the start state, row ``j >= 1`` the post-impact,
     role-swapped state after grasp ``j``), ``nan`` beyond ``strides``.
     """
@@ -231,11 +242,11 @@ class Trace(NamedTuple):
     """Samples every ``decimate`` steps, leading axis time (``config.n_chunks`` samples)."""
 
     t: jax.Array  # s
-    q: jax.Array  # (T, 2)
-    dq: jax.Array  # (T, 2)
+    q: jax.Array  # (T, n)
+    dq: jax.Array  # (T, n)
     theta: jax.Array  # rad, theta1 + theta2/2
     alpha: jax.Array  # rad, oscillator
-    tau: jax.Array  # N m
+    tau: jax.Array  # N m, (T,) or (T, m) with several motors
     support: jax.Array
     handhold: jax.Array  # (T, 2)
     stride: jax.Array
@@ -243,7 +254,7 @@ class Trace(NamedTuple):
 
 
 def _chain(robot: Robot, support, config: SimConfig):
-    return chain(robot, support if config.swap == "physical" else 0)
+    return body_of(robot).chain(robot, support if config.swap == "physical" else 0)
 
 
 def _polar_rate(dq):
@@ -251,18 +262,21 @@ def _polar_rate(dq):
     return dq[0] + 0.5 * dq[1]
 
 
-def _guard(world, c, handhold, stride, q, dq):
-    """Guard value ``g``, its rate ``dg/dt`` (1/s), grasp validity and the strike flags."""
+def _guard(world, body, c, handhold, stride, q, dq):
+    """Guard value ``g``, its rate ``dg/dt`` (1/s), grasp validity, the strike flags (elbow,
+    gripper, and a tuple for the body's other strikers) and the grasp margin."""
 
     def guard_of(qq):
-        p = dyn.points(c, qq)
+        p = body.points(c, qq)
         value, valid = world.guard(handhold + p.gripper, handhold, stride)
         return value, (valid, p)
 
     g, dg, (valid, p) = jax.jvp(guard_of, (q,), (dq,), has_aux=True)
     strike_elbow, strike_gripper = world.strike(handhold + p.elbow, handhold + p.gripper, handhold)
+    # another striker rises through the member as the elbow would (the world's elbow test)
+    others = tuple(world.strike(handhold + tip, handhold + p.gripper, handhold)[0] for tip in body.strikers(p))
     margin = world.margin(handhold + p.gripper, handhold, stride)
-    return g, dg, valid, strike_elbow, strike_gripper, margin
+    return g, dg, valid, (strike_elbow, strike_gripper, others), margin
 
 
 def as_state_array(x):
@@ -283,6 +297,8 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
     q0 = as_state_array(q0)
     dq0 = jnp.asarray(dq0, dtype=q0.dtype)
     zero = jnp.zeros((), q0.dtype)
+    body = body_of(params.robot)
+    torque = jnp.zeros(() if body.motors == 1 else (body.motors,), q0.dtype)
     k = config.slots
     setting = params.controller.stride_start(
         stride_start_setting(params.oscillator, params.feedback, 0, q0, dq0), q0, dq0
@@ -302,8 +318,8 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
         status=izero,
         failure=izero,
         end_time=jnp.full((), jnp.nan, q0.dtype),
-        peak_torque=zero,
-        tau=zero,
+        peak_torque=torque,
+        tau=torque,
         grasp_times=jnp.full((k,), jnp.nan, q0.dtype),
         grasp_points=jnp.full((k, 2), jnp.nan, q0.dtype),
         best_margin=jnp.full((), -jnp.inf, q0.dtype),
@@ -311,13 +327,14 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
         swings=izero,
         stride_swings=jnp.zeros((k,), jnp.int32),
         history=jnp.broadcast_to(
-            jnp.concatenate([q0, dq0]), (config.delay_buffer if params.disturbance is not None else 0, 4)
+            jnp.concatenate([q0, dq0]),
+            (config.delay_buffer if params.disturbance is not None else 0, 2 * body.coordinates),
         ),
         guard=jnp.stack(
-            _guard(params.world, _chain(params.robot, 0, config), start_handhold(params.world).astype(q0.dtype),
-                   izero, q0, dq0)[:2]
+            _guard(params.world, body, _chain(params.robot, 0, config),
+                   start_handhold(params.world).astype(q0.dtype), izero, q0, dq0)[:2]
         ),
-        starts=(jnp.full((k + 1, 4), jnp.nan, q0.dtype).at[0].set(jnp.concatenate([q0, dq0]))
+        starts=(jnp.full((k + 1, 2 * body.coordinates), jnp.nan, q0.dtype).at[0].set(jnp.concatenate([q0, dq0]))
                 if config.record_starts else None),
     )
 
@@ -334,43 +351,55 @@ def _reset(config: SimConfig, ops: dict):
     q_hit, dq_hit = dense_state(y0, ks, h, frac)
     t_hit = (ops["step"] + 1).astype(h.dtype) * dt - (1.0 - frac) * h
     c = ops["chain"]
+    body = body_of(ops["robot"])
     c_new = _chain(ops["robot"], 1 - ops["support"], config)
-    grip_hit = dyn.points(c, q_hit).gripper
+    grip_hit = body.points(c, q_hit).gripper
     if config.impact == "plastic":
-        q_post, dq_post = dyn.plastic_impact(c, c_new, q_hit, dq_hit)
+        q_post, dq_post = body.impact(c, c_new, q_hit, dq_hit)
     else:
-        q_post, _ = dyn.swap_coordinates(q_hit, dq_hit)
+        q_post, _ = body.swap(q_hit, dq_hit)
         dq_post = jnp.zeros_like(dq_hit)
     setting_post = ops["controller"].stride_start(
         stride_start_setting(ops["oscillator"], ops["feedback"], ops["stride"] + 1, q_post, dq_post), q_post, dq_post
     )
     # the next step starts from the new handhold: its guard there (the old handhold, now free)
-    guard_post = _guard(ops["world"], c_new, ops["handhold"] + grip_hit, ops["stride"] + 1, q_post, dq_post)[:2]
+    guard_post = _guard(ops["world"], body, c_new, ops["handhold"] + grip_hit, ops["stride"] + 1, q_post, dq_post)[:2]
     return frac, t_hit, grip_hit, q_post, dq_post, setting_post, jnp.stack(guard_post), _polar_rate(dq_hit)
 
 
 def step(config: SimConfig, params: SimParams, s: State) -> State:
     """Advance one grid step (or from a located grasp to the next grid point)."""
     dt = config.dt
+    body = body_of(params.robot)
     c = _chain(params.robot, s.support, config)
     c_model = None if params.model is None else _chain(params.model, s.support, config)
     h = dt + s.lag
     clock0 = (s.step - s.reset_step).astype(h.dtype) * dt + s.reset_lag - s.lag
 
-    def control(terms, q, dq, clock):
+    def control(terms, q, dq, clock, tau_tail=None):
         alpha, dalpha, ddalpha = evaluate(s.setting, clock)
-        return params.controller.torque(terms, q, dq, alpha, dalpha, ddalpha)
+        return params.controller.torque(terms, q, dq, alpha, dalpha, ddalpha, tau_tail)
+
+    def motors(terms, q, dq, clock):
+        """The limited motor torques: the elbow's, or (elbow, tail) with the tail law first, so the
+        elbow's feedback linearization compensates the tail torque the plant receives."""
+        if body.motors == 1:
+            return limit_torque(control(terms, q, dq, clock), params.u_max, config.smooth_limit)
+        law = params.tail_controller
+        tau_tail = (jnp.zeros_like(q[0]) if law is None else
+                    limit_torque(law.torque(q, dq, s.stride, s.setting, clock), params.tail_u_max, config.smooth_limit))
+        tau = limit_torque(control(terms, q, dq, clock, tau_tail), params.u_max, config.smooth_limit)
+        return jnp.stack([tau, tau_tail])
 
     history = s.history
     if params.disturbance is None:
 
         def field(y, frac):
             q, dq = y
-            terms = dyn.model_terms(c, q, dq)
-            model_terms = terms if c_model is None else dyn.model_terms(c_model, q, dq)
-            tau = control(model_terms, q, dq, clock0 + frac * h)
-            tau = limit_torque(tau, params.u_max, config.smooth_limit)
-            return (dq, dyn.acceleration(terms, tau)), tau
+            terms = body.terms(c, q, dq)
+            model_terms = terms if c_model is None else body.terms(c_model, q, dq)
+            tau = motors(model_terms, q, dq, clock0 + frac * h)
+            return (dq, body.acceleration(terms, tau)), tau
 
     else:  # sampled-data controller: one noisy, delayed measurement per step, torque held
         d = params.disturbance
@@ -380,7 +409,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
             history = history.at[s.step % size].set(jnp.concatenate([q_m, dq_m]))
             delayed = history[(s.step - jnp.minimum(d.delay_steps, s.step)) % size]
             q_m, dq_m = delayed[:2], delayed[2:]
-        held = dyn.model_terms(c if c_model is None else c_model, q_m, dq_m)
+        held = body.terms(c if c_model is None else c_model, q_m, dq_m)
         commanded = actuate(d, s.tau, control(held, q_m, dq_m, clock0) + tau_noise)
         tau_held = limit_torque(commanded, params.u_max, config.smooth_limit)
         # external pulses act on the plant beside the motor: not limited, not in the recorded torque
@@ -388,7 +417,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
 
         def field(y, frac):
             q, dq = y
-            return (dq, dyn.acceleration(dyn.model_terms(c, q, dq), tau_plant)), tau_held
+            return (dq, body.acceleration(body.terms(c, q, dq), tau_plant)), tau_held
 
     y0 = (s.q, s.dq)
     ks, taus = rk4_stages(field, y0, h)
@@ -397,8 +426,8 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         dq1 = impulse(params.disturbance, s.step, dt, dq1)
 
     g0, dg0 = s.guard[0], s.guard[1]  # evaluated when this state was reached
-    g1, dg1, valid, strike_elbow, strike_gripper, margin1 = _guard(
-        params.world, c, s.handhold, s.stride, q1, dq1
+    g1, dg1, valid, (strike_elbow, strike_gripper, strike_others), margin1 = _guard(
+        params.world, body, c, s.handhold, s.stride, q1, dq1
     )
     running = (s.status == RUNNING) & (s.step < config.n_steps)
     finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(dq1))
@@ -430,7 +459,8 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     # the most severe failure (the codes are ordered so)
     failure = jnp.max(
         jnp.stack([jnp.where(~finite, NON_FINITE, NO_FAILURE), jnp.where(strike_elbow, ELBOW_STRIKE, NO_FAILURE),
-                   jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE)])
+                   jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE)]
+                  + [jnp.where(struck, TAIL_STRIKE, NO_FAILURE) for struck in strike_others])
     ).astype(s.failure.dtype)
     # swings: a forward swing begins when theta's rate turns positive (hysteresis SWING_RATE),
     # read where the stride's step ends: at the grasp in a grasp step, else at the step's end
@@ -537,7 +567,8 @@ def summarize(config: SimConfig, params: SimParams, s: State) -> Summary:
 
 
 def rollout(config: SimConfig, params: SimParams, q0, dq0=None):
-    """Simulate one rollout from ``q0`` (rad, shape (2,)) and ``dq0`` (rad/s, default rest).
+    """Simulate one rollout from ``q0`` (rad, shape (n,): (2,), or (3,) with a tail) and ``dq0``
+    (rad/s, default rest).
 
     Pure and traceable: ``jax.jit``, ``jax.vmap`` and ``jax.grad`` apply. Inputs are *not*
     validated here (use :func:`simulate`, or :func:`validate` first).
@@ -588,10 +619,21 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
     validate_robot(params.robot, "robot")
     if params.model is not None:
         validate_robot(params.model, "model")
-    for name, robot in (("robot", params.robot), ("model", params.model)):
-        if robot is not None and robot.tail is not None:
-            raise InputError(f"{name}.tail: rollouts of a robot with a tail are not supported yet "
-                             "(forward_dynamics, mass_matrix, bias and energy take one)")
+    body = body_of(params.robot)
+    tailed = params.robot.tail is not None
+    if params.model is not None and (params.model.tail is not None) != tailed:
+        raise InputError("model: the controller's model must have a tail exactly when the robot has one")
+    if params.tail_controller is not None:
+        if not tailed:
+            raise InputError("tail_controller is set but robot.tail is None; give the robot a tail "
+                             "(jaxbrach.paper_robot(tail=jaxbrach.Link(...))) or drop the tail law")
+        validate_tail_law(params.tail_controller)
+    if tailed and params.disturbance is not None:
+        raise InputError("disturbance: sensing noise, delay and pulses are not supported for a robot with a tail yet")
+    if tailed and params.feedback is not None:
+        raise InputError("feedback: stride feedback is not supported for a robot with a tail yet")
+    if is_concrete(params.tail_u_max):
+        check_positive("tail_u_max", params.tail_u_max, allow_inf=True)
     validate_controller(params.controller)
     validate_world(params.world)
     validate_oscillator(params.oscillator)
@@ -603,8 +645,9 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
         if value is None or not is_concrete(value):
             continue
         arr = np.asarray(value, dtype=float)
-        if arr.shape[-1:] != (2,):
-            raise InputError(f"{name} has shape {arr.shape}; it must end in 2 (theta1, theta2)")
+        if arr.shape[-1:] != (body.coordinates,):
+            names = "theta1, theta2" + (", theta3" if tailed else "")
+            raise InputError(f"{name} has shape {arr.shape}; it must end in {body.coordinates} ({names})")
         check_finite(name, arr)
 
 
@@ -615,7 +658,7 @@ BLOCK = 2048
 
 def rollout_batch(config: SimConfig, params: SimParams, q0, dq0=None, *, params_batched: bool = False,
                   block: int = BLOCK):
-    """``B`` rollouts from ``q0`` (rad, shape (B, 2)) and ``dq0`` (rad/s, default rest).
+    """``B`` rollouts from ``q0`` (rad, shape (B, n)) and ``dq0`` (rad/s, default rest).
 
     ``vmap`` of :func:`rollout` over blocks of at most ``block`` rollouts, the blocks one after
     another (``lax.map``), so that each step's arrays stay in cache; the result is that of
@@ -647,7 +690,7 @@ def rollout_batch(config: SimConfig, params: SimParams, q0, dq0=None, *, params_
 def simulate(config: SimConfig, params: SimParams, q0, dq0=None, *, params_batched: bool = False):
     """Validate, then run one rollout or a batch, compiled once per config and shape.
 
-    ``q0`` (and ``dq0``) of shape (2,) run one rollout; shape (B, 2) run B rollouts with
+    ``q0`` (and ``dq0``) of shape (n,) run one rollout (``n`` = 2, or 3 with a tail); shape (B, n) run B rollouts with
     ``vmap``, sharing ``params`` unless ``params_batched`` (every leaf of ``params`` then has a
     leading axis B). For other mixes, ``jax.vmap`` :func:`rollout` with your own ``in_axes``.
     """
@@ -657,7 +700,7 @@ def simulate(config: SimConfig, params: SimParams, q0, dq0=None, *, params_batch
     if q0.ndim == 1:
         return _compiled(config, False, False)(params, q0, dq0)
     if q0.ndim != 2:
-        raise InputError(f"q0 has shape {q0.shape}; it must be (2,) or (B, 2)")
+        raise InputError(f"q0 has shape {q0.shape}; it must be (n,) or (B, n)")
     return _compiled(config, True, params_batched)(params, q0, jnp.broadcast_to(dq0, q0.shape))
 
 

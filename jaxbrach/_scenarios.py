@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics
+from ._controllers import FeedbackLinearization, PhaseLockedTail, SlidingMode, TargetDynamics, tail_law
 from ._errors import InputError
 from ._feedback import StrideFeedback
 from ._oscillator import Oscillator, oscillator
@@ -27,8 +27,10 @@ INF = float("inf")
 class Scenario:
     """A named experiment: what to simulate and what the seed reported for it.
 
-    ``q0`` (rad) is the start configuration (from rest), ``u_max`` (N m) the elbow torque limit
-    (``inf``: none), ``world`` a :class:`~jaxbrach.Member` (or :class:`~jaxbrach.Ladder`).
+    ``q0`` (rad) is the start configuration (from rest; three angles for a robot with a tail),
+    ``u_max`` (N m) the elbow torque limit (``inf``: none), ``world`` a :class:`~jaxbrach.Member`
+    (or :class:`~jaxbrach.Ladder`). A robot with a tail (``robot.tail``) has a tail law
+    ``tail_controller`` (``None``: passive) and the tail motor's limit ``tail_u_max`` (N m).
     ``provenance`` is free-form JSON-ready data on where the scenario came from (the command,
     objective value, seed, ...), kept by :func:`~jaxbrach.load_params` and
     :func:`~jaxbrach.save_params`; it never affects a rollout.
@@ -40,13 +42,15 @@ class Scenario:
     controller: FeedbackLinearization | SlidingMode | TargetDynamics
     oscillator: Oscillator
     config: SimConfig
-    q0: tuple[float, float] = (0.0, 0.0)
+    q0: tuple[float, ...] = (0.0, 0.0)
     world: Member | Ladder = Member()
     u_max: float = INF
     robot: Robot = dataclasses.field(default_factory=paper_robot)
     notes: str = ""
     feedback: StrideFeedback | None = None
     provenance: dict | None = None
+    tail_controller: PhaseLockedTail | None = None
+    tail_u_max: float = INF
 
     def params(self) -> SimParams:
         return SimParams(
@@ -56,6 +60,8 @@ class Scenario:
             oscillator=self.oscillator,
             u_max=self.u_max,
             feedback=self.feedback,
+            tail_controller=self.tail_controller,
+            tail_u_max=self.tail_u_max,
         )
 
     def replace(self, **changes) -> "Scenario":

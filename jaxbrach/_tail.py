@@ -98,6 +98,20 @@ class TailTerms(NamedTuple):
     m33: jax.Array
     n: jax.Array  # (3,)
 
+    @property
+    def bias(self):
+        """``N``, shape (3,)."""
+        return self.n
+
+    def theta_channel(self, tau_tail=None):
+        """``(gain, drift, offset)`` with ``theta'' = gain (tau_elbow - offset) - drift`` given the
+        tail's torque ``tau_tail`` (N m; ``None``: 0), ``theta = theta1 + theta2/2``: with
+        ``w = M^-1 (1, 1/2, 0)``, ``gain = w2``, ``offset = N2``, ``drift = w1 N1 + w3 (N3 - tau_tail)``.
+        """
+        w = solve(self, jnp.stack([jnp.ones_like(self.m11), 0.5 * jnp.ones_like(self.m11), jnp.zeros_like(self.m11)]))
+        tail = self.n[2] if tau_tail is None else self.n[2] - tau_tail
+        return w[1], w[0] * self.n[0] + w[2] * tail, self.n[1]
+
 
 def tail_terms(c: TailChain, q, dq) -> TailTerms:
     """Mass matrix and bias at one state; ``q, dq`` shape (3,)."""

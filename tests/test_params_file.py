@@ -72,10 +72,13 @@ def test_every_builtin_round_trips_to_the_same_rollout(saved):
         assert (sc.name, sc.summary, sc.seed_result, sc.notes) == (orig.name, orig.summary, orig.seed_result, orig.notes)
         assert sc.config == orig.config and sc.q0 == orig.q0 and sc.u_max == orig.u_max
         assert sc.world == orig.world and sc.provenance is None
-    config = jb.SimConfig(duration=2.0)  # one compile per controller type
+    config = jb.SimConfig(duration=2.0)  # one compile per controller type (and body)
     grasps = 0
-    for kind in ("fl", "smc", "td"):
-        names = [n for n in loaded if type(loaded[n].controller) is jb._controllers.CONTROLLER_TYPES[kind]]
+    for kind, tailed in [(k, t) for k in ("fl", "smc", "td") for t in (False, True)]:
+        names = [n for n in loaded if type(loaded[n].controller) is jb._controllers.CONTROLLER_TYPES[kind]
+                 and (loaded[n].robot.tail is not None) == tailed]
+        if not names:
+            continue
         members = [jb.scenario(n) for n in names] + [loaded[n] for n in names]
         params = jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *[m.params() for m in members])
         q0 = np.array([m.q0 for m in members])
@@ -107,6 +110,43 @@ def test_ladder_feedback_robot_and_provenance_round_trip(tmp_path):
     assert json.loads((tmp_path / "y.json").read_text()) == doc
     jb.save_params(tmp_path / "z.json", base)
     assert "robot" not in json.loads((tmp_path / "z.json").read_text())  # absent: the paper's robot
+
+
+def test_tail_round_trips_as_version_2_and_two_link_files_stay_version_1(tmp_path):
+    base = jb.scenario("climb-fl")
+    tail = jb.Link(mass=0.6, inertia=0.0015, length=0.5, com=0.5)
+    law = jb.tail_law([0.4, 0.7], [0.1, -0.3], [0.0, 0.25], kp=18.0, kd=1.5)
+    robot = dataclasses.replace(jb.paper_robot(tail=tail), tail_viscous=0.1)
+    sc = base.replace(robot=robot, tail_controller=law, tail_u_max=4.5, q0=(0.0, 0.0, 0.2))
+    jb.save_params(tmp_path / "tail.json", sc)
+    doc = json.loads((tmp_path / "tail.json").read_text())
+    assert doc["version"] == 2 and doc["robot"]["tail"] == {"mass": 0.6, "inertia": 0.0015, "length": 0.5, "com": 0.5}
+    assert doc["tail_controller"]["kind"] == "phase-locked" and doc["tail_u_max"] == 4.5 and doc["q0"] == [0.0, 0.0, 0.2]
+    back = jb.load_params(tmp_path / "tail.json")
+    assert same(back.params(), sc.params()) and back.q0 == sc.q0
+    config = dataclasses.replace(base.config, duration=1.0)
+    assert same(jb.simulate(config, back.params(), np.array(back.q0)), jb.simulate(config, sc.params(), np.array(sc.q0)))
+    jb.save_params(tmp_path / "two.json", base)
+    two = json.loads((tmp_path / "two.json").read_text())
+    assert two["version"] == 1 and "tail_controller" not in two and "tail_u_max" not in two
+    # a version-1 file with a tail field is refused, naming it
+    for field, edit in (("tail_u_max", lambda d: d.update(tail_u_max=5.0)),
+                        ("robot.tail", lambda d: d.update(robot=doc["robot"]))):
+        bad = copy.deepcopy(two)
+        edit(bad)
+        (tmp_path / "bad.json").write_text(json.dumps(bad))
+        with pytest.raises(jb.InputError, match=rf"bad.json: {field}: a field of version 2 in a version-1 file"):
+            jb.load_params(tmp_path / "bad.json")
+    bad = copy.deepcopy(doc)
+    bad["tail_controller"]["kind"] = "energy"
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    with pytest.raises(jb.InputError, match=r'tail_controller.kind: expected one of "phase-locked"'):
+        jb.load_params(tmp_path / "bad.json")
+    bad = copy.deepcopy(doc)
+    bad["q0"] = [0.0, 0.0]
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    with pytest.raises(jb.InputError, match=r"q0 has shape \(2,\); it must end in 3"):
+        jb.load_params(tmp_path / "bad.json")
 
 
 def test_save_refuses_what_a_file_cannot_hold(tmp_path):
@@ -153,14 +193,15 @@ REFUSED = [
     ("controller.k0", DELETE, "controller.k0: missing (required)"),
     ("controller.kind", "pid", 'controller.kind: expected one of "fl", "smc", "td"; got "pid"'),
     ("sim", DELETE, "sim: missing (required)"),
-    ("version", 2, "version: 2 is newer than this jaxbrach reads (1)"),
+    ("version", 3, "version: 3 is newer than this jaxbrach reads (2)"),
     ("schema", "other", 'schema: expected "jaxbrach.params"'),
     ("world.slope", 1.6, "world.slope=1.6 must be inside (-pi/2, pi/2)"),
     ("controller.eps", -0.1, "controller.eps=-0.1"),
     ("oscillator.omega", [0.0], "oscillator.omega=0"),
     ("sim.dt", 0.1, "sim: dt=0.1 s is too coarse"),
     ("sim.impact", "bounce", "sim: impact='bounce' is not one of: plastic, arrest"),
-    ("q0", [0.1, 0.2, 0.3], "q0: expected two numbers (theta1, theta2), got 3"),
+    ("q0", [0.1, 0.2, 0.3], "q0 has shape (3,); it must end in 2 (theta1, theta2)"),
+    ("q0", [0.1, 0.2, 0.3, 0.4], "q0: expected two numbers (theta1, theta2), or three with a tail (theta3), got 4"),
     ("feedback", {"gain": [[[0.0] * 4] * 3], "reference": [[0.0] * 3]}, "feedback.reference has shape (1, 3)"),
     ("robot", {"links": [{"mass": 3.5, "inertia": 0.09, "length": 0.5, "com": 0.4},
                          {"mass": 1.2, "inertia": 0.03, "length": 0.5, "com": 0.6}]}, "robot.links[1].com=0.6"),

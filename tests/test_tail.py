@@ -158,15 +158,11 @@ def test_tail_points():
     np.testing.assert_allclose((p.tail_tip - p.elbow) / TAILS[0].length, [np.sin(1.0), -np.cos(1.0)], rtol=1e-12)
 
 
-def test_bad_tail_and_tailed_rollouts_refused():
+def test_bad_tail_refused():
     with pytest.raises(jb.InputError, match=r"robot.tail.com=0.6"):
         jb.validate_robot(jb.paper_robot(tail=jb.Link(0.5, 0.01, 0.5, 0.6)))
     with pytest.raises(jb.InputError, match=r"robot.tail.mass=-1"):
         jb.validate_robot(jb.paper_robot(tail=jb.Link(-1.0, 0.01, 0.5, 0.2)))
-    sc = jb.scenario("climb-fl")
-    params = dataclasses.replace(sc.params(), robot=jb.paper_robot(tail=TAILS[0]))
-    with pytest.raises(jb.InputError, match="robot.tail: rollouts of a robot with a tail are not supported yet"):
-        jb.simulate(sc.config, params, jnp.zeros(2))
 
 
 def _momentum_about(robot, support, q, dq, point):

@@ -15,7 +15,10 @@ from jaxbrach import InputError
 from jaxbrach.cli import dispatch
 
 from ._stride import stride_control, stride_table
+from ._space import tail_robot
 from ._sweep import DEFAULT_ROBUST, HOLDOUT_OFFSET, sweep, table
+
+TAIL_GYRATION = 0.05  # m, the default tail's radius of gyration about its COM (a compact tip mass)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -99,6 +102,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--devices", type=int, default=None, help="devices for the held-out Monte Carlo (default: all)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--init", metavar="SWEEP.json", help="global search: continue from a previous sweep, exploring around its results")
+    p.add_argument("--robot", default="two-link", help="two-link (the seed's robot, default) or tail (with a tail "
+                   "at the elbow and its own motor, limited to --umax too; its law is tuned with the rest)")
+    p.add_argument("--tail-mass", type=float, default=0.6, help="kg, --robot tail (default %(default)s)")
+    p.add_argument("--tail-length", type=float, default=0.5, help="m, pivot to tip, --robot tail (default %(default)s)")
+    p.add_argument("--tail-com", type=float, default=None, help="m from the pivot (default: the tip, a tip mass)")
+    p.add_argument("--tail-inertia", type=float, default=None,
+                   help=f"kg m^2 about its COM (default: mass x {TAIL_GYRATION:g}^2, a compact tip mass)")
+    p.add_argument("--equal-mass", action="store_true", help="--robot tail: take the tail's mass from the links "
+                   "(masses and inertias scaled), so the robot weighs what the two-link robot does")
     _common(p)
     p.set_defaults(func=_sweep, restarts=4, iterations=25, lr=0.03, dt=0.004)
     p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")
@@ -144,6 +156,7 @@ def _sweep(args) -> int:
         except (OSError, ValueError) as err:
             raise InputError(f"--init={args.init!r}: cannot read a sweep report ({err})") from None
     robust = jb.parse_axes(args.robust)  # checked before anything compiles
+    tail = _tail(args)
     report = sweep(parse_slopes(args.slopes), controller=args.controller, u_max=args.umax, strides=args.strides,
                    duration=args.duration, dt=args.dt, stages=args.stages, restarts=args.restarts,
                    iterations=args.iterations, lr=args.lr, robust=robust, samples=args.samples, cvar=args.cvar,
@@ -152,9 +165,25 @@ def _sweep(args) -> int:
                    holdout_seed=args.holdout_seed, file_dt=args.file_dt, seed=args.seed,
                    out=args.out or os.path.join("out", "tuning"), init=init, max_swings=_swings(args.max_swings, 1),
                    search=args.search, beam=args.beam, fan=args.fan, devices=_devices(args.devices),
-                   progress=not args.quiet)
+                   progress=not args.quiet, tail=tail, equal_mass=args.equal_mass)
     _print(report, table(report), args.json)
     return 0
+
+
+def _tail(args):
+    """``(mass, inertia, length, com)`` of ``--robot tail`` (validated), or ``None``."""
+    if args.robot not in ("two-link", "tail"):
+        raise InputError(f"--robot={args.robot!r} is not one of: two-link, tail")
+    if args.robot == "two-link":
+        if args.equal_mass:
+            raise InputError("--equal-mass needs --robot tail")
+        return None
+    mass, length = args.tail_mass, args.tail_length
+    com = length if args.tail_com is None else args.tail_com
+    inertia = mass * TAIL_GYRATION**2 if args.tail_inertia is None else args.tail_inertia
+    tail = (mass, inertia, length, com)
+    jb.validate_robot(tail_robot(tail, args.equal_mass), "tail robot")
+    return tail
 
 
 def _stride(args) -> int:

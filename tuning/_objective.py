@@ -45,11 +45,11 @@ import numpy as np
 
 import jaxbrach as jb
 
-from ._space import CONTROLLERS, Space
+from ._space import CONTROLLERS, TAIL_GAINS, TAIL_SCHEDULE, TAIL_SEED, Space
 
 MARGIN_SCALE = 0.05  # m
 STRIDE_SCALE = 0.005  # m
-STRIKES = (jb.FAILURES.index("gripper_strike"), jb.FAILURES.index("elbow_strike"))
+STRIKES = tuple(jb.FAILURES.index(f) for f in ("gripper_strike", "elbow_strike", "tail_strike"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,11 +120,17 @@ class Task:
 
     def scenario(self, slope: float) -> jb.Scenario:
         """The task on the member at ``slope`` (rad) as a scenario, for the perturbation draws:
-        the paper's robot from rest, the task's motor limit, horizon and strides."""
+        the space's robot (the paper's, or with a tail) from rest, the task's motor limit, horizon
+        and strides (the tail law at its search centre: draws do not depend on it)."""
         base = jb.scenario(CONTROLLERS[self.space.controller][0])
         config = dataclasses.replace(base.config, dt=self.dt, duration=self.duration, target_strides=self.strides,
                                      max_swings=self.max_swings)
-        return base.replace(world=jb.Member(slope=float(slope)), u_max=float(self.u_max), q0=(0.0, 0.0), config=config)
+        sc = base.replace(world=jb.Member(slope=float(slope)), u_max=float(self.u_max),
+                          q0=(0.0,) * self.space.coordinates, config=config, robot=self.space.robot())
+        if self.space.tail is not None:
+            sc = sc.replace(tail_controller=jb.tail_law(*(TAIL_SEED[k] for k in TAIL_SCHEDULE + TAIL_GAINS)),
+                            tail_u_max=float(self.u_max))
+        return sc
 
 
 def progress(summary: jb.Summary, slope) -> jax.Array:
@@ -178,7 +184,8 @@ def candidate_params(task: Task, z, slope, smooth: bool | None = None):
     params = jb.cast(task.space.params(values, slope, task.u_max), z.dtype)
     if not task.feedback:
         return params, None
-    nominal = jb.rollout(dataclasses.replace(task.config(smooth), record_starts=True), params, jnp.zeros(2, z.dtype))
+    nominal = jb.rollout(dataclasses.replace(task.config(smooth), record_starts=True), params,
+                         jnp.zeros(task.space.coordinates, z.dtype))
     reference = jb.feedback_reference(nominal, task.space.stages)
     return dataclasses.replace(params, feedback=jb.StrideFeedback(values["gain"], reference)), nominal
 
@@ -193,7 +200,7 @@ def evaluate(task: Task, z, slope, pert: jb.Draw | None = None, smooth: bool | N
     config = task.config(smooth)
     params, nominal = candidate_params(task, z, slope, smooth)
     if pert is None:  # the nominal rollout (with feedback: the one its references came from)
-        summary = jb.rollout(config, params, jnp.zeros(2, z.dtype)) if nominal is None else nominal
+        summary = jb.rollout(config, params, jnp.zeros(task.space.coordinates, z.dtype)) if nominal is None else nominal
         return score(task, summary, slope), summary
 
     def one(d):

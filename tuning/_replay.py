@@ -21,7 +21,7 @@ from jaxbrach import cli
 from jaxbrach._cli_run import build_run
 
 from ._objective import Task, progress, score
-from ._space import CONTROLLERS, GAIN, SCHEDULE, Space
+from ._space import CONTROLLERS, GAIN, SCHEDULE, TAIL_GAINS, TAIL_SCHEDULE, Space
 
 
 def _fmt(x) -> str:
@@ -34,9 +34,9 @@ def rounded(space: Space, z) -> dict[str, list]:
     nested ``(S, 3, 4)`` lists), float32-exact."""
     values = space.values(jnp.asarray(z, jnp.float32))
     out = {}
-    for name in space.gains + SCHEDULE:
+    for name in space.gains + space.schedule:
         arr = np.atleast_1d(np.asarray(values[name], np.float32))
-        out[name] = [float(_fmt(v)) for v in arr] if name in SCHEDULE else float(_fmt(arr[0]))
+        out[name] = [float(_fmt(v)) for v in arr] if name in space.schedule else float(_fmt(arr[0]))
     if space.feedback:
         out[GAIN] = np.vectorize(lambda v: float(_fmt(v)))(np.asarray(values[GAIN], np.float32)).tolist()
     return out
@@ -44,8 +44,8 @@ def rounded(space: Space, z) -> dict[str, list]:
 
 def plain(space: Space, values: dict) -> dict[str, list[float]]:
     """``values`` (e.g. :func:`seed_values`) in the record format: floats, schedules as lists."""
-    return {name: [float(v) for v in np.atleast_1d(values[name])] if name in SCHEDULE else float(values[name])
-            for name in space.gains + SCHEDULE}
+    return {name: [float(v) for v in np.atleast_1d(values[name])] if name in space.schedule else float(values[name])
+            for name in space.gains + space.schedule}
 
 
 def result_scenario(task: Task, values: dict, slope: float, file_dt: float, provenance: dict | None = None,
@@ -54,17 +54,23 @@ def result_scenario(task: Task, values: dict, slope: float, file_dt: float, prov
     strides, horizon, motor limit and swing rule, from rest; with a feedback gain, its references
     are the start states of the nominal rollout at ``file_dt`` (float32, as ``jaxbrach run``)."""
     base = jb.scenario(CONTROLLERS[task.space.controller][0])
-    gains = {g: float(values[g]) for g in task.space.gains}
+    gains = {g: float(values[g]) for g in CONTROLLERS[task.space.controller][1]}
     config = dataclasses.replace(base.config, dt=float(file_dt), duration=float(_fmt(task.duration)),
                                  target_strides=task.strides, max_swings=task.max_swings)
     sc = base.replace(
         name=name, summary=f"tuned on a {float(_fmt(slope)):g} rad member ({task.strides} strides from rest)",
         seed_result="", notes="", controller=dataclasses.replace(base.controller, **gains),
         oscillator=jb.oscillator(*(np.asarray(values[k], float) for k in SCHEDULE)), config=config,
-        world=jb.Member(slope=float(_fmt(slope))), u_max=float(task.u_max), q0=(0.0, 0.0), provenance=provenance)
+        world=jb.Member(slope=float(_fmt(slope))), u_max=float(task.u_max), q0=(0.0,) * task.space.coordinates,
+        provenance=provenance, robot=task.space.robot())
+    if task.space.tail is not None:
+        sc = sc.replace(tail_controller=jb.PhaseLockedTail(
+            *(np.asarray(values[k], float) for k in TAIL_SCHEDULE), *(float(values[k]) for k in TAIL_GAINS)),
+            tail_u_max=float(task.u_max))
     if GAIN in values:
         params = jb.cast(sc.params(), jnp.float32)
-        fb = jb.nominal_feedback(config, params, jnp.zeros(2, jnp.float32), jnp.asarray(values[GAIN], jnp.float32))
+        fb = jb.nominal_feedback(config, params, jnp.zeros(task.space.coordinates, jnp.float32),
+                                 jnp.asarray(values[GAIN], jnp.float32))
         sc = sc.replace(feedback=jb.StrideFeedback(np.asarray(fb.gain, float), np.asarray(fb.reference, float)))
     return sc
 
@@ -105,7 +111,8 @@ def record(task: Task, values: dict, slope: float, path: str, *, file_dt: float 
         "climb": float(s.climb),
         "climb_rate": float(s.climb) / end if end > 0 else 0.0,
         "progress_rate": float(progress(jax.tree.map(jnp.asarray, s), slope)) / end if end > 0 else 0.0,
-        "max_abs_torque": float(s.max_abs_torque),
+        "max_abs_torque": float(np.atleast_1d(s.max_abs_torque)[0]),  # the elbow's
+        **({"max_abs_tail_torque": float(s.max_abs_torque[1])} if np.ndim(s.max_abs_torque) else {}),
         "objective": value,
         "replay": cmd,
         "params_file": path,

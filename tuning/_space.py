@@ -21,6 +21,9 @@ import jaxbrach as jb
 # controller name -> (scenario replayed by `jaxbrach run`, gain names in the controller's order)
 CONTROLLERS = {"fl": ("climb-fl", ("lam1", "lam2")), "smc": ("climb-smc", ("lam1", "k0", "c2", "eps"))}
 SCHEDULE = ("alpha0", "nu0", "omega")
+TAIL_SCHEDULE = ("amplitude", "phase", "offset")  # the tail law's per-stride entries (jaxbrach.PhaseLockedTail)
+TAIL_GAINS = ("kp", "kd")
+TAIL_SEED = {"amplitude": 0.5, "phase": 0.0, "offset": 0.0, "kp": 20.0, "kd": 2.0}  # the search's centre
 GAIN = "gain"  # the stride feedback's gain, (S, 3, 4): FEEDBACK_ROWS x FEEDBACK_COLS per stride
 FEEDBACK_SIZE = 12
 
@@ -35,18 +38,45 @@ BOUNDS = {
     "alpha0": (-math.pi, math.pi, False),
     "nu0": (-10.0, 10.0, False),
     "omega": (1.5, 8.0, True),
+    "amplitude": (0.0, 2.0, False),  # rad
+    "phase": (-math.pi, math.pi, False),  # rad
+    "offset": (-math.pi, math.pi, False),  # rad, from physical link 0 (theta3)
+    "kp": (2.0, 100.0, True),  # N m/rad
+    "kd": (0.2, 10.0, True),  # N m s/rad
     GAIN: (-2.0, 2.0, False),  # rad or rad/s per rad or rad/s of deviation (see jaxbrach.StrideFeedback)
 }
 
 
-def seed_values(controller: str, stages: int) -> dict[str, np.ndarray]:
-    """The seed's hand-tuned climbing parameters (its experiments 6 and 7), schedule of ``stages``."""
+def seed_values(controller: str, stages: int, tail: bool = False) -> dict[str, np.ndarray]:
+    """The seed's hand-tuned climbing parameters (its experiments 6 and 7), schedule of ``stages``;
+    with ``tail``, the tail law's :data:`TAIL_SEED` too."""
     name, gains = CONTROLLERS[controller]
     sc = jb.scenario(name)
     values = {g: np.asarray(getattr(sc.controller, g), float) for g in gains}
     for key in SCHEDULE:
         values[key] = np.broadcast_to(np.asarray(getattr(sc.oscillator, key), float)[-1], (stages,)).copy()
+    if tail:
+        values.update({k: np.full((stages,), TAIL_SEED[k]) for k in TAIL_SCHEDULE})
+        values.update({k: np.asarray(TAIL_SEED[k], float) for k in TAIL_GAINS})
     return values
+
+
+def tail_robot(tail, equal_mass: bool = False) -> jb.Robot:
+    """The paper's robot with a tail ``(mass, inertia, length, com)`` (kg, kg m^2, m, m from the
+    pivot); ``equal_mass``: the links' masses and inertias scaled by ``(M - m_tail) / M`` (``M``
+    the two links' mass), so the robot weighs what the two-link robot does. ``None``: no tail."""
+    robot = jb.paper_robot()
+    if tail is None:
+        return robot
+    mass, inertia, length, com = (float(x) for x in tail)
+    if equal_mass:
+        total = sum(float(link.mass) for link in robot.links)
+        if not 0 <= mass < total:
+            raise jb.InputError(f"tail mass={mass:g} kg must be below the links' {total:g} kg to be taken from them")
+        f = (total - mass) / total
+        robot = dataclasses.replace(robot, links=tuple(
+            dataclasses.replace(link, mass=link.mass * f, inertia=link.inertia * f) for link in robot.links))
+    return dataclasses.replace(robot, tail=jb.Link(mass=mass, inertia=inertia, length=length, com=com))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,16 +91,31 @@ class Space:
             ``S`` entries; ``"gain"`` tunes the stride feedback's ``S x 3 x 4`` gain, whose
             ``z = 0`` is gain 0).
         fixed: values of everything not tuned, as ``((name, value-tuple), ...)`` (hashable).
+        tail: the robot's tail ``(mass, inertia, length, com)`` (see :func:`tail_robot`), or
+            ``None`` for the two-link robot; with a tail the tail law's entries
+            (:data:`TAIL_SCHEDULE`, per stride) and gains (:data:`TAIL_GAINS`) are parameters too.
+        equal_mass: the tail's mass is taken from the links (:func:`tail_robot`).
     """
 
     controller: str
     stages: int
     tuned: tuple[str, ...]
     fixed: tuple[tuple[str, tuple[float, ...]], ...]
+    tail: tuple[float, float, float, float] | None = None
+    equal_mass: bool = False
 
     @property
     def gains(self) -> tuple[str, ...]:
-        return CONTROLLERS[self.controller][1]
+        """Scalar parameters: the controller's gains (and the tail law's)."""
+        return CONTROLLERS[self.controller][1] + (TAIL_GAINS if self.tail is not None else ())
+
+    @property
+    def schedule(self) -> tuple[str, ...]:
+        """Per-stride parameters (``S`` entries each): the oscillator's (and the tail law's)."""
+        return SCHEDULE + (TAIL_SCHEDULE if self.tail is not None else ())
+
+    def robot(self) -> jb.Robot:
+        return tail_robot(self.tail, self.equal_mass)
 
     @property
     def feedback(self) -> bool:
@@ -85,7 +130,7 @@ class Space:
             if name == GAIN:
                 out += [(name, i) for i in range(self.stages) for _ in range(FEEDBACK_SIZE)]
             else:
-                out += [(name, i) for i in range(self.stages if name in SCHEDULE else 1)]
+                out += [(name, i) for i in range(self.stages if name in self.schedule else 1)]
         return tuple(out)
 
     @property
@@ -95,7 +140,8 @@ class Space:
     def _bounds(self):
         lo, hi, log = (np.array([BOUNDS[n][i] for n, _ in self.entries]) for i in range(3))
         log = log.astype(bool)
-        return np.where(log, np.log(np.abs(lo)), lo), np.where(log, np.log(np.abs(hi)), hi), log
+        return (np.where(log, np.log(np.abs(np.where(log, lo, 1.0))), lo),
+                np.where(log, np.log(np.abs(np.where(log, hi, 1.0))), hi), log)
 
     def values(self, z) -> dict[str, jax.Array]:
         """Parameter values (gains scalar, schedule entries shape ``(S,)``) at ``z`` (shape (dim,))."""
@@ -104,20 +150,20 @@ class Space:
         u = lo + (hi - lo) * jax.nn.sigmoid(z)
         x = jnp.where(log, jnp.exp(u), u)
         out = {name: jnp.asarray(v, x.dtype) for name, v in self.fixed}
-        out = {k: (v if k in SCHEDULE else v[0]) for k, v in out.items()}
+        out = {k: (v if k in self.schedule else v[0]) for k, v in out.items()}
         for name in self.tuned:
             idx = [j for j, (n, _) in enumerate(self.entries) if n == name]
             if name == GAIN:
                 out[name] = x[jnp.array(idx)].reshape(self.stages, 3, 4)
             else:
-                out[name] = x[idx[0]] if name not in SCHEDULE else x[jnp.array(idx)]
+                out[name] = x[idx[0]] if name not in self.schedule else x[jnp.array(idx)]
         return out
 
     def inverse(self, values: dict) -> np.ndarray:
         """The ``z`` that gives ``values`` (clipped just inside the bounds)."""
         lo, hi, log = self._bounds()
         gain = np.asarray(values.get(GAIN, np.zeros((self.stages, 3, 4))), float).reshape(-1)
-        x = np.array([np.broadcast_to(np.asarray(values[n], float), (self.stages,))[i] if n in SCHEDULE
+        x = np.array([np.broadcast_to(np.asarray(values[n], float), (self.stages,))[i] if n in self.schedule
                       else float(values[n]) for n, i in self.entries if n != GAIN])
         if self.feedback:  # the gain's coordinates are the last ones (it is tuned last)
             x = np.concatenate([x, gain])
@@ -127,37 +173,55 @@ class Space:
 
     def params(self, values: dict, slope, u_max) -> jb.SimParams:
         """The rollout parameters for ``values`` on a member at ``slope`` rad, torque limit ``u_max``."""
-        gains = {g: values[g] for g in self.gains}
+        gains = {g: values[g] for g in CONTROLLERS[self.controller][1]}
         controller = jb.FeedbackLinearization(**gains) if self.controller == "fl" else jb.SlidingMode(**gains)
+        tail = None if self.tail is None else jb.PhaseLockedTail(*(values[k] for k in TAIL_SCHEDULE + TAIL_GAINS))
         return jb.SimParams(
-            robot=jb.paper_robot(),
+            robot=self.robot(),
             controller=controller,
             world=jb.Member(slope=slope),
             oscillator=jb.Oscillator(values["alpha0"], values["nu0"], values["omega"]),
             u_max=u_max,
+            tail_controller=tail,
+            tail_u_max=u_max if tail is not None else float("inf"),  # the same motor at the elbow and the tail
         )
 
+    @property
+    def coordinates(self) -> int:
+        """Joint angles of the robot's state (2; 3 with a tail)."""
+        return 2 if self.tail is None else 3
 
-def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = None, feedback: bool = False) -> Space:
+
+def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = None, feedback: bool = False,
+          tail=None, equal_mass: bool = False) -> Space:
     """A :class:`Space` for ``controller``; default: tune every gain and the whole schedule.
 
     ``fixed`` gives the values of what is not tuned (default: the seed's hand-tuned ones);
-    ``feedback`` adds the stride feedback's gain (its coordinates come last).
+    ``feedback`` adds the stride feedback's gain (its coordinates come last). ``tail``
+    ``(mass, inertia, length, com)``: the robot has a tail, and its law is tuned too (by default);
+    ``equal_mass`` takes the tail's mass from the links.
     """
     if controller not in CONTROLLERS:
         raise jb.InputError(f"controller={controller!r} is not one of: {', '.join(CONTROLLERS)}")
     if int(stages) != stages or stages < 1:
         raise jb.InputError(f"stages={stages} must be an integer >= 1")
-    gains = CONTROLLERS[controller][1]
-    tuned = tuple(gains + SCHEDULE) if tuned is None else tuple(n for n in tuned if n != GAIN)
+    if tail is not None:
+        tail = tuple(float(x) for x in tail)
+        if feedback:
+            raise jb.InputError("stride feedback is not supported for a robot with a tail yet")
+        jb.validate_robot(tail_robot(tail, equal_mass), "tail robot")
+    names = Space(controller, int(stages), (), (), tail)
+    allowed = names.gains + names.schedule
+    tuned = allowed if tuned is None else tuple(n for n in tuned if n != GAIN)
     for name in tuned:
-        if name not in gains + SCHEDULE:
-            raise jb.InputError(f"cannot tune {name!r} for {controller}; choose from: {', '.join(gains + SCHEDULE)}")
-    base = seed_values(controller, stages)
+        if name not in allowed:
+            raise jb.InputError(f"cannot tune {name!r} for {controller}; choose from: {', '.join(allowed)}")
+    base = seed_values(controller, stages, tail=tail is not None)
     if fixed:
         base.update({k: np.broadcast_to(np.asarray(v, float), np.shape(base[k])) for k, v in fixed.items()})
     frozen = tuple((k, tuple(float(x) for x in np.atleast_1d(v))) for k, v in base.items() if k not in tuned)
-    return Space(controller=controller, stages=int(stages), tuned=tuned + ((GAIN,) if feedback else ()), fixed=frozen)
+    return Space(controller=controller, stages=int(stages), tuned=tuned + ((GAIN,) if feedback else ()), fixed=frozen,
+                 tail=tail, equal_mass=bool(equal_mass))
 
 
 def open_loop(sp: Space) -> Space:

@@ -98,7 +98,8 @@ def _arms(robust: tuple, feedback: bool, compare: bool) -> tuple[str, ...]:
 def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e-3, stages=None,
           restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=DEFAULT_ROBUST, samples=64, cvar=1.0,
           generations=16, population=32, feedback=False, compare=True, holdout=1000, holdout_seed=None, file_dt=1e-3, seed=0, out=None,
-          init=None, max_swings=1, search="curriculum", beam=32, fan=128, devices=None, progress=True) -> dict:
+          init=None, max_swings=1, search="curriculum", beam=32, fan=128, devices=None, progress=True,
+          tail=None, equal_mass=False) -> dict:
     """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
 
     ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.5 s`` per
@@ -125,6 +126,12 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     ``seed + HOLDOUT_OFFSET``: never used by the tuner), as are the seed's parameters at 0.1 rad.
     The optimiser state is checkpointed in ``out`` (default: a new temporary folder) and an
     interrupted sweep resumes; results are written as ``sweep.json``, ``.csv``, ``.md``, ``.png``.
+
+    ``tail`` ``(mass, inertia, length, com)`` (kg, kg m^2, m, m from its pivot): tune the robot
+    with that tail, its phase-locked law (:class:`jaxbrach.PhaseLockedTail`, per-stride
+    amplitude, phase, offset and the PD gains) jointly with the rest, both motors limited to
+    ``u_max``; ``equal_mass`` takes the tail's mass from the links (see
+    :func:`~tuning._space.tail_robot`). Stride feedback is not available with a tail.
     """
     if search not in ("curriculum", "global"):
         raise InputError(f"search={search!r} is not one of: curriculum, global")
@@ -141,8 +148,10 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     if holdout_seed in (seed, seed + 1):
         raise InputError(f"holdout_seed={holdout_seed} is a seed the tuner uses (seed and seed + 1); choose another")
     # the protocol's sizes checked on the task's scenario at every slope, before anything compiles
-    probe = Task(space=space(controller, stages), strides=strides, duration=duration, u_max=u_max, dt=dt,
-                 max_swings=max_swings).validate()
+    if tail is not None and feedback:
+        raise InputError("stride feedback is not supported for a robot with a tail yet (drop --feedback)")
+    probe = Task(space=space(controller, stages, tail=tail, equal_mass=equal_mass), strides=strides,
+                 duration=duration, u_max=u_max, dt=dt, max_swings=max_swings).validate()
     for slope in slopes:
         jb.Study(scenario=probe.scenario(float(slope)), n=1, design="random", axes=protocol).validate()
     settings = Settings(iterations=iterations, lr=lr)
@@ -150,11 +159,14 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     out = tempfile.mkdtemp(prefix="jaxbrach-sweep-") if out is None else out
     os.makedirs(os.path.join(out, "params"), exist_ok=True)
     arms = _arms(robust, feedback and search == "curriculum", compare and search == "curriculum")
+    if tail is not None:
+        arms = tuple(a for a in arms if a != "feedback")
     t_start = time.perf_counter()
     tuned, wall, budget = {}, {}, {}
     for arm in arms:
         arm_axes = () if arm == "nominal" else protocol
-        task = Task(space=space(controller, stages, feedback=arm == "feedback"), strides=strides, duration=duration,
+        task = Task(space=space(controller, stages, feedback=arm == "feedback", tail=tail, equal_mass=equal_mass),
+                    strides=strides, duration=duration,
                     u_max=u_max, dt=dt, robust=arm_axes, samples=samples if arm_axes else 0,
                     cvar=cvar if arm_axes else 1.0, max_swings=max_swings).validate()
         folder = os.path.join(out, arm)
@@ -195,7 +207,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
                record(t["task"], rounded(t["task"].space, picks[main][i][name][0]), float(slope), file_of(name, slope),
                       file_dt=file_dt, provenance={**provenance, "arm": f"{main} ({name} search)"})
                for name in ("gradient", "random")}
-        ref = record(t["task"], plain(t["task"].space, seed_values(controller, stages)), float(slope),
+        ref = record(t["task"], plain(t["task"].space, seed_values(controller, stages, tail=tail is not None)), float(slope),
                      file_of("seed-values", slope), file_dt=file_dt, provenance={**provenance, "arm": "seed values"})
         rec["gradient_objective"] = own["gradient"]["objective"]
         rec["random_objective"] = own["random"]["objective"]
@@ -231,6 +243,8 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
                  "robust": _spec(robust), "samples": samples, "cvar": cvar, "generations": generations,
                  "population": population, "holdout": holdout,
                  "holdout_protocol": _spec(protocol), "holdout_seed": holdout_seed,
+                 "tail": None if tail is None else dict(zip(("mass", "inertia", "length", "com"), map(float, tail))),
+                 "equal_mass": bool(equal_mass),
                  "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)"},
         "out": out,
     }
@@ -250,7 +264,7 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
     The curriculum is always the nominal one, run once in ``shared`` for every arm (resumed
     from its checkpoints); a robust arm then polishes each search's beam (:mod:`._polish`)."""
     n_slopes, dim = len(slopes), task.space.dim
-    seed_z = task.space.inverse(seed_values(task.space.controller, task.space.stages))
+    seed_z = task.space.inverse(seed_values(task.space.controller, task.space.stages, tail=task.space.tail is not None))
     pert = perturbations(task, slopes, seed) if task.robust else None
     check = perturbations(task, slopes, seed + 1) if task.robust else nudges(task, slopes, seed)
     if progress:
@@ -260,7 +274,7 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
         nominal = dataclasses.replace(task, space=open_loop(task.space), robust=(), samples=0, cvar=1.0)
         key = fingerprint(slopes=slopes.tolist(), task=repr(nominal), settings=repr(settings), beam=repr(sizes), seed=seed)
         os.makedirs(shared, exist_ok=True)
-        found = {arm: curriculum(nominal, slopes, nominal.space.inverse(seed_values(task.space.controller, task.space.stages)),
+        found = {arm: curriculum(nominal, slopes, seed_z,
                                  sizes, settings, arm=arm, seed=seed, folder=shared, fingerprint=key,
                                  progress=progress) for arm in searches}
         out = {arm: found[arm]["beam_z"] for arm in searches}
