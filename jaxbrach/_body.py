@@ -9,6 +9,7 @@ pure functions of a chain (the robot ordered from the handhold) and the state:
 * ``acceleration(terms, tau)``: ``qdd`` for the motor torques ``tau`` (N m);
 * ``points(c, q)``: positions relative to the handhold (at least ``elbow`` and ``gripper``);
 * ``strikers(p)``: the points besides the elbow that must not rise through the member;
+* ``tail_state(c, q, dq)`` (bodies with a tail): the tail's absolute angle (rad) and rate (rad/s);
 * ``impact(c_old, c_new, q, dq)``, ``swap(q, dq)``: the grasp's plastic impact and role swap;
 * ``energy(c, q, dq)``, ``mass_matrix(c, q)``.
 
@@ -72,6 +73,10 @@ class Tailed:
     @staticmethod
     def strikers(p):
         return (p.tail_tip,)
+
+    @staticmethod
+    def tail_state(c, q, dq):
+        return _tail.absolute_angles(c, q)[2], _tail.absolute_rates(c, dq)[2]
 
 
 def body_of(robot: Robot):

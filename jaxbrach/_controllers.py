@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 import numpy as np
 
-from ._dynamics import ModelTerms, sincos
+from ._dynamics import ModelTerms, sincos, wrap_angle
 from ._errors import InputError, check_finite, check_positive, is_concrete
 from ._oscillator import Stride
 
@@ -103,18 +103,22 @@ def controller_kind(ctrl) -> str:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class PhaseLockedTail:
-    """Tail motor tracking a reference phase-locked to the stride's oscillator, with PD gains.
+    """Tail motor tracking an absolute tail angle phase-locked to the stride's oscillator (PD).
 
-    ``beta(t) = offset_k + amplitude_k sin(omega_k t + phase_k)``, ``t`` the oscillator's clock
-    (reset at every grasp) and ``omega_k`` the oscillator's frequency in stride ``k``, so the tail
-    swings at the arm's rhythm with a tunable lead ``phase_k``; the torque is
-    ``kp (beta - theta3) + kd (beta' - theta3')``. Stride ``k`` uses entry ``min(k, S - 1)`` of
-    the ``(S,)`` arrays ``amplitude`` (rad), ``phase`` (rad), ``offset`` (rad; ``theta3`` is
-    measured from physical link 0, so alternate strides want different offsets). ``kp``
-    (N m/rad), ``kd`` (N m s/rad) are scalars. Why this law: the tail is a reaction mass, and
-    swinging it in phase with the arm moves the robot's centre of mass along the swing and
-    returns reaction torque to the arm at the oscillator's frequency, which is where the
-    energy is pumped; the phase and amplitude are what the tuner chooses.
+    ``beta(t) = offset_k + amplitude_k sin(omega_k t + phase_k)`` is the reference for the tail's
+    *absolute* angle ``phi3`` (rad from the downward vertical, counter-clockwise; 0: hanging
+    straight down), ``t`` the oscillator's clock (reset at every grasp) and ``omega_k`` the
+    oscillator's frequency in stride ``k``, so the tail swings at the arm's rhythm with a
+    tunable lead ``phase_k``; the torque is ``kp wrap(beta - phi3) + kd (beta' - phi3')``
+    (``wrap`` to (-pi, pi]: the tail never winds a turn to catch up). Stride ``k`` uses entry
+    ``min(k, S - 1)`` of the ``(S,)`` arrays ``amplitude`` (rad), ``phase`` (rad), ``offset``
+    (rad); ``kp`` (N m/rad), ``kd`` (N m s/rad) are scalars.
+
+    Why this law: a tail is a reaction mass at the elbow. Swinging it against the arm at the
+    oscillator's frequency shifts the centre of mass along the swing and returns reaction torque
+    to the arm when it helps, which is how it can pump energy; an absolute reference (not one
+    relative to the link carrying the motor) keeps the tail hanging below the member whichever
+    link holds, and the phase and amplitude per stride are what the tuner chooses.
     """
 
     amplitude: jax.Array
@@ -123,14 +127,15 @@ class PhaseLockedTail:
     kp: jax.Array | float = 20.0
     kd: jax.Array | float = 2.0
 
-    def torque(self, q, dq, stride, setting: Stride, clock):
-        """Tail torque (N m) at ``clock`` s into stride ``stride`` (int) with oscillator ``setting``."""
-        k = jnp.minimum(stride, self.amplitude.shape[-1] - 1)
+    def torque(self, angle, rate, stride, setting: Stride, clock):
+        """Tail torque (N m) for the tail's absolute ``angle`` (rad) and ``rate`` (rad/s) at
+        ``clock`` s into stride ``stride`` (int) with oscillator ``setting``."""
+        k = jnp.minimum(stride, jnp.shape(self.amplitude)[-1] - 1)
         amplitude, phase, offset = (jnp.asarray(x)[k] for x in (self.amplitude, self.phase, self.offset))
         (sin_p,), (cos_p,) = sincos(setting.omega * clock + phase)
         beta = offset + amplitude * sin_p
         dbeta = amplitude * setting.omega * cos_p
-        return self.kp * (beta - q[2]) + self.kd * (dbeta - dq[2])
+        return self.kp * wrap_angle(beta - angle) + self.kd * (dbeta - rate)
 
 
 def tail_law(amplitude, phase=0.0, offset=0.0, kp=20.0, kd=2.0) -> PhaseLockedTail:

@@ -367,11 +367,78 @@ def _reset(config: SimConfig, ops: dict):
     return frac, t_hit, grip_hit, q_post, dq_post, setting_post, jnp.stack(guard_post), _polar_rate(dq_hit)
 
 
-def step(config: SimConfig, params: SimParams, s: State) -> State:
-    """Advance one grid step (or from a located grasp to the next grid point)."""
+class Integrated(NamedTuple):
+    """What the *integrate* stage hands on: the step's size ``h`` (s), start ``y0 = (q, dq)``, RK4
+    stage derivatives ``ks`` and torques ``taus`` (one per stage), the state ``q1, dq1`` at the
+    step's end and the sensing-delay ``history``."""
+
+    h: jax.Array
+    y0: tuple
+    ks: tuple
+    taus: tuple
+    q1: jax.Array
+    dq1: jax.Array
+    history: jax.Array
+
+
+class Detected(NamedTuple):
+    """What the *detect* stage finds at the step's end: the guard ``g`` and rate ``dg`` at both
+    ends, grasp validity, strikes (elbow, gripper, the body's other strikers), the grasp margin,
+    whether the rollout was running and stays finite, the guard's Hermite peak inside the step
+    (``graze``: crossed twice inside it) and whether the step grasps."""
+
+    g0: jax.Array
+    g1: jax.Array
+    dg0: jax.Array
+    dg1: jax.Array
+    valid: jax.Array
+    strikes: tuple
+    margin: jax.Array
+    running: jax.Array
+    finite: jax.Array
+    peak_frac: jax.Array
+    guard_peak: jax.Array
+    graze: jax.Array
+    grasp: jax.Array
+
+
+class Reset(NamedTuple):
+    """The *reset* stage's result (meaningful where the step grasps): the grasp's fraction of the
+    step and time (s), the gripper's position (m, from the handhold), the post-impact, role-swapped
+    state, the next stride's oscillator setting, its guard and the polar rate at the grasp."""
+
+    frac: jax.Array
+    t_hit: jax.Array
+    grip_hit: jax.Array
+    q_post: jax.Array
+    dq_post: jax.Array
+    setting_post: Stride
+    guard_post: jax.Array
+    rate_hit: jax.Array
+
+
+class Accounted(NamedTuple):
+    """The *account* stage's verdicts: the grasp as it stands after the single-swing rule, the
+    most severe failure and whether the rollout fails or advances, the swing counter, the
+    grasp-step flag ``located``, the peak torque and the step's best grasp margin."""
+
+    grasp: jax.Array
+    failure: jax.Array
+    failed: jax.Array
+    advance: jax.Array
+    forward: jax.Array
+    swings: jax.Array
+    located: jax.Array
+    peak: jax.Array
+    step_margin: jax.Array
+
+
+def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
+    """Stage 1: the motors' torques and the plant's acceleration from one evaluation of the body's
+    terms per RK4 stage (with a disturbance: one noisy, delayed measurement, torque held), the
+    motor limits, RK4 and the dense state at the step's end. ``c``: the holding chain."""
     dt = config.dt
     body = body_of(params.robot)
-    c = _chain(params.robot, s.support, config)
     c_model = None if params.model is None else _chain(params.model, s.support, config)
     h = dt + s.lag
     clock0 = (s.step - s.reset_step).astype(h.dtype) * dt + s.reset_lag - s.lag
@@ -386,8 +453,8 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         if body.motors == 1:
             return limit_torque(control(terms, q, dq, clock), params.u_max, config.smooth_limit)
         law = params.tail_controller
-        tau_tail = (jnp.zeros_like(q[0]) if law is None else
-                    limit_torque(law.torque(q, dq, s.stride, s.setting, clock), params.tail_u_max, config.smooth_limit))
+        tau_tail = (jnp.zeros_like(q[0]) if law is None else limit_torque(
+            law.torque(*body.tail_state(c, q, dq), s.stride, s.setting, clock), params.tail_u_max, config.smooth_limit))
         tau = limit_torque(control(terms, q, dq, clock, tau_tail), params.u_max, config.smooth_limit)
         return jnp.stack([tau, tau_tail])
 
@@ -424,13 +491,18 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     q1, dq1 = dense_state(y0, ks, h, 1.0)
     if params.disturbance is not None:
         dq1 = impulse(params.disturbance, s.step, dt, dq1)
+    return Integrated(h, y0, ks, taus, q1, dq1, history)
 
+
+def detect(config: SimConfig, params: SimParams, s: State, c, it: Integrated) -> Detected:
+    """Stage 2: the world's guard at the step's end, its Hermite peak inside the step, strikes,
+    non-finite states, and whether this step grasps."""
+    h = it.h
     g0, dg0 = s.guard[0], s.guard[1]  # evaluated when this state was reached
-    g1, dg1, valid, (strike_elbow, strike_gripper, strike_others), margin1 = _guard(
-        params.world, body, c, s.handhold, s.stride, q1, dq1
-    )
+    g1, dg1, valid, strikes, margin1 = _guard(params.world, body_of(params.robot), c, s.handhold, s.stride,
+                                              it.q1, it.dq1)
     running = (s.status == RUNNING) & (s.step < config.n_steps)
-    finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(dq1))
+    finite = jnp.all(jnp.isfinite(it.q1)) & jnp.all(jnp.isfinite(it.dq1))
     # a guard negative at both step ends can still have been crossed twice inside the step
     # (a gripper grazing into the capture band): its Hermite interpolant's peak tells
     peak_frac, guard_peak = dyn.materialise(*hermite_peak(g0, g1, h * dg0, h * dg1))
@@ -438,34 +510,40 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     # as reductions over stacked flags, each predicate is computed once per step: XLA's CPU
     # backend would otherwise re-evaluate the guard inside every masked update that reads it
     grasp = jnp.all(jnp.stack([running, finite, g0 < 0, (g1 >= 0) | graze, valid]))
+    return Detected(g0, g1, dg0, dg1, valid, strikes, margin1, running, finite, peak_frac, guard_peak, graze, grasp)
 
-    # the reset (event location, impact, role swap, new oscillator setting) only where a rollout
-    # grasps: under vmap, only in the steps where one does
-    frac, t_hit, grip_hit, q_post, dq_post, setting_post, guard_post, rate_hit = where_any(
-        grasp,
+
+def reset(config: SimConfig, params: SimParams, s: State, c, it: Integrated, det: Detected) -> Reset:
+    """Stage 3, only where a rollout grasps (under ``vmap``, only in the steps where one does):
+    the crossing's location, the dense state there, the impact, the role swap, the next stride's
+    oscillator setting and the new guard (see :func:`_reset`)."""
+    h = it.h
+    return Reset(*where_any(
+        det.grasp,
         functools.partial(_reset, config),
-        dict(g=(g0, g1, h * dg0, h * dg1), peak=(graze, peak_frac, guard_peak), grasp=grasp, y0=y0, ks=ks,
-             h=h, step=s.step, stride=s.stride, chain=c, support=s.support, robot=params.robot,
-             controller=params.controller, oscillator=params.oscillator, feedback=params.feedback,
-             world=params.world, handhold=s.handhold),
-    )
-    new_support = 1 - s.support
-    new_stride = s.stride + 1
-    slot = jnp.arange(config.slots) == s.stride
-    done = new_stride >= config.target_strides
+        dict(g=(det.g0, det.g1, h * det.dg0, h * det.dg1), peak=(det.graze, det.peak_frac, det.guard_peak),
+             grasp=det.grasp, y0=it.y0, ks=it.ks, h=h, step=s.step, stride=s.stride, chain=c, support=s.support,
+             robot=params.robot, controller=params.controller, oscillator=params.oscillator,
+             feedback=params.feedback, world=params.world, handhold=s.handhold),
+    ))
 
+
+def account(config: SimConfig, s: State, it: Integrated, det: Detected, rs: Reset) -> Accounted:
+    """Stage 4: the peak torque, the most severe failure, forward swings and the single-swing
+    rule, whether the rollout fails or advances, and the step's best grasp margin."""
     # a chain of maxima: a float jnp.max would be a YNNPACK kernel call every step
-    peak = functools.reduce(jnp.maximum, [jnp.abs(t) for t in taus], s.peak_torque)
+    peak = functools.reduce(jnp.maximum, [jnp.abs(t) for t in it.taus], s.peak_torque)
+    strike_elbow, strike_gripper, strike_others = det.strikes
     # the most severe failure (the codes are ordered so)
     failure = jnp.max(
-        jnp.stack([jnp.where(~finite, NON_FINITE, NO_FAILURE), jnp.where(strike_elbow, ELBOW_STRIKE, NO_FAILURE),
+        jnp.stack([jnp.where(~det.finite, NON_FINITE, NO_FAILURE), jnp.where(strike_elbow, ELBOW_STRIKE, NO_FAILURE),
                    jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE)]
                   + [jnp.where(struck, TAIL_STRIKE, NO_FAILURE) for struck in strike_others])
     ).astype(s.failure.dtype)
     # swings: a forward swing begins when theta's rate turns positive (hysteresis SWING_RATE),
     # read where the stride's step ends: at the grasp in a grasp step, else at the step's end
-    located = grasp
-    rate = jnp.where(located, rate_hit, _polar_rate(dq1))
+    located = grasp = det.grasp
+    rate = jnp.where(located, rs.rate_hit, _polar_rate(it.dq1))
     forward = jnp.where(rate > SWING_RATE, True, jnp.where(rate < -SWING_RATE, False, s.forward))
     swings = s.swings + (forward & ~s.forward).astype(s.swings.dtype)
     if config.max_swings is not None:
@@ -473,6 +551,7 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
         too_many = swings > config.max_swings
         failure = jnp.where(too_many & (located | (failure == NO_FAILURE)), MULTI_SWING, failure)
         grasp = located & ~too_many
+    running = det.running
     failed = running & ~grasp & (failure != NO_FAILURE)
     advance = running & ~grasp & ~failed
     # stored, like every value that several of the masked updates below read
@@ -480,44 +559,70 @@ def step(config: SimConfig, params: SimParams, s: State) -> State:
     failed, advance = failed != 0, advance != 0
     # the margin's best inside the step: the guard's peak, where valid (the guard is the margin then)
     (step_margin,) = dyn.materialise(
-        jnp.maximum(margin1, jnp.where(valid & (g0 < 0), jnp.minimum(guard_peak, 0.0), -jnp.inf))
+        jnp.maximum(det.margin, jnp.where(det.valid & (det.g0 < 0), jnp.minimum(det.guard_peak, 0.0), -jnp.inf))
     )
+    return Accounted(grasp, failure, failed, advance, forward, swings, located, peak, step_margin)
+
+
+def record(config: SimConfig, s: State, it: Integrated, det: Detected, rs: Reset, acc: Accounted) -> State:
+    """Stage 5: the new state, each field picked between the grasp, the ordinary advance and the
+    frozen state of an ended rollout (a failure freezes at the last good state)."""
+    dt = config.dt
+    h = it.h
+    grasp, advance, failed, located = acc.grasp, acc.advance, acc.failed, acc.located
+    running, finite = det.running, det.finite
+    new_support = 1 - s.support
+    new_stride = s.stride + 1
+    slot = jnp.arange(config.slots) == s.stride
+    done = new_stride >= config.target_strides
     t1 = (s.step + 1).astype(h.dtype) * dt
 
     def pick(on_grasp, on_advance, old):
         return jnp.where(grasp, on_grasp, jnp.where(advance, on_advance, old))
 
     return State(
-        q=pick(q_post, q1, s.q),
-        dq=pick(dq_post, dq1, s.dq),
+        q=pick(rs.q_post, it.q1, s.q),
+        dq=pick(rs.dq_post, it.dq1, s.dq),
         support=jnp.where(grasp, new_support, s.support),
-        handhold=jnp.where(grasp, s.handhold + grip_hit, s.handhold),
+        handhold=jnp.where(grasp, s.handhold + rs.grip_hit, s.handhold),
         stride=jnp.where(grasp, new_stride, s.stride),
         step=jnp.where(grasp | advance, s.step + 1, s.step),  # a failure freezes at the last good state
-        lag=pick((1.0 - frac) * h, jnp.zeros_like(h), s.lag),
+        lag=pick((1.0 - rs.frac) * h, jnp.zeros_like(h), s.lag),
         reset_step=jnp.where(grasp, s.step + 1, s.reset_step),
-        reset_lag=jnp.where(grasp, (1.0 - frac) * h, s.reset_lag),
-        setting=jax.tree.map(lambda a, b: jnp.where(grasp, a, b), setting_post, s.setting),
+        reset_lag=jnp.where(grasp, (1.0 - rs.frac) * h, s.reset_lag),
+        setting=jax.tree.map(lambda a, b: jnp.where(grasp, a, b), rs.setting_post, s.setting),
         status=jnp.where(grasp & done, SUCCESS, jnp.where(failed, FAILED, s.status)),
-        failure=jnp.where(failed, failure, s.failure),
-        end_time=jnp.where(grasp & done, t_hit, jnp.where(failed, jnp.where(located, t_hit, t1), s.end_time)),
-        peak_torque=jnp.where(running & finite, peak, s.peak_torque),
-        tau=jnp.where(running & finite, taus[3], s.tau),
-        grasp_times=jnp.where(grasp & slot, t_hit, s.grasp_times),
-        grasp_points=jnp.where((grasp & slot)[:, None], s.handhold + grip_hit, s.grasp_points),
+        failure=jnp.where(failed, acc.failure, s.failure),
+        end_time=jnp.where(grasp & done, rs.t_hit, jnp.where(failed, jnp.where(located, rs.t_hit, t1), s.end_time)),
+        peak_torque=jnp.where(running & finite, acc.peak, s.peak_torque),
+        tau=jnp.where(running & finite, it.taus[3], s.tau),
+        grasp_times=jnp.where(grasp & slot, rs.t_hit, s.grasp_times),
+        grasp_points=jnp.where((grasp & slot)[:, None], s.handhold + rs.grip_hit, s.grasp_points),
         best_margin=jnp.where(
-            grasp, -jnp.inf, jnp.where(advance, jnp.maximum(s.best_margin, step_margin), s.best_margin)
+            grasp, -jnp.inf, jnp.where(advance, jnp.maximum(s.best_margin, acc.step_margin), s.best_margin)
         ),
-        forward=jnp.where(grasp, False, jnp.where(advance, forward, s.forward)),
-        swings=jnp.where(grasp, 0, jnp.where(advance, swings, s.swings)),
-        stride_swings=jnp.where(grasp & slot, swings, s.stride_swings),
-        history=jnp.where(running, history, s.history),
-        guard=pick(guard_post, jnp.stack([g1, dg1]), s.guard),
+        forward=jnp.where(grasp, False, jnp.where(advance, acc.forward, s.forward)),
+        swings=jnp.where(grasp, 0, jnp.where(advance, acc.swings, s.swings)),
+        stride_swings=jnp.where(grasp & slot, acc.swings, s.stride_swings),
+        history=jnp.where(running, it.history, s.history),
+        guard=pick(rs.guard_post, jnp.stack([det.g1, det.dg1]), s.guard),
         starts=None if s.starts is None else jnp.where(
             (grasp & (jnp.arange(config.slots + 1) == new_stride))[:, None],
-            jnp.concatenate([q_post, dq_post]), s.starts,
+            jnp.concatenate([rs.q_post, rs.dq_post]), s.starts,
         ),
     )
+
+
+def step(config: SimConfig, params: SimParams, s: State) -> State:
+    """Advance one grid step (or from a located grasp to the next grid point): the pipeline
+    :func:`integrate`, :func:`detect`, :func:`reset`, :func:`account`, :func:`record` over one
+    :class:`State` (docs/design.md, "The step")."""
+    c = _chain(params.robot, s.support, config)
+    it = integrate(config, params, s, c)
+    det = detect(config, params, s, c, it)
+    rs = reset(config, params, s, c, it, det)
+    acc = account(config, s, it, det, rs)
+    return record(config, s, it, det, rs, acc)
 
 
 def at_fixed_point(before: State, after: State) -> jax.Array:

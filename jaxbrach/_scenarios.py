@@ -16,11 +16,12 @@ from ._controllers import FeedbackLinearization, PhaseLockedTail, SlidingMode, T
 from ._errors import InputError
 from ._feedback import StrideFeedback
 from ._oscillator import Oscillator, oscillator
-from ._robot import Robot, paper_robot
+from ._robot import Link, Robot, paper_robot
 from ._rollout import SimConfig, SimParams, validate
 from ._world import Ladder, Member
 
 INF = float("inf")
+TAIL = Link(mass=0.3, inertia=0.3 * 0.05**2, length=0.5, com=0.5)  # climb-tail-fl's tip-mass tail
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,6 +139,28 @@ SCENARIOS: dict[str, Scenario] = {
             world=Member(slope=0.1),
             u_max=5.0,
             notes="omega = 3.5 rad/s and the +-5 N m motor are our choices",
+        ),
+        Scenario(
+            name="climb-tail-fl",
+            summary="FL elbow with a phase-locked tail (0.3 kg tip mass, 0.5 m) climbing a 0.6 rad member, "
+                    "+-5 N m on both motors",
+            seed_result="(not in the seed: its hypothesis) five single-swing strides from rest",
+            controller=FeedbackLinearization(0.796443, 0.60065323),
+            oscillator=oscillator([1.6381586, -0.3032601, -0.34225655, -0.74301124, -0.38440895],
+                                  [0.47810078, -5.6221504, -5.540668, -5.1919494, -5.2419877],
+                                  [3.3932722, 2.3089242, 2.5800862, 2.2062356, 2.7404826]),
+            config=SimConfig(duration=10.0, target_strides=5, max_swings=1),
+            q0=(0.0, 0.0, 0.0),
+            world=Member(slope=0.6),
+            u_max=5.0,
+            robot=paper_robot(tail=TAIL),
+            tail_controller=tail_law([0.8344923, 0.18903217, 0.36487514, 0.17278165, 1.2324458],
+                                     [1.3962309, -0.5432687, 2.6170213, 0.62276363, -1.0378778],
+                                     [0.102516174, -1.4426291, -0.12371886, -1.0811063, -1.375536],
+                                     kp=11.008937, kd=0.70020926),
+            tail_u_max=5.0,
+            notes="tuned by `python -m tuning frontier` (seventh session; nominal curriculum, beam 32 x fan 128): "
+                  "the tail law tracks the tail's absolute angle; single-swing strides (max_swings=1)",
         ),
         Scenario(
             name="swing-up-td",

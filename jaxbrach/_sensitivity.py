@@ -36,6 +36,7 @@ from ._oscillator import Oscillator
 from ._rollout import SimConfig, SimParams, as_state_array, rollout, validate
 
 OSCILLATOR_FIELDS = tuple(f.name for f in dataclasses.fields(Oscillator))  # alpha0, nu0, omega
+TAIL_PREFIX = "tail_"  # a tail law's fields as parameters: tail_amplitude, tail_phase, tail_offset, tail_kp, tail_kd
 
 
 class Quantities(NamedTuple):
@@ -43,8 +44,8 @@ class Quantities(NamedTuple):
 
     ``stride_lengths`` (m) and ``grasp_times`` (s) have ``K = config.slots`` entries, ``nan``
     beyond the strides made, where their derivatives are 0 (so a loss that masks those slots
-    with ``jnp.where`` has a finite gradient); ``climb`` (m) and ``max_abs_torque`` (N m) are
-    scalars. Batched or differentiated, each leaf gains leading (batch) or trailing
+    with ``jnp.where`` has a finite gradient); ``climb`` (m) and ``max_abs_torque`` (N m, the
+    elbow motor's, with a tail too) are scalars. Batched or differentiated, each leaf gains leading (batch) or trailing
     (parameter) axes.
     """
 
@@ -69,9 +70,15 @@ class Sensitivity(NamedTuple):
     strides: jax.Array
 
 
+def _tail_names(params: SimParams) -> tuple[str, ...]:
+    law = params.tail_controller
+    return () if law is None else tuple(TAIL_PREFIX + f.name for f in dataclasses.fields(law))
+
+
 def parameter_names(params: SimParams) -> tuple[str, ...]:
-    """Names :func:`with_parameters` accepts: the controller's gains, then the oscillator's."""
-    return tuple(f.name for f in dataclasses.fields(params.controller)) + OSCILLATOR_FIELDS
+    """Names :func:`with_parameters` accepts: the controller's gains, the oscillator's, then a
+    tail law's (prefixed ``tail_``; its amplitude, phase and offset are per-stride schedules)."""
+    return tuple(f.name for f in dataclasses.fields(params.controller)) + OSCILLATOR_FIELDS + _tail_names(params)
 
 
 def check_names(params: SimParams, names, option: str = "wrt") -> tuple[str, ...]:
@@ -94,7 +101,9 @@ def get_parameters(params: SimParams, names=None) -> dict[str, jax.Array]:
     """Current values: gains as scalars, oscillator entries as their ``(S,)`` schedules."""
     names = parameter_names(params) if names is None else check_names(params, names)
     source = {n: params.oscillator for n in OSCILLATOR_FIELDS}
-    return {n: jnp.asarray(getattr(source.get(n, params.controller), n)) for n in names}
+    source.update({n: params.tail_controller for n in _tail_names(params)})
+    return {n: jnp.asarray(getattr(source.get(n, params.controller), n.removeprefix(TAIL_PREFIX) if n in _tail_names(params) else n))
+            for n in names}
 
 
 def with_parameters(params: SimParams, theta: Mapping[str, jax.Array]) -> SimParams:
@@ -105,7 +114,8 @@ def with_parameters(params: SimParams, theta: Mapping[str, jax.Array]) -> SimPar
     the oscillator's meaning (stride ``k`` uses entry ``min(k, S - 1)``).
     """
     check_names(params, theta.keys(), "parameters")
-    gains = {k: v for k, v in theta.items() if k not in OSCILLATOR_FIELDS}
+    tail = {k.removeprefix(TAIL_PREFIX): v for k, v in theta.items() if k in _tail_names(params)}
+    gains = {k: v for k, v in theta.items() if k not in OSCILLATOR_FIELDS and k not in _tail_names(params)}
     schedules = {k: jnp.atleast_1d(getattr(params.oscillator, k)) for k in OSCILLATOR_FIELDS}
     for k in OSCILLATOR_FIELDS:
         if k in theta:
@@ -119,6 +129,7 @@ def with_parameters(params: SimParams, theta: Mapping[str, jax.Array]) -> SimPar
         params,
         controller=dataclasses.replace(params.controller, **gains),
         oscillator=Oscillator(**padded),
+        tail_controller=params.tail_controller if not tail else dataclasses.replace(params.tail_controller, **tail),
     )
 
 
@@ -129,7 +140,8 @@ def quantities(config: SimConfig, params: SimParams, q0, dq0=None) -> Quantities
 
 def _quantities_and_strides(config, params, q0, dq0):
     s = rollout(dataclasses.replace(config, output="summary"), params, q0, dq0)
-    return Quantities(s.stride_lengths, s.grasp_times, s.climb, s.max_abs_torque), s.strides
+    elbow_peak = s.max_abs_torque if s.max_abs_torque.ndim == 0 else s.max_abs_torque[0]
+    return Quantities(s.stride_lengths, s.grasp_times, s.climb, elbow_peak), s.strides
 
 
 def sensitivity_function(
@@ -176,7 +188,7 @@ def jacobian(config: SimConfig, params: SimParams, q0, wrt, dq0=None, *, mode: s
 
     Each column is the derivative with respect to one parameter shifted by the same amount on
     every stride (for an oscillator schedule, the sum of its per-stride derivatives). ``q0`` of
-    shape (2,) is one rollout, (B, 2) a batch sharing ``params`` (leaves then gain a leading
+    shape (n,) is one rollout (n = 2, or 3 with a tail), (B, n) a batch sharing ``params`` (leaves then gain a leading
     axis B). ``mode``: ``"forward"`` (``jax.jacfwd``, memory independent of the horizon) or
     ``"reverse"`` (``jax.jacrev``; pair it with ``SimConfig(checkpoint=True)`` on long horizons).
     Validated eagerly, compiled once per config, ``wrt``, mode and shape.
@@ -186,7 +198,7 @@ def jacobian(config: SimConfig, params: SimParams, q0, wrt, dq0=None, *, mode: s
     validate(config, params, q0, dq0)
     q0 = as_state_array(q0)
     if q0.ndim not in (1, 2):
-        raise InputError(f"q0 has shape {q0.shape}; it must be (2,) or (B, 2)")
+        raise InputError(f"q0 has shape {q0.shape}; it must be (n,) or (B, n)")
     dq0 = jnp.zeros_like(q0) if dq0 is None else jnp.broadcast_to(jnp.asarray(dq0, q0.dtype), q0.shape)
     values, jac, strides = _jacobian(config, params, q0, dq0, wrt, mode, q0.ndim == 2)
     return Sensitivity(wrt, values, jac, strides)

@@ -78,7 +78,8 @@ def absolute_angles(c: TailChain, q):
     return q[0], q[0] + q[1], q[0] + c.sigma * (q[1] + jnp.pi) + q[2]
 
 
-def _rates(c: TailChain, dq):
+def absolute_rates(c: TailChain, dq):
+    """``(phi1', phi2', phi3')`` (rad/s)."""
     return dq[0], dq[0] + dq[1], dq[0] + c.sigma * dq[1] + dq[2]
 
 
@@ -116,7 +117,7 @@ class TailTerms(NamedTuple):
 def tail_terms(c: TailChain, q, dq) -> TailTerms:
     """Mass matrix and bias at one state; ``q, dq`` shape (3,)."""
     phi = absolute_angles(c, q)
-    w1, w2, w3 = _rates(c, dq)
+    w1, w2, w3 = absolute_rates(c, dq)
     (s12, s13, sin1, sin2, sin3), (c12, c13, _, _, _) = dyn.sincos(phi[0] - phi[1], phi[0] - phi[2], *phi)
     a1 = c.i1 + c.m1 * c.lc1**2 + (c.m2 + c.mt) * c.l1**2
     a2 = c.i2 + c.m2 * c.lc2**2

@@ -63,6 +63,11 @@ CHECKS = {
     ],
     "climb-smc": [(">= 8 strides, no bar strike", lambda r: r["strides"] >= 8 and r["success"])],
     "swing-up-td": [("never reaches the bar from rest", lambda r: r["strides"] == 0)],
+    "climb-tail-fl": [
+        ("5 single-swing strides, no strike", lambda r: r["strides"] >= 5 and r["success"]),
+        ("|tau| <= 5 N m on both motors",
+         lambda r: max(r["max_abs_torque"], r["max_abs_tail_torque"]) <= 5.0 + 1e-5),
+    ],
 }
 
 

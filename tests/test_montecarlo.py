@@ -222,7 +222,8 @@ def test_cli_json_shape(result, tmp_path):
     for r in doc["results"]["fl"].values():
         assert {"n", "successes", "rate", "ci_low", "ci_high", "failures"} <= set(r)
         assert r["ci_low"] <= r["rate"] <= r["ci_high"]
-        assert set(r["failures"]) == {"gripper_strike", "elbow_strike", "non_finite", "timeout", "multi_swing"}
+        assert set(r["failures"]) == {"gripper_strike", "elbow_strike", "non_finite", "timeout", "multi_swing",
+                                        "tail_strike"}
     flat = json.dumps(doc["results"])
     assert "wall" not in flat and "chunk" not in flat and "devices" not in flat
     assert doc["results"] == json.loads(json.dumps(result.results()))  # same seed, same numbers

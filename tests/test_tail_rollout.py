@@ -75,8 +75,8 @@ def test_theta_channel_is_the_polar_angle_acceleration(support):
 
 
 def test_tail_law_tracks_its_phase_locked_reference():
-    # at the end of a grasp-free second, theta3 follows beta(t) = offset + A sin(omega t + phase)
-    # with the lag of a PD loop: stiff gains follow closely, soft gains lag
+    # in a grasp-free second the tail's absolute angle (theta1 + theta3 while link 0 holds)
+    # follows beta(t) = offset + A sin(omega t + phase) once the PD loop's transient has gone
     sc = jb.scenario("swing-up-fl")
     law = jb.tail_law(amplitude=0.5, phase=0.2, offset=0.1, kp=200.0, kd=20.0)
     params = _tailed(sc.params(), law=law, tail_viscous=0.0, tail_coulomb=0.0)
@@ -86,7 +86,8 @@ def test_tail_law_tracks_its_phase_locked_reference():
     t = np.asarray(trace.t)
     beta = 0.1 + 0.5 * np.sin(3.0 * t + 0.2)
     late = t > 0.5
-    assert np.max(np.abs(np.asarray(trace.q)[late, 2] - beta[late])) < 0.05
+    q = np.asarray(trace.q)
+    assert np.max(np.abs(q[late, 0] + q[late, 2] - beta[late])) < 0.05
 
 
 def test_a_tail_through_the_member_is_a_strike():
@@ -134,3 +135,18 @@ def test_gradient_through_the_tail_law_matches_finite_differences():
     fd = (f(0.4 + eps) - f(0.4 - eps)) / (2 * eps)
     np.testing.assert_allclose(grad, fd, rtol=1e-4)
     assert abs(float(grad)) > 1e-3
+
+
+def test_tail_law_parameters_in_the_sensitivity_api():
+    sc = jb.scenario("climb-fl")
+    config = dataclasses.replace(sc.config, duration=3.0)
+    params = _tailed(sc.params(), law=jb.tail_law(0.4, 0.5, 0.0, 20.0, 2.0))
+    names = jb.parameter_names(params)
+    assert names[-5:] == ("tail_amplitude", "tail_phase", "tail_offset", "tail_kp", "tail_kd")
+    assert float(jb.get_parameters(params, ["tail_kp"])["tail_kp"]) == 20.0
+    sens = jb.jacobian(config, params, jnp.zeros(3), ("tail_kp", "tail_amplitude"))
+    f = jax.jit(lambda kp: jb.rollout(config, jb.with_parameters(params, {"tail_kp": kp}), jnp.zeros(3)).grasp_times[0])
+    fd = (f(20.0 + 1e-3) - f(20.0 - 1e-3)) / 2e-3
+    np.testing.assert_allclose(sens.jacobian.grasp_times[0, 0], fd, rtol=1e-4)
+    with pytest.raises(jb.InputError, match="'tail_kp' is not a parameter"):
+        jb.jacobian(config, sc.params(), jnp.zeros(2), ("tail_kp",))

@@ -7,9 +7,12 @@
   :func:`random_search` (the baseline at equal rollout budget), :func:`polish` (an elitist
   evolution strategy on the robust objective, from a search's beam);
 * :func:`sweep` (per slope) and :func:`stride_control` (per-stride ``nu0``), also as
-  ``python -m tuning sweep|stride``; every result carries its ``jaxbrach run`` replay command.
+  ``python -m tuning sweep|stride``; every result carries its ``jaxbrach run`` replay command;
+* :func:`frontier` (``python -m tuning frontier``): the tail experiment, the steepest slope per
+  robot (two-link and tailed) tuned with the same budget.
 """
 
+from ._frontier import frontier
 from ._objective import MARGIN_SCALE, STRIDE_SCALE, Task, candidate_params, evaluate, perturbations, progress, score
 from ._optimize import Settings, gradient_tune, gradients, random_search, values
 from ._polish import Polish, polish
@@ -30,6 +33,7 @@ __all__ = [
     "candidate_params",
     "command",
     "evaluate",
+    "frontier",
     "gradient_tune",
     "gradients",
     "perturbations",

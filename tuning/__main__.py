@@ -15,10 +15,10 @@ from jaxbrach import InputError
 from jaxbrach.cli import dispatch
 
 from ._stride import stride_control, stride_table
+from . import _frontier
+from ._frontier import GYRATION, frontier, parse_tails, tail_of
 from ._space import tail_robot
 from ._sweep import DEFAULT_ROBUST, HOLDOUT_OFFSET, sweep, table
-
-TAIL_GYRATION = 0.05  # m, the default tail's radius of gyration about its COM (a compact tip mass)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -108,11 +108,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tail-length", type=float, default=0.5, help="m, pivot to tip, --robot tail (default %(default)s)")
     p.add_argument("--tail-com", type=float, default=None, help="m from the pivot (default: the tip, a tip mass)")
     p.add_argument("--tail-inertia", type=float, default=None,
-                   help=f"kg m^2 about its COM (default: mass x {TAIL_GYRATION:g}^2, a compact tip mass)")
+                   help=f"kg m^2 about its COM (default: mass x {GYRATION:g}^2, a compact tip mass)")
     p.add_argument("--equal-mass", action="store_true", help="--robot tail: take the tail's mass from the links "
                    "(masses and inertias scaled), so the robot weighs what the two-link robot does")
     _common(p)
     p.set_defaults(func=_sweep, restarts=4, iterations=25, lr=0.03, dt=0.004)
+    p = sub.add_parser("frontier", help="the tail experiment: the steepest slope with K single-swing strides, "
+                       "two-link robot against tailed ones, tuned with the same budget")
+    p.add_argument("--slopes", default="0.6:1.0:0.1", help="rad (default %(default)s)")
+    p.add_argument("--tails", default="0.3x0.5,0.6x0.5,1x0.5,0.6x0.3",
+                   help="tip-mass tails MASSxLENGTH (kg x m), comma-separated (default %(default)s)")
+    p.add_argument("--equal-mass", default=None, metavar="TAILS",
+                   help="tails (as --tails) also run with their mass taken from the links, or none "
+                        "(default: every tail of --tails)")
+    p.add_argument("--strides", type=int, default=5, help="consecutive strides from rest (default 5)")
+    p.add_argument("--umax", type=float, default=5.0, help="N m, both motors' limit (default 5)")
+    p.add_argument("--beam", type=int, default=32, help="curriculum beam (default %(default)s)")
+    p.add_argument("--fan", type=int, default=128, help="curriculum fan (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", default=os.path.join("out", "frontier"), help="folder (default %(default)s)")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_frontier_command)
     p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")
     p.add_argument("--slope", type=float, default=0.1, help="rad (default 0.1)")
     p.add_argument("--target", type=float, default=0.5, help="m, commanded stride length (default 0.5)")
@@ -178,12 +195,24 @@ def _tail(args):
         if args.equal_mass:
             raise InputError("--equal-mass needs --robot tail")
         return None
-    mass, length = args.tail_mass, args.tail_length
-    com = length if args.tail_com is None else args.tail_com
-    inertia = mass * TAIL_GYRATION**2 if args.tail_inertia is None else args.tail_inertia
-    tail = (mass, inertia, length, com)
+    mass, inertia, length, com = tail_of(args.tail_mass, args.tail_length)
+    tail = (mass, inertia if args.tail_inertia is None else args.tail_inertia, length,
+            com if args.tail_com is None else args.tail_com)
     jb.validate_robot(tail_robot(tail, args.equal_mass), "tail robot")
     return tail
+
+
+def _frontier_command(args) -> int:
+    tails = parse_tails(args.tails)
+    equal = tails if args.equal_mass is None else [] if args.equal_mass == "none" else parse_tails(args.equal_mass)
+    for robot in [(t, False) for t in tails] + [(t, True) for t in equal]:  # checked before anything compiles
+        (mass, length), taken = robot
+        jb.validate_robot(tail_robot(tail_of(mass, length), taken), f"tail {mass:g}x{length:g}")
+    report = frontier(parse_slopes(args.slopes), tails, equal_mass=equal, strides=args.strides,
+                      u_max=args.umax, beam=args.beam, fan=args.fan, seed=args.seed, out=args.out,
+                      progress=not args.quiet)
+    _print(report, _frontier.table(report), args.json)
+    return 0
 
 
 def _stride(args) -> int:

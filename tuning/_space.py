@@ -38,9 +38,9 @@ BOUNDS = {
     "alpha0": (-math.pi, math.pi, False),
     "nu0": (-10.0, 10.0, False),
     "omega": (1.5, 8.0, True),
-    "amplitude": (0.0, 2.0, False),  # rad
+    "amplitude": (0.0, 1.5, False),  # rad
     "phase": (-math.pi, math.pi, False),  # rad
-    "offset": (-math.pi, math.pi, False),  # rad, from physical link 0 (theta3)
+    "offset": (-1.5, 1.5, False),  # rad, the tail's absolute angle (0: hanging down; beyond +-pi/2 it points up)
     "kp": (2.0, 100.0, True),  # N m/rad
     "kd": (0.2, 10.0, True),  # N m s/rad
     GAIN: (-2.0, 2.0, False),  # rad or rad/s per rad or rad/s of deviation (see jaxbrach.StrideFeedback)
