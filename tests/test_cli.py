@@ -19,7 +19,7 @@ import pytest
 from jaxbrach import _cli_run, cli
 
 SEED_NAMES = ("swing-up-fl", "swing-up-fl-limited", "swing-up-fl-fast", "swing-up-smc",
-              "climb-fl", "climb-smc", "swing-up-td")
+              "climb-fl", "climb-smc", "swing-up-td", "climb-tail-fl")
 KEYS = {"scenario": str, "strides": int, "grasp_times": list, "grasp_points": list,
         "stride_lengths": list, "max_abs_torque": float, "success": bool}
 

@@ -150,3 +150,13 @@ def test_tail_law_parameters_in_the_sensitivity_api():
     np.testing.assert_allclose(sens.jacobian.grasp_times[0, 0], fd, rtol=1e-4)
     with pytest.raises(jb.InputError, match="'tail_kp' is not a parameter"):
         jb.jacobian(config, sc.params(), jnp.zeros(2), ("tail_kp",))
+
+
+@pytest.mark.parametrize("dt", [1e-3, 5e-4])
+def test_climb_tail_fl_climbs_five_single_swing_strides(dt):
+    # the shipped tuned tail scenario, at its own step and at half of it (float32, as the CLI runs it)
+    sc = jb.scenario("climb-tail-fl")
+    s = jb.simulate(dataclasses.replace(sc.config, dt=dt), jb.cast(sc.params(), jnp.float32),
+                    jnp.asarray(sc.q0, jnp.float32))
+    assert bool(s.success) and int(s.strides) == 5 and np.all(np.asarray(s.swings) == 1)
+    assert np.all(np.asarray(s.max_abs_torque) <= 5.0 + 1e-5) and float(s.climb) > 0.8

@@ -54,7 +54,8 @@ def _robots(tails, equal_mass):
 
 
 def _folder(label: str) -> str:
-    return label.replace(" kg x ", "x").replace(" m", "").replace(", equal mass", "-equal").replace(" ", "-")
+    """``"tail 0.6 kg x 0.5 m, equal mass"`` -> ``"tail-0.6x0.5-equal"``."""
+    return label.replace(", equal mass", "-equal").replace(" kg x ", "x").replace(" m", "").replace(" ", "-")
 
 
 def frontier(slopes, tails, *, equal_mass=(), strides=5, u_max=5.0, beam=32, fan=128, seed=0, out=None,
@@ -134,9 +135,13 @@ def figure(report: dict, path: str) -> None:
             continue
         key = (r["tail"]["length"], r["equal_mass"])
         groups.setdefault(key, []).append((r["tail"]["mass"], floor if r["frontier"] is None else r["frontier"]))
-    for (length, equal), pts in sorted(groups.items()):
+    markers = "o^sv"
+    for j, ((length, equal), pts) in enumerate(sorted(groups.items())):
         pts.sort()
-        ax.plot(*zip(*pts), "o--" if equal else "o-", label=f"tail {length:g} m" + (", equal total mass" if equal else ""))
+        # a small sideways shift per line, so that robots at the same point stay visible
+        x = [m + 0.012 * (j - (len(groups) - 1) / 2) for m, _ in pts]
+        ax.plot(x, [y for _, y in pts], ("--" if equal else "-") + markers[j % len(markers)], ms=7,
+                label=f"tail {length:g} m" + (", equal total mass" if equal else ""))
     ax.axhline(floor, color="#999999", lw=0.8, ls=":")
     ax.set_xlabel("tail mass (kg)")
     ax.set_ylabel(f"steepest slope with {report['strides']} strides (rad)")

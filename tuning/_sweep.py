@@ -274,7 +274,9 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
         nominal = dataclasses.replace(task, space=open_loop(task.space), robust=(), samples=0, cvar=1.0)
         key = fingerprint(slopes=slopes.tolist(), task=repr(nominal), settings=repr(settings), beam=repr(sizes), seed=seed)
         os.makedirs(shared, exist_ok=True)
-        found = {arm: curriculum(nominal, slopes, seed_z,
+        center = nominal.space.inverse(seed_values(task.space.controller, task.space.stages,
+                                                   tail=task.space.tail is not None))
+        found = {arm: curriculum(nominal, slopes, center,
                                  sizes, settings, arm=arm, seed=seed, folder=shared, fingerprint=key,
                                  progress=progress) for arm in searches}
         out = {arm: found[arm]["beam_z"] for arm in searches}
