@@ -24,7 +24,7 @@ import numpy as np
 from ._errors import InputError, check_choice, check_finite, check_interval, check_positive
 from ._oscillator import oscillator
 from ._params_file import load_params, provenance_now, save_params
-from ._rollout import FAILURES, cast, simulate
+from ._rollout import FAILURES, cast, elbow_peak, simulate
 from ._scenarios import SCENARIOS, Scenario, scenario
 from ._world import Member
 
@@ -219,6 +219,12 @@ def build_run(args: argparse.Namespace) -> Scenario:
 # ----------------------------------------------------------------------------- reporting
 
 
+def torque_fields(s) -> dict:
+    """``max_abs_torque`` (N m, the elbow's) and, with a tail, ``max_abs_tail_torque`` of a numpy summary."""
+    peaks = np.asarray(s.max_abs_torque)
+    return {"max_abs_torque": float(elbow_peak(peaks)), **({"max_abs_tail_torque": float(peaks[1])} if peaks.ndim else {})}
+
+
 def summary_record(name: str, summary) -> dict:
     """The JSON-ready record of one rollout's :class:`Summary` (s, m, N m; ``None`` for none)."""
     s = jax.tree.map(np.asarray, summary)
@@ -233,8 +239,7 @@ def summary_record(name: str, summary) -> dict:
         "stride_lengths": [float(v) for v in s.stride_lengths[:k]],
         "swings": [int(v) for v in s.swings[:k]],
         "first_grasp_time": times[0] if times else None,
-        "max_abs_torque": float(np.atleast_1d(s.max_abs_torque)[0]),  # the elbow's
-        **({"max_abs_tail_torque": float(s.max_abs_torque[1])} if s.max_abs_torque.ndim else {}),
+        **torque_fields(s),
         "success": bool(s.success),
         "failure": None if failure == "none" else failure,
         "end_time": float(s.end_time),

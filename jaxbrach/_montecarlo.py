@@ -84,7 +84,8 @@ from ._disturbance import Disturbance, Pulses
 from ._errors import InputError
 from ._robot import Link, Robot, validate_robot
 from ._params_file import canonical, document
-from ._rollout import FAILURES, RUNNING, SimConfig, SimParams, at_fixed_point, initial_state, step, summarize
+from ._rollout import (FAILURES, RUNNING, SimConfig, SimParams, at_fixed_point, elbow_peak, initial_state, step,
+                       summarize)
 from ._scenarios import SCENARIOS, Scenario, scenario
 from ._world import Member
 
@@ -677,8 +678,7 @@ class Record(NamedTuple):
 
 def _record(config, params, s, q0, settled) -> Record:
     sm = summarize(config, params, s)
-    elbow_peak = sm.max_abs_torque if sm.max_abs_torque.ndim == 0 else sm.max_abs_torque[0]
-    return Record(sm.success, sm.failure, sm.strides, sm.end_time, sm.grasp_times[0], elbow_peak,
+    return Record(sm.success, sm.failure, sm.strides, sm.end_time, sm.grasp_times[0], elbow_peak(sm.max_abs_torque),
                   sm.stride_lengths, q0, s.step, settled)
 
 

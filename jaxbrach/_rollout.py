@@ -279,6 +279,12 @@ def _guard(world, body, c, handhold, stride, q, dq):
     return g, dg, valid, (strike_elbow, strike_gripper, others), margin
 
 
+def elbow_peak(max_abs_torque):
+    """The elbow motor's peak ``|tau|`` (N m) of one rollout's ``Summary.max_abs_torque`` (a
+    scalar for one motor, ``(elbow, tail)`` with a tail)."""
+    return max_abs_torque if max_abs_torque.ndim == 0 else max_abs_torque[0]
+
+
 def as_state_array(x):
     """A float array; float32 stays float32, so the state's dtype follows ``q0``."""
     x = jnp.asarray(x)

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 
 from ._errors import InputError, check_choice
 from ._oscillator import Oscillator
-from ._rollout import SimConfig, SimParams, as_state_array, rollout, validate
+from ._rollout import SimConfig, SimParams, as_state_array, elbow_peak, rollout, validate
 
 OSCILLATOR_FIELDS = tuple(f.name for f in dataclasses.fields(Oscillator))  # alpha0, nu0, omega
 TAIL_PREFIX = "tail_"  # a tail law's fields as parameters: tail_amplitude, tail_phase, tail_offset, tail_kp, tail_kd
@@ -140,8 +140,7 @@ def quantities(config: SimConfig, params: SimParams, q0, dq0=None) -> Quantities
 
 def _quantities_and_strides(config, params, q0, dq0):
     s = rollout(dataclasses.replace(config, output="summary"), params, q0, dq0)
-    elbow_peak = s.max_abs_torque if s.max_abs_torque.ndim == 0 else s.max_abs_torque[0]
-    return Quantities(s.stride_lengths, s.grasp_times, s.climb, elbow_peak), s.strides
+    return Quantities(s.stride_lengths, s.grasp_times, s.climb, elbow_peak(s.max_abs_torque)), s.strides
 
 
 def sensitivity_function(

@@ -18,7 +18,7 @@ import numpy as np
 
 import jaxbrach as jb
 from jaxbrach import cli
-from jaxbrach._cli_run import build_run
+from jaxbrach._cli_run import build_run, torque_fields
 
 from ._objective import Task, progress, score
 from ._space import CONTROLLERS, GAIN, SCHEDULE, TAIL_GAINS, TAIL_SCHEDULE, Space
@@ -111,8 +111,7 @@ def record(task: Task, values: dict, slope: float, path: str, *, file_dt: float 
         "climb": float(s.climb),
         "climb_rate": float(s.climb) / end if end > 0 else 0.0,
         "progress_rate": float(progress(jax.tree.map(jnp.asarray, s), slope)) / end if end > 0 else 0.0,
-        "max_abs_torque": float(np.atleast_1d(s.max_abs_torque)[0]),  # the elbow's
-        **({"max_abs_tail_torque": float(s.max_abs_torque[1])} if np.ndim(s.max_abs_torque) else {}),
+        **torque_fields(s),
         "objective": value,
         "replay": cmd,
         "params_file": path,
