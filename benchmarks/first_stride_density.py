@@ -16,9 +16,7 @@ import jax
 import numpy as np
 
 import jaxbrach as jb
-from tuning._frontier import tail_of
-from tuning._objective import Task, evaluate
-from tuning._space import space
+from tuning import Task, evaluate, space, tail_of
 
 tail = None if sys.argv[1] == "none" else tail_of(float(sys.argv[1]), float(sys.argv[2]))
 slope = float(sys.argv[3])

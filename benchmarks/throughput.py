@@ -73,9 +73,6 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxbrach as jb  # noqa: E402
-from jaxbrach import _dynamics as dyn  # noqa: E402
-from jaxbrach._integrate import dense_state, rk4_stages  # noqa: E402
-from jaxbrach._oscillator import evaluate, stride_setting  # noqa: E402
 
 SCENARIO = "climb-fl"
 DT = 1e-3
@@ -280,19 +277,31 @@ def make_jacfwd(dtype, batch, steps):
     return fn, (theta, jnp.asarray(starts(batch, dtype))), (1,)
 
 
+def rk4_step(f, y, h):
+    """One classical RK4 step of ``y' = f(y)`` over pytrees (the peer's own, not jaxbrach's)."""
+
+    def ahead(k, c):
+        return jax.tree.map(lambda x, d: x + c * h * d, y, k)
+
+    k1 = f(y)
+    k2 = f(ahead(k1, 0.5))
+    k3 = f(ahead(k2, 0.5))
+    k4 = f(ahead(k3, 1.0))
+    return jax.tree.map(lambda x, a, b, c, d: x + (h / 6) * (a + 2 * b + 2 * c + d), y, k1, k2, k3, k4)
+
+
 def make_bare(dtype, batch, steps):
     """RK4 of the uncontrolled plant: jaxbrach's model terms and acceleration, zero torque."""
     sc, params = problem(dtype)
     c = jb.chain(params.robot, 0)
 
-    def field(y, frac):
+    def field(y):
         q, dq = y
-        return (dq, dyn.acceleration(dyn.model_terms(c, q, dq), jnp.zeros((), q.dtype))), None
+        return dq, jb.acceleration(jb.model_terms(c, q, dq), jnp.zeros((), q.dtype))
 
     def one(q0):
         def body(y, _):
-            ks, _ = rk4_stages(field, y, jnp.asarray(DT, q0.dtype))
-            return dense_state(y, ks, jnp.asarray(DT, q0.dtype), 1.0), None
+            return rk4_step(field, y, jnp.asarray(DT, q0.dtype)), None
 
         (q, dq), _ = jax.lax.scan(body, (q0, jnp.zeros_like(q0)), None, length=steps)
         return q, dq
@@ -326,19 +335,18 @@ def make_diffrax(dtype, batch, steps):
 
     sc, params = problem(dtype)
     c = jb.chain(params.robot, 0)
-    setting = stride_setting(params.oscillator, 0)
     world = params.world
     handhold = jnp.zeros(2, dtype)
 
     def vector_field(t, y, args):
         q, dq = y[:2], y[2:]
-        terms = dyn.model_terms(c, q, dq)
-        alpha, dalpha, ddalpha = evaluate(setting, t)
+        terms = jb.model_terms(c, q, dq)
+        alpha, dalpha, ddalpha = params.oscillator.at(0, t)
         tau = jb.limit_torque(params.controller.torque(terms, q, dq, alpha, dalpha, ddalpha), params.u_max)
-        return jnp.concatenate([dq, dyn.acceleration(terms, tau)])
+        return jnp.concatenate([dq, jb.acceleration(terms, tau)])
 
     def grasped(t, y, args, **kwargs):
-        value, valid = world.guard(dyn.points(c, y[:2]).gripper, handhold, 0)
+        value, valid = world.guard(jb.points(c, y[:2]).gripper, handhold, 0)
         return (value >= 0) & valid
 
     term = diffrax.ODETerm(vector_field)

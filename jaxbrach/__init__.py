@@ -6,7 +6,21 @@ hybrid grasps on a sloped member or ladder, batched RK4 rollouts in ``lax.scan``
 """
 
 from ._body import Tailed, TwoLink, bias, body_of, energy, forward_dynamics, mass_matrix
-from ._controllers import FeedbackLinearization, PhaseLockedTail, SlidingMode, TargetDynamics, limit_torque, tail_law
+from ._cli_run import summary_record, torque_fields
+from ._controllers import (
+    CONTROLLER_TYPES,
+    TAIL_LAWS,
+    Controller,
+    FeedbackLinearization,
+    PhaseLockedTail,
+    SlidingMode,
+    TargetDynamics,
+    controller_kind,
+    limit_torque,
+    register_controller,
+    register_tail_law,
+    tail_law,
+)
 from ._disturbance import Disturbance, Pulses
 from ._dynamics import (
     ModelTerms,
@@ -18,6 +32,7 @@ from ._dynamics import (
 )
 from ._errors import InputError
 from ._feedback import OMEGA_FLOOR, StrideFeedback, feedback_reference
+from ._montecarlo_cli import plots as study_plots
 from ._montecarlo import (
     Draw,
     Study,
@@ -30,7 +45,7 @@ from ._montecarlo import (
     wilson,
 )
 from ._oscillator import Oscillator, oscillator
-from ._params_file import load_params, save_params
+from ._params_file import load_params, provenance_now, save_params
 from ._plot import animate_rollout, link_positions, plot_configurations, plot_panels
 from ._robustness import CRITERIA, robustness
 from ._robot import Chain, Link, Robot, chain, paper_robot, validate_robot
@@ -61,9 +76,22 @@ from ._sensitivity import (
     sensitivity_function,
     with_parameters,
 )
-from ._world import Ladder, Member, ladder
+from ._world import WORLDS, Ladder, Member, World, ladder, register_world
 
 __all__ = [
+    "CONTROLLER_TYPES",
+    "Controller",
+    "TAIL_LAWS",
+    "WORLDS",
+    "World",
+    "controller_kind",
+    "provenance_now",
+    "register_controller",
+    "register_tail_law",
+    "register_world",
+    "study_plots",
+    "summary_record",
+    "torque_fields",
     "FAILURES",
     "OMEGA_FLOOR",
     "Chain",

@@ -26,7 +26,6 @@ from ._oscillator import oscillator
 from ._params_file import load_params, provenance_now, save_params
 from ._rollout import FAILURES, cast, elbow_peak, simulate
 from ._scenarios import SCENARIOS, Scenario, scenario
-from ._world import Member
 
 # gain options and the controller fields they set (each controller has only some of them)
 GAINS = ("lam1", "lam2", "k0", "c2", "eps")
@@ -193,7 +192,7 @@ def build_run(args: argparse.Namespace) -> Scenario:
 
     world = sc.world
     if args.slope is not None:
-        if not isinstance(world, Member):
+        if "slope" not in {f.name for f in dataclasses.fields(world)}:
             raise InputError(f"--slope does not apply to {sc.name} (its world is a {type(world).__name__})")
         slope = float(check_interval("--slope", _number("--slope", args.slope), -math.pi / 2, math.pi / 2,
                                      text="inside (-pi/2, pi/2) rad"))

@@ -10,6 +10,7 @@ tail law (:class:`PhaseLockedTail`) beside the elbow controller.
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +20,7 @@ import numpy as np
 from ._dynamics import ModelTerms, sincos, wrap_angle
 from ._errors import InputError, check_finite, check_positive, is_concrete
 from ._oscillator import Stride
+from ._registry import kind_of, register
 
 
 def sync_error(q, dq, alpha, dalpha, lam1):
@@ -28,11 +30,39 @@ def sync_error(q, dq, alpha, dalpha, lam1):
     return e, de, de + lam1 * e
 
 
+class Controller(Protocol):
+    """What the rollout asks of an elbow controller (a frozen dataclass of gains, a pytree).
+
+    ``kind`` is its short name in parameter files and studies; every dataclass field is a
+    positive gain (a scalar leaf, validated and saved by name); ``uses_model`` says whether it
+    reads the model terms (an exact-model study compares only those).
+    """
+
+    kind: ClassVar[str]
+    uses_model: ClassVar[bool]
+
+    def torque(self, terms: ModelTerms, q, dq, alpha, dalpha, ddalpha, tau_tail=None): ...
+
+    def stride_start(self, setting: Stride, q, dq) -> Stride: ...
+
+
+# the controller types by short name, as parameter files and Monte-Carlo studies spell them
+CONTROLLER_TYPES: dict[str, type] = {}
+
+
+def register_controller(cls: type) -> type:
+    """Make the controller class ``cls`` (see :class:`Controller`) known to parameter files,
+    validation and studies under ``cls.kind``; returns ``cls`` (use it as a decorator)."""
+    return register(CONTROLLER_TYPES, cls, "controller", ("torque", "stride_start", "uses_model"))
+
+
+@register_controller
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class FeedbackLinearization:
     """Seed eq. (6): ``x' = -lam2 x``. Gains in 1/s."""
 
+    kind: ClassVar[str] = "fl"
     lam1: jax.Array | float = 5.0
     lam2: jax.Array | float = 5.0
 
@@ -48,6 +78,7 @@ class FeedbackLinearization:
     uses_model = True
 
 
+@register_controller
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class SlidingMode:
@@ -56,6 +87,7 @@ class SlidingMode:
     ``k0 = eps0 + c1`` (N m), ``c2`` (N m s^2), ``eps`` boundary layer (rad/s), ``lam1`` (1/s).
     """
 
+    kind: ClassVar[str] = "smc"
     lam1: jax.Array | float = 5.0
     k0: jax.Array | float = 7.0
     c2: jax.Array | float = 0.1
@@ -73,6 +105,7 @@ class SlidingMode:
     uses_model = False
 
 
+@register_controller
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class TargetDynamics(FeedbackLinearization):
@@ -83,23 +116,29 @@ class TargetDynamics(FeedbackLinearization):
     starting below the member swings to the mirror point, below the member on the other side.
     """
 
+    kind: ClassVar[str] = "td"
+
     def stride_start(self, setting: Stride, q, dq) -> Stride:
         return Stride(q[0] + 0.5 * q[1], dq[0] + 0.5 * dq[1], setting.omega)
 
 
-Controller = FeedbackLinearization | SlidingMode | TargetDynamics
-# the short names of the controller types, as parameter files and Monte-Carlo studies spell them
-CONTROLLER_TYPES = {"fl": FeedbackLinearization, "smc": SlidingMode, "td": TargetDynamics}
-
-
 def controller_kind(ctrl) -> str:
-    """``"fl"``, ``"smc"`` or ``"td"``: the short name of ``ctrl``'s type (exact type, not subclass)."""
-    for kind, cls in CONTROLLER_TYPES.items():
-        if type(ctrl) is cls:
-            return kind
-    raise InputError(f"controller {type(ctrl).__name__} is not one of: {', '.join(c.__name__ for c in CONTROLLER_TYPES.values())}")
+    """``"fl"``, ``"smc"``, ``"td"`` (or a registered kind): the short name of ``ctrl``'s exact type."""
+    return kind_of(CONTROLLER_TYPES, ctrl, "controller")
 
 
+# the tail laws by short name, as parameter files spell them
+TAIL_LAWS: dict[str, type] = {}
+
+
+def register_tail_law(cls: type) -> type:
+    """Make the tail-law class ``cls`` known under ``cls.kind``: a dataclass with
+    ``torque(angle, rate, stride, setting, clock)`` and ``validate(name)``; returns ``cls``."""
+    return register(TAIL_LAWS, cls, "tail law", ("torque", "validate"))
+
+
+
+@register_tail_law
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class PhaseLockedTail:
@@ -121,6 +160,8 @@ class PhaseLockedTail:
     link holds, and the phase and amplitude per stride are what the tuner chooses.
     """
 
+    kind: ClassVar[str] = "phase-locked"
+    array_fields: ClassVar[dict] = {"amplitude": 1, "phase": 1, "offset": 1}  # per stride
     amplitude: jax.Array
     phase: jax.Array
     offset: jax.Array
@@ -137,6 +178,18 @@ class PhaseLockedTail:
         dbeta = amplitude * setting.omega * cos_p
         return self.kp * wrap_angle(beta - angle) + self.kd * (dbeta - rate)
 
+    def validate(self, name: str):
+        shapes = {np.shape(x)[-1:] for x in (self.amplitude, self.phase, self.offset)}
+        if len(shapes) != 1 or shapes == {()}:
+            raise InputError(f"{name}: amplitude, phase and offset must be arrays of one length S >= 1")
+        for field in ("amplitude", "phase", "offset"):
+            check_finite(f"{name}.{field}", getattr(self, field))
+        check_positive(f"{name}.kp", self.kp)
+        check_positive(f"{name}.kd", self.kd)
+        return self
+
+
+
 
 def tail_law(amplitude, phase=0.0, offset=0.0, kp=20.0, kd=2.0) -> PhaseLockedTail:
     """A :class:`PhaseLockedTail` from scalars or per-stride sequences (broadcast to one length)."""
@@ -147,18 +200,10 @@ def tail_law(amplitude, phase=0.0, offset=0.0, kp=20.0, kd=2.0) -> PhaseLockedTa
 
 
 def validate_tail_law(law, name: str = "tail_controller"):
-    if not isinstance(law, PhaseLockedTail):
-        raise InputError(f"{name} must be a jaxbrach.PhaseLockedTail or None, not {type(law).__name__}")
+    kind_of(TAIL_LAWS, law, name)
     if not all(is_concrete(x) for x in jax.tree_util.tree_leaves(law)):
         return law
-    shapes = {np.shape(x)[-1:] for x in (law.amplitude, law.phase, law.offset)}
-    if len(shapes) != 1 or shapes == {()}:
-        raise InputError(f"{name}: amplitude, phase and offset must be arrays of one length S >= 1")
-    for field in ("amplitude", "phase", "offset"):
-        check_finite(f"{name}.{field}", getattr(law, field))
-    check_positive(f"{name}.kp", law.kp)
-    check_positive(f"{name}.kd", law.kd)
-    return law
+    return law.validate(name)
 
 
 def limit_torque(tau, u_max, smooth: bool = False):
@@ -175,6 +220,7 @@ def limit_torque(tau, u_max, smooth: bool = False):
 
 
 def validate_controller(ctrl, name: str = "controller"):
+    kind_of(CONTROLLER_TYPES, ctrl, name)
     if not all(is_concrete(x) for x in jax.tree_util.tree_leaves(ctrl)):
         return ctrl
     for field in dataclasses.fields(ctrl):

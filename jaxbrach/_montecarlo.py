@@ -79,7 +79,7 @@ from jax.sharding import PartitionSpec
 
 from . import _dynamics as dyn
 from ._body import body_of
-from ._controllers import FeedbackLinearization, SlidingMode, TargetDynamics, controller_kind
+from ._controllers import TargetDynamics, controller_kind
 from ._disturbance import Disturbance, Pulses
 from ._errors import InputError
 from ._robot import Link, Robot, validate_robot
@@ -422,8 +422,8 @@ def study_controllers(sc: str | Scenario) -> dict:
     named = scenario(sc)
     family = "climb" if sc.startswith("climb") else "swing-up"
     fl_ref, smc_ref = (SCENARIOS[r] for r in _FAMILIES[family])
-    fl = named if type(named.controller) is FeedbackLinearization else fl_ref
-    smc = named if isinstance(named.controller, SlidingMode) else smc_ref
+    fl = named if controller_kind(named.controller) == "fl" else fl_ref
+    smc = named if controller_kind(named.controller) == "smc" else smc_ref
     td = TargetDynamics(fl.controller.lam1, fl.controller.lam2)
     return {"fl": (fl.controller, fl.oscillator, fl.feedback), "fl_exact": (fl.controller, fl.oscillator, fl.feedback),
             "smc": (smc.controller, smc.oscillator, smc.feedback), "td": (td, fl.oscillator, fl.feedback)}

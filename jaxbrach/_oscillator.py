@@ -32,6 +32,10 @@ class Oscillator:
     nu0: jax.Array
     omega: jax.Array
 
+    def at(self, stride, clock):
+        """``(alpha, alpha', alpha'')`` (rad, rad/s, rad/s^2) ``clock`` s into stride ``stride``."""
+        return evaluate(stride_setting(self, stride), clock)
+
 
 def oscillator(alpha0, nu0, omega=3.0) -> Oscillator:
     """Build a schedule from scalars or per-stride sequences (broadcast to a common length)."""

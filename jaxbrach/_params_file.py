@@ -21,7 +21,7 @@ import os
 import jax.numpy as jnp
 import numpy as np
 
-from ._controllers import CONTROLLER_TYPES, PhaseLockedTail, controller_kind
+from ._controllers import CONTROLLER_TYPES, TAIL_LAWS
 from ._errors import InputError
 from ._feedback import StrideFeedback
 from ._oscillator import Oscillator
@@ -29,7 +29,8 @@ from ._plot import atomic_output
 from ._robot import Link, Robot, paper_robot
 from ._rollout import SimConfig
 from ._scenarios import Scenario
-from ._world import Ladder, Member
+from ._registry import kind_of
+from ._world import WORLDS
 
 SCHEMA = "jaxbrach.params"
 VERSION = 2  # a reader refuses files of a newer version; fields are only ever added with a new version
@@ -38,7 +39,6 @@ SCHEDULE = ("alpha0", "nu0", "omega")
 LINK = ("mass", "inertia", "length", "com")
 FRICTION = ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "coulomb_scale", "gravity")
 TAIL_FRICTION = ("tail_viscous", "tail_coulomb")
-TAIL_LAW = ("amplitude", "phase", "offset")  # per-stride lists; then the gains kp, kd
 TAIL_FIELDS = ("tail_controller", "tail_u_max")  # top-level fields of version 2
 SIM = ("dt", "duration", "target_strides", "max_strides", "max_swings", "impact", "swap", "event", "smooth_limit")
 _RUN_TIME = ("output", "decimate", "checkpoint", "max_delay_steps")  # SimConfig fields a file does not keep
@@ -82,14 +82,22 @@ def _robot(robot: Robot) -> dict:
     return out
 
 
-def _world(world) -> dict:
-    if isinstance(world, Ladder):
-        return {"kind": "ladder", "rungs": _list(world.rungs),
-                "capture_radius": _scalar("world.capture_radius", world.capture_radius)}
-    return {"kind": "member", "slope": _scalar("world.slope", world.slope),
-            "capture_tol": _scalar("world.capture_tol", world.capture_tol),
-            "min_stride": _scalar("world.min_stride", world.min_stride),
-            "start": _or_null(_scalar("world.start", world.start), -math.inf)}
+def _kinded(table: dict, obj, where: str) -> dict:
+    """A registered controller, tail law or world as ``{"kind": ..., field: value, ...}``: each
+    dataclass field a number, or nested lists for its ``array_fields``; a field at an infinite
+    default is ``null``."""
+    depth = getattr(type(obj), "array_fields", {})
+    out = {"kind": kind_of(table, obj, where)}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if depth.get(f.name):
+            out[f.name] = _list(value)
+        else:
+            default = f.default if isinstance(f.default, float) and not math.isfinite(f.default) else None
+            out[f.name] = _scalar(f"{where}.{f.name}", value)
+            if default is not None:
+                out[f.name] = _or_null(out[f.name], default)
+    return out
 
 
 def _sim(config: SimConfig) -> dict:
@@ -112,13 +120,11 @@ def document(sc: Scenario) -> dict:
         "summary": sc.summary,
         "seed_result": sc.seed_result,
         "notes": sc.notes,
-        "controller": {"kind": controller_kind(ctrl),
-                       **{f.name: _scalar(f"controller.{f.name}", getattr(ctrl, f.name))
-                          for f in dataclasses.fields(ctrl)}},
+        "controller": _kinded(CONTROLLER_TYPES, ctrl, "controller"),
         "oscillator": {k: _list(getattr(sc.oscillator, k)) for k in SCHEDULE},
         "feedback": None if sc.feedback is None else {
             "gain": _list(sc.feedback.gain), "reference": _list(sc.feedback.reference)},
-        "world": _world(sc.world),
+        "world": _kinded(WORLDS, sc.world, "world"),
         "u_max": _or_null(_scalar("u_max", sc.u_max), math.inf),
         "sim": _sim(sc.config),
         "q0": _list(sc.q0),
@@ -129,9 +135,7 @@ def document(sc: Scenario) -> dict:
         doc["robot"] = robot
     if tailed:
         law = sc.tail_controller
-        doc["tail_controller"] = None if law is None else {
-            "kind": "phase-locked", **{f: _list(getattr(law, f)) for f in TAIL_LAW},
-            "kp": _scalar("tail_controller.kp", law.kp), "kd": _scalar("tail_controller.kd", law.kd)}
+        doc["tail_controller"] = None if law is None else _kinded(TAIL_LAWS, law, "tail_controller")
         doc["tail_u_max"] = _or_null(_scalar("tail_u_max", sc.tail_u_max), math.inf)
     return doc
 
@@ -293,26 +297,29 @@ def _angles(value, where):
     return tuple(float(v) for v in value)
 
 
-def _controller(value, where):
-    cls = CONTROLLER_TYPES[_kind(value, where, tuple(CONTROLLER_TYPES))]
-    gains = {f.name: _required(_number) for f in dataclasses.fields(cls)}
-    fields = _object({"kind": _required(_string), **gains})(value, where)
-    del fields["kind"]
-    return cls(**fields)
+def _kinded_reader(table: dict, every_field: bool = False):
+    """Reader of a :func:`_kinded` record of one of ``table``'s classes: fields without a default
+    (or, with ``every_field``, all) required, ``null`` for a field whose default is infinite."""
+
+    def read(value, where):
+        cls = table[_kind(value, where, tuple(table))]
+        depth = getattr(cls, "array_fields", {})
+        fields = {"kind": _required(_string)}
+        for f in dataclasses.fields(cls):
+            reader = _nested(depth[f.name]) if depth.get(f.name) else _number
+            if isinstance(f.default, float) and not math.isfinite(f.default):
+                reader = _nullable(reader, f.default)
+            fields[f.name] = (reader, every_field or f.default is dataclasses.MISSING)
+        out = _object(fields)(value, where)
+        del out["kind"]
+        return cls(**out)
+
+    return read
 
 
-_MEMBER = _object({"kind": _required(_string), "slope": _required(_number), "capture_tol": _optional(_number),
-                   "min_stride": _optional(_number),
-                   "start": _optional(_nullable(_number, -math.inf))})
-_LADDER = _object({"kind": _required(_string), "rungs": _required(_nested(2)),
-                   "capture_radius": _optional(_number)})
-
-
-def _world_of(value, where):
-    kind = _kind(value, where, ("member", "ladder"))
-    fields = (_MEMBER if kind == "member" else _LADDER)(value, where)
-    del fields["kind"]
-    return (Member if kind == "member" else Ladder)(**fields)
+_controller = _kinded_reader(CONTROLLER_TYPES, every_field=True)  # a file states every gain
+_world_of = _kinded_reader(WORLDS)
+_tail_law = _kinded_reader(TAIL_LAWS, every_field=True)
 
 
 def _links(value, where):
@@ -325,14 +332,6 @@ def _links(value, where):
 _ROBOT = _object({"links": _required(_links), **{f: _optional(_number) for f in FRICTION},
                   "tail": _optional(_object({f: _required(_number) for f in LINK}, Link)),
                   **{f: _optional(_number) for f in TAIL_FRICTION}}, Robot)
-
-
-def _tail_law(value, where):
-    _kind(value, where, ("phase-locked",))
-    fields = _object({"kind": _required(_string), **{f: _required(_nested(1)) for f in TAIL_LAW},
-                      "kp": _required(_number), "kd": _required(_number)})(value, where)
-    del fields["kind"]
-    return PhaseLockedTail(**fields)
 
 
 _SIM = _object({"dt": _required(_number), "duration": _required(_number), "target_strides": _required(_integer),

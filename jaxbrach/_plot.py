@@ -22,7 +22,6 @@ import numpy as np
 
 from ._body import body_of
 from ._rollout import FAILURES, SimConfig, SimParams, Summary, Trace
-from ._world import Ladder
 
 LINK_COLORS = ("#1d4f91", "#e3842b")  # physical link 0 (holds at the start), link 1
 TAIL_COLOR = "#2a9d5c"
@@ -186,16 +185,17 @@ def plot_panels(summary: Summary, trace: Trace, params: SimParams, *, title: str
 
 
 def _draw_world(ax, world, x_range):
-    if isinstance(world, Ladder):
-        rungs = np.asarray(world.rungs)
+    """The world's :meth:`~jaxbrach.World.sketch`: ``points`` (rungs), a ``line`` (a member)."""
+    sketch = world.sketch()
+    if "points" in sketch:
+        rungs = np.asarray(sketch["points"])
         ax.plot(rungs[:, 0], rungs[:, 1], "o", ms=9, mfc="white", mec=MEMBER_COLOR, mew=2.5, zorder=1)
-        return
-    slope = float(world.slope)
-    start = max(float(world.start), x_range[0] / math.cos(slope))
-    end = x_range[1] / math.cos(slope)
-    s = np.array([start, end])
-    ax.plot(s * math.cos(slope), s * math.sin(slope), color=MEMBER_COLOR, lw=5,
-            solid_capstyle="butt", zorder=1)
+    if "line" in sketch:
+        slope = sketch["line"]["slope"]
+        start = max(sketch["line"]["start"], x_range[0] / math.cos(slope))
+        s = np.array([start, x_range[1] / math.cos(slope)])
+        ax.plot(s * math.cos(slope), s * math.sin(slope), color=MEMBER_COLOR, lw=5,
+                solid_capstyle="butt", zorder=1)
 
 
 def _link_legend(ax, robot, below: bool = True):

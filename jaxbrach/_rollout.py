@@ -30,7 +30,7 @@ from ._oscillator import Oscillator, Stride, evaluate, validate_oscillator
 from ._disturbance import Disturbance, actuate, impulse, measure, pulse_torque, validate_disturbance
 from ._feedback import StrideFeedback, feedback_reference, stride_start_setting, validate_feedback, validate_gain
 from ._robot import Robot, validate_robot
-from ._world import Ladder, Member, start_handhold, validate_world
+from ._world import World, validate_world
 
 RUNNING, SUCCESS, FAILED = 0, 1, 2
 FAILURES = ("none", "gripper_strike", "elbow_strike", "non_finite", "timeout", "multi_swing", "tail_strike")
@@ -145,7 +145,7 @@ class SimParams:
         robot: the simulated plant.
         controller: :class:`FeedbackLinearization`, :class:`SlidingMode` or
             :class:`TargetDynamics`.
-        world: :class:`Member` or :class:`Ladder`.
+        world: a registered world (:class:`Member`, :class:`Ladder`, see :class:`World`).
         oscillator: per-stride schedule of ``alpha0, nu0, omega``.
         u_max: N m, elbow torque limit (``inf`` for none).
         model: the robot the controller believes in; ``None`` means the plant itself, and then
@@ -161,7 +161,7 @@ class SimParams:
 
     robot: Robot
     controller: Controller
-    world: Member | Ladder
+    world: World
     oscillator: Oscillator
     u_max: jax.Array | float = float("inf")
     model: Robot | None = None
@@ -314,7 +314,7 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
         q=q0,
         dq=dq0,
         support=izero,
-        handhold=start_handhold(params.world).astype(q0.dtype),
+        handhold=params.world.first_handhold().astype(q0.dtype),
         stride=izero,
         step=izero,
         lag=zero,
@@ -338,7 +338,7 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
         ),
         guard=jnp.stack(
             _guard(params.world, body, _chain(params.robot, 0, config),
-                   start_handhold(params.world).astype(q0.dtype), izero, q0, dq0)[:2]
+                   params.world.first_handhold().astype(q0.dtype), izero, q0, dq0)[:2]
         ),
         starts=(jnp.full((k + 1, 2 * body.coordinates), jnp.nan, q0.dtype).at[0].set(jnp.concatenate([q0, dq0]))
                 if config.record_starts else None),
@@ -651,7 +651,7 @@ def at_fixed_point(before: State, after: State) -> jax.Array:
 def summarize(config: SimConfig, params: SimParams, s: State) -> Summary:
     """Summary of a final state (a rollout still running at the horizon has timed out)."""
     timed_out = s.status == RUNNING
-    start = start_handhold(params.world).astype(s.handhold.dtype)
+    start = params.world.first_handhold().astype(s.handhold.dtype)
     previous = jnp.concatenate([start[None], s.grasp_points[:-1]], axis=0)
     made = jnp.arange(config.slots) < s.stride
     # double where: the nan of a slot not made must not reach reverse-mode gradients of the

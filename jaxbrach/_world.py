@@ -1,12 +1,14 @@
 """Where the robot can grasp: a straight sloped member, or a ladder of discrete rungs.
 
 Positions are global (m), with the first handhold at the origin. A guard is a scalar function
-of the free gripper's global position that crosses zero upwards when a grasp happens.
+of the free gripper's global position that crosses zero upwards when a grasp happens. A world is
+a frozen dataclass with the methods of :class:`World`, registered by :func:`register_world`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +16,7 @@ import numpy as np
 
 from ._dynamics import materialise
 from ._errors import InputError, check_interval, check_positive, is_concrete
+from ._registry import kind_of, register
 
 
 def _dot(u, p):
@@ -24,6 +27,42 @@ def _dot(u, p):
     return materialise(u[..., 0] * p[..., 0] + u[..., 1] * p[..., 1])[0]
 
 
+class World(Protocol):
+    """What the rollout asks of a world (global positions in m, ``stride`` the traced stride count).
+
+    ``guard`` is ``(value, valid)``: ``value`` crosses zero upwards at a grasp, which counts when
+    ``valid``; ``margin`` how far (m, ``<= 0``) the gripper is from a grasp (the tuner's shaping);
+    ``strike`` ``(elbow, gripper)`` booleans; ``first_handhold()`` the start handhold, shape
+    ``(2,)``; ``validate(name)`` checks concrete values eagerly; ``sketch()`` what a plot draws.
+    ``array_fields`` names the fields that are arrays (and their depth) for parameter files.
+    """
+
+    kind: ClassVar[str]
+
+    def guard(self, gripper, handhold, stride): ...
+
+    def margin(self, gripper, handhold, stride): ...
+
+    def strike(self, elbow, gripper, handhold): ...
+
+    def first_handhold(self): ...
+
+    def validate(self, name: str): ...
+
+    def sketch(self) -> dict: ...
+
+
+# the worlds by short name, as parameter files spell them
+WORLDS: dict[str, type] = {}
+
+
+def register_world(cls: type) -> type:
+    """Make the world class ``cls`` (see :class:`World`) known to parameter files and validation
+    under ``cls.kind``; returns ``cls`` (use it as a decorator)."""
+    return register(WORLDS, cls, "world", ("guard", "margin", "strike", "first_handhold", "validate", "sketch"))
+
+
+@register_world
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Member:
@@ -37,6 +76,7 @@ class Member:
     robot starts at its end, so a swing behind the first handhold meets free space).
     """
 
+    kind: ClassVar[str] = "member"
     slope: jax.Array | float = 0.0
     capture_tol: jax.Array | float = 0.01
     min_stride: jax.Array | float = 0.1
@@ -81,7 +121,24 @@ class Member:
         ahead = _dot(along, gripper - handhold) > 0.0
         return through(elbow), through(gripper) & ahead
 
+    def first_handhold(self):
+        return jnp.zeros(jnp.shape(self.slope) + (2,))
 
+    def validate(self, name: str):
+        check_interval(f"{name}.slope", self.slope, -np.pi / 2, np.pi / 2, text="inside (-pi/2, pi/2) rad")
+        check_positive(f"{name}.capture_tol", self.capture_tol)
+        check_positive(f"{name}.min_stride", self.min_stride)
+        if np.any(np.isnan(np.asarray(self.start, dtype=float))) or np.any(np.asarray(self.start) > 0):
+            raise InputError(f"{name}.start={float(np.max(self.start)):g} must be <= 0 m (the member "
+                             "must include the first handhold)")
+        return self
+
+    def sketch(self) -> dict:
+        """A line through the origin at ``slope``, from ``start`` (m along it) on."""
+        return {"line": {"slope": float(self.slope), "start": float(self.start)}}
+
+
+@register_world
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Ladder:
@@ -91,6 +148,8 @@ class Ladder:
     Rungs are points, so there is no bar strike.
     """
 
+    kind: ClassVar[str] = "ladder"
+    array_fields: ClassVar[dict] = {"rungs": 2}
     rungs: jax.Array
     capture_radius: jax.Array | float = 0.03
 
@@ -106,6 +165,22 @@ class Ladder:
     def strike(self, elbow, gripper, handhold):
         return jnp.zeros((), bool), jnp.zeros((), bool)
 
+    def first_handhold(self):
+        return self.rungs[..., 0, :]
+
+    def validate(self, name: str):
+        rungs = np.asarray(self.rungs, dtype=float)
+        if rungs.ndim < 2 or rungs.shape[-1] != 2 or rungs.shape[-2] < 2:
+            raise InputError(f"{name}.rungs has shape {rungs.shape}; it must be (R, 2) with R >= 2")
+        if not np.all(np.isfinite(rungs)):
+            raise InputError(f"{name}.rungs must be finite")
+        check_positive(f"{name}.capture_radius", self.capture_radius)
+        return self
+
+    def sketch(self) -> dict:
+        """The rungs as points, shape (R, 2)."""
+        return {"points": np.asarray(self.rungs)}
+
 
 def ladder(spacing: float, rise: float = 0.0, rungs: int = 8, capture_radius: float = 0.03) -> Ladder:
     """Evenly spaced rungs: each ``spacing`` m ahead and ``rise`` m above the last."""
@@ -113,31 +188,8 @@ def ladder(spacing: float, rise: float = 0.0, rungs: int = 8, capture_radius: fl
     return Ladder(rungs=jnp.stack([k * spacing, k * rise], axis=-1), capture_radius=capture_radius)
 
 
-def start_handhold(world):
-    """Global position of the first handhold."""
-    if isinstance(world, Ladder):
-        return world.rungs[..., 0, :]
-    return jnp.zeros(jnp.shape(world.slope) + (2,))
-
-
 def validate_world(world, name: str = "world"):
+    kind_of(WORLDS, world, name)
     if not all(is_concrete(x) for x in jax.tree_util.tree_leaves(world)):
         return world
-    if isinstance(world, Member):
-        check_interval(f"{name}.slope", world.slope, -np.pi / 2, np.pi / 2,
-                       text="inside (-pi/2, pi/2) rad")
-        check_positive(f"{name}.capture_tol", world.capture_tol)
-        check_positive(f"{name}.min_stride", world.min_stride)
-        if np.any(np.isnan(np.asarray(world.start, dtype=float))) or np.any(np.asarray(world.start) > 0):
-            raise InputError(f"{name}.start={float(np.max(world.start)):g} must be <= 0 m (the member "
-                             "must include the first handhold)")
-    elif isinstance(world, Ladder):
-        rungs = np.asarray(world.rungs, dtype=float)
-        if rungs.ndim < 2 or rungs.shape[-1] != 2 or rungs.shape[-2] < 2:
-            raise InputError(f"{name}.rungs has shape {rungs.shape}; it must be (R, 2) with R >= 2")
-        if not np.all(np.isfinite(rungs)):
-            raise InputError(f"{name}.rungs must be finite")
-        check_positive(f"{name}.capture_radius", world.capture_radius)
-    else:
-        raise InputError(f"{name} must be a jaxbrach.Member or jaxbrach.Ladder, not {type(world).__name__}")
-    return world
+    return world.validate(name)

@@ -55,6 +55,15 @@ def dispatch(prog: str, args: argparse.Namespace, interrupted: str = "interrupte
         return 141
 
 
+def run_scenario(argv) -> "Scenario":  # noqa: F821 (imported on call: the CLI starts fast)
+    """The validated :class:`~jaxbrach.Scenario` that ``jaxbrach run ARGV...`` simulates, built
+    by the command's own parser (``argv`` without the leading ``run``), e.g.
+    ``run_scenario(["--params", "tuned.json"])``; bad input raises :class:`InputError`."""
+    from ._cli_run import build_run  # noqa: PLC0415
+
+    return build_run(build_parser().parse_args(["run", *argv]))
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)

@@ -9,10 +9,12 @@
 * :func:`sweep` (per slope) and :func:`stride_control` (per-stride ``nu0``), also as
   ``python -m tuning sweep|stride``; every result carries its ``jaxbrach run`` replay command;
 * :func:`frontier` (``python -m tuning frontier``): the tail experiment, the steepest slope per
-  robot (two-link and tailed) tuned with the same budget.
+  robot (two-link and tailed) tuned with the same budget;
+* :func:`sweep_table`, :func:`frontier_table`: their reports as Markdown tables.
 """
 
-from ._frontier import frontier
+from ._frontier import frontier, tail_of
+from ._frontier import table as frontier_table
 from ._objective import MARGIN_SCALE, STRIDE_SCALE, Task, candidate_params, evaluate, perturbations, progress, score
 from ._optimize import Settings, gradient_tune, gradients, random_search, values
 from ._polish import Polish, polish
@@ -20,6 +22,7 @@ from ._replay import command, record, replay, rounded
 from ._space import BOUNDS, CONTROLLERS, Space, seed_values, space
 from ._stride import stride_control
 from ._sweep import sweep
+from ._sweep import table as sweep_table
 
 __all__ = [
     "BOUNDS",
@@ -34,6 +37,7 @@ __all__ = [
     "command",
     "evaluate",
     "frontier",
+    "frontier_table",
     "gradient_tune",
     "gradients",
     "perturbations",
@@ -47,6 +51,8 @@ __all__ = [
     "seed_values",
     "space",
     "stride_control",
+    "tail_of",
     "sweep",
+    "sweep_table",
     "values",
 ]

@@ -18,7 +18,6 @@ import numpy as np
 
 import jaxbrach as jb
 from jaxbrach import cli
-from jaxbrach._cli_run import build_run, torque_fields
 
 from ._objective import Task, progress, score
 from ._space import CONTROLLERS, GAIN, SCHEDULE, TAIL_GAINS, TAIL_SCHEDULE, Space
@@ -82,7 +81,10 @@ def command(path: str) -> str:
 
 def replay(cmd: str) -> jb.Summary:
     """Simulate a ``jaxbrach run`` command the way the CLI does; returns its :class:`Summary`."""
-    sc = build_run(cli.build_parser().parse_args(shlex.split(cmd)[1:]))
+    words = shlex.split(cmd)
+    if words[:2] != ["jaxbrach", "run"]:
+        raise jb.InputError(f"{cmd!r} is not a jaxbrach run command")
+    sc = cli.run_scenario(words[2:])
     return jb.simulate(sc.config, jb.cast(sc.params(), jnp.float32), jnp.asarray(sc.q0, jnp.float32))
 
 
@@ -111,7 +113,7 @@ def record(task: Task, values: dict, slope: float, path: str, *, file_dt: float 
         "climb": float(s.climb),
         "climb_rate": float(s.climb) / end if end > 0 else 0.0,
         "progress_rate": float(progress(jax.tree.map(jnp.asarray, s), slope)) / end if end > 0 else 0.0,
-        **torque_fields(s),
+        **jb.torque_fields(s),
         "objective": value,
         "replay": cmd,
         "params_file": path,

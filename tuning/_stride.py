@@ -23,7 +23,6 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxbrach as jb
-from jaxbrach._params_file import provenance_now
 
 from ._objective import Task, evaluate
 from ._progress import Progress
@@ -111,7 +110,7 @@ def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max
     folder = os.path.join(tempfile.mkdtemp(prefix="jaxbrach-stride-") if out is None else out, "params")
     os.makedirs(folder, exist_ok=True)
     rec = record(task, rounded(sp, z), float(slope), os.path.join(folder, f"stride-slope-{float(slope):.2f}.json"),
-                 file_dt=dt, provenance=provenance_now("python -m tuning stride", target=target))
+                 file_dt=dt, provenance=jb.provenance_now("python -m tuning stride", target=target))
     seed_rec = record(task, plain(sp, base), float(slope), os.path.join(folder, "seed-values.json"), file_dt=dt)
     errors = [abs(v - target) for v in rec["stride_lengths"]]
     rec.update({

@@ -36,8 +36,6 @@ import numpy as np
 
 import jaxbrach as jb
 from jaxbrach import InputError
-from jaxbrach._controllers import controller_kind
-from jaxbrach._params_file import provenance_now
 
 from . import _checkpoint
 from ._curriculum import Beam, curriculum, nudges
@@ -183,7 +181,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
 
     command = ("python -m tuning " + " ".join(shlex.quote(a) for a in sys.argv[1:])
                if sys.argv[0].endswith(("tuning", "__main__.py")) else "tuning.sweep(...)")
-    provenance = provenance_now(command, seed=seed)
+    provenance = jb.provenance_now(command, seed=seed)
     results, baseline, arm_results = [], [], {a: [] for a in arms}
     picks = {a: [] for a in arms}
     for arm in arms:
@@ -349,7 +347,7 @@ def _holdout(arm_results: dict, slopes, protocol: tuple, n: int, seed: int, devi
 
     def study_of(path):
         sc = jb.load_params(path)
-        kind = controller_kind(sc.controller)
+        kind = jb.controller_kind(sc.controller)
         result = jb.run_study(jb.Study(scenario=sc, n=n, seed=seed, design="random", axes=protocol,
                                        controllers=(kind,)), devices=devices, progress=progress,
                              share_compile=True)  # one compile for every file of an arm
