@@ -3,6 +3,7 @@
 One tailed task (1 stride, 2.4 s, dt = 4 ms) shared by every test; its rollouts compile once.
 """
 
+import dataclasses
 import json
 import os
 
@@ -57,10 +58,16 @@ def test_frontier_table_and_figure(tmp_path):
     report = {"slopes": [0.6, 0.9], "strides": 5, "beam": 2, "fan": 2, "robots": [
         {"robot": "two-link", "tail": None, "equal_mass": False, "frontier": 0.6, "results": rows((True, False))},
         {"robot": "tail 0.6 kg x 0.5 m", "tail": dict(zip(("mass", "inertia", "length", "com"), TAIL)),
-         "equal_mass": False, "frontier": None, "results": rows((False, False))}]}
+         "equal_mass": False, "frontier": None, "results": rows((False, False))},
+        {"robot": "tail 0.6 kg x 0.5 m, frictionless joint", "tail": dict(zip(("mass", "inertia", "length", "com"), TAIL)),
+         "equal_mass": False, "tail_friction": [0.0, 0.0], "frontier": 0.9, "results": rows((True, True))}]}
+    stride = {"elbow": 30.0, "tail": 10.0, "friction": -30.0, "impact": -1.0, "lift": 9.0}
+    report["robots"][2]["results"][1]["energy"] = [stride, dict(stride, friction=-10.0)]
     _frontier.write(report, str(tmp_path))
     md = (tmp_path / "frontier.md").read_text()
     assert "| two-link | 5 | 2 (multi swing) | **0.6 rad** |" in md and "**none**" in md
+    # the energy table sums the strides: 80 J of work, 40 J to friction
+    assert "| tail 0.6 kg x 0.5 m, frictionless joint | 0.9 | 5 | 60.0 | 20.0 | -40.0 | -2.0 | 18.0 | 50% |" in md
     assert os.path.getsize(tmp_path / "frontier.png") > 1000
 
 
@@ -73,7 +80,31 @@ def test_tail_cli_errors(capsys):
     assert "not supported for a robot with a tail" in capsys.readouterr().err
     assert tuning_main(["frontier", "--tails", "0.6"]) == 2
     assert "MASSxLENGTH" in capsys.readouterr().err
+    assert tuning_main(["frontier", "--frictionless", "0.6x"]) == 2
+    assert "MASSxLENGTH" in capsys.readouterr().err
     assert tuning_main(["frontier", "--tails", "6x0.5"]) == 2
     assert "below the links' 4.731 kg" in capsys.readouterr().err
     assert tuning_main(["sweep", "--robot", "three-link"]) == 2
     assert "--robot='three-link' is not one of" in capsys.readouterr().err
+
+
+def test_energy_budget_balances_power_and_friction_only_dissipates(tmp_path):
+    # climb-tail-fl's first two strides; without friction the motors' work is the energy gain
+    sc = jb.scenario("climb-tail-fl")
+    sc = sc.replace(config=dataclasses.replace(sc.config, duration=3.6, target_strides=2))
+    budgets = {}
+    for friction in (True, False):
+        robot = jb.paper_robot(friction=friction, tail=sc.robot.tail)
+        path = str(tmp_path / f"friction-{friction}.json")
+        jb.save_params(path, sc.replace(robot=robot))
+        budgets[friction] = _frontier.energy_budget(path)["strides"]
+    for k in budgets[False]:
+        work = abs(k["elbow"]) + abs(k["tail"])
+        assert work > 1.0 and abs(k["friction"]) <= 1e-3 * work + 1e-3, k
+    rough = [k for k in budgets[True] if k["duration"] > 0]
+    assert len(rough) >= 2 and rough[0]["grasped"] and rough[1]["grasped"]
+    for k in rough:
+        assert k["friction"] < -0.5, k  # the joints' friction takes energy, never gives it
+        assert abs(k["tail"]) > 0.1 and k["impact"] <= 0.05, k
+        if k["grasped"]:  # the handhold moved up the 0.6 rad member, and the lift is M g rise
+            assert k["rise"] > 0 and k["lift"] == pytest.approx(5.031 * 9.81 * k["rise"], rel=1e-3)

@@ -121,6 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--equal-mass", default=None, metavar="TAILS",
                    help="tails (as --tails) also run with their mass taken from the links, or none "
                         "(default: every tail of --tails)")
+    p.add_argument("--frictionless", default="none", metavar="TAILS",
+                   help="tails (as --tails) also run with a frictionless tail joint (default none)")
     p.add_argument("--strides", type=int, default=5, help="consecutive strides from rest (default 5)")
     p.add_argument("--umax", type=float, default=5.0, help="N m, both motors' limit (default 5)")
     p.add_argument("--beam", type=int, default=32, help="curriculum beam (default %(default)s)")
@@ -205,13 +207,14 @@ def _tail(args):
 def _frontier_command(args) -> int:
     tails = parse_tails(args.tails)
     equal = tails if args.equal_mass is None else [] if args.equal_mass == "none" else parse_tails(args.equal_mass)
-    for robot in [(t, False) for t in tails] + [(t, True) for t in equal]:  # checked before anything compiles
+    free = [] if args.frictionless == "none" else parse_tails(args.frictionless)
+    for robot in [(t, False) for t in tails + free] + [(t, True) for t in equal]:  # checked before anything compiles
         (mass, length), taken = robot
         jb.validate_robot(tail_robot(tail_of(mass, length), taken), f"tail {mass:g}x{length:g}")
-    report = frontier(parse_slopes(args.slopes), tails, equal_mass=equal, strides=args.strides,
+    report = frontier(parse_slopes(args.slopes), tails, equal_mass=equal, frictionless=free, strides=args.strides,
                       u_max=args.umax, beam=args.beam, fan=args.fan, seed=args.seed, out=args.out,
                       progress=not args.quiet)
-    _print(report, _frontier.table(report), args.json)
+    _print(report, _frontier.table(report) + "\n" + _frontier.energy_table(report), args.json)
     return 0
 
 

@@ -11,12 +11,16 @@ gyration :data:`GYRATION`), added to the robot, and with ``equal_mass`` also tak
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+import jaxbrach as jb
 from jaxbrach import InputError
 
 from ._sweep import _atomic_text, sweep
@@ -44,28 +48,36 @@ def tail_of(mass: float, length: float) -> tuple[float, float, float, float]:
     return (mass, mass * GYRATION**2, length, length)
 
 
-def _robots(tails, equal_mass):
-    """``[(label, tail or None, equal_mass)]``: the two-link robot, each tail added, then each tail
-    of ``equal_mass`` taken from the links."""
-    robots = [("two-link", None, False)]
-    robots += [(f"tail {m:g} kg x {l:g} m", tail_of(m, l), False) for m, l in tails]
-    robots += [(f"tail {m:g} kg x {l:g} m, equal mass", tail_of(m, l), True) for m, l in equal_mass]
+FRICTIONLESS = (0.0, 0.0)  # a tail joint's (viscous, coulomb) friction in the frictionless runs
+
+
+def _robots(tails, equal_mass, frictionless=()):
+    """``[(label, tail or None, equal_mass, tail_friction)]``: the two-link robot, each tail added,
+    each tail of ``equal_mass`` taken from the links, each of ``frictionless`` with a frictionless
+    joint (``tail_friction`` ``None``: the elbow's friction)."""
+    robots = [("two-link", None, False, None)]
+    robots += [(f"tail {m:g} kg x {l:g} m", tail_of(m, l), False, None) for m, l in tails]
+    robots += [(f"tail {m:g} kg x {l:g} m, equal mass", tail_of(m, l), True, None) for m, l in equal_mass]
+    robots += [(f"tail {m:g} kg x {l:g} m, frictionless joint", tail_of(m, l), False, FRICTIONLESS)
+               for m, l in frictionless]
     return robots
 
 
 def _folder(label: str) -> str:
-    """``"tail 0.6 kg x 0.5 m, equal mass"`` -> ``"tail-0.6x0.5-equal"``."""
-    return label.replace(", equal mass", "-equal").replace(" kg x ", "x").replace(" m", "").replace(" ", "-")
+    """``"tail 0.6 kg x 0.5 m, equal mass"`` -> ``"tail-0.6x0.5-equal"`` (``-free``: frictionless joint)."""
+    return (label.replace(", equal mass", "-equal").replace(", frictionless joint", "-free")
+            .replace(" kg x ", "x").replace(" m", "").replace(" ", "-"))
 
 
-def frontier(slopes, tails, *, equal_mass=(), strides=5, u_max=5.0, beam=32, fan=128, seed=0, out=None,
+def frontier(slopes, tails, *, equal_mass=(), frictionless=(), strides=5, u_max=5.0, beam=32, fan=128, seed=0, out=None,
              progress=True, **sweep_options) -> dict:
     """Tune every robot on every slope (rad) with the same nominal budget; the JSON-ready report.
 
     ``tails``: ``[(mass, length)]`` (kg, m), each added to the robot; ``equal_mass``: tails
-    (the same form) also run with their mass taken from the links. Per robot: per slope the replayed strides, success and
-    parameter file (``OUT/ROBOT/params/nominal-slope-X.json``), and ``frontier``: the steepest
-    slope with a success (``None`` if none). Each robot's sweep resumes from its checkpoints.
+    (the same form) also run with their mass taken from the links; ``frictionless``: tails also
+    run with a frictionless joint. Per robot: per slope the replayed strides, success, parameter
+    file (``OUT/ROBOT/params/nominal-slope-X.json``) and its :func:`energy_budget`, and
+    ``frontier``: the steepest slope with a success (``None`` if none). Each robot's sweep resumes from its checkpoints.
     ``sweep_options`` (e.g. ``restarts``, ``iterations``, ``duration``) go to every robot's
     :func:`~tuning.sweep` alike.
     """
@@ -74,25 +86,73 @@ def frontier(slopes, tails, *, equal_mass=(), strides=5, u_max=5.0, beam=32, fan
     report = {"slopes": slopes, "strides": strides, "u_max": u_max, "beam": beam, "fan": fan, "seed": seed,
               "gyration": GYRATION, "robots": []}
     t0 = time.perf_counter()
-    for label, tail, equal in _robots(tails, equal_mass):
+    for label, tail, equal, friction in _robots(tails, equal_mass, frictionless):
         if progress:
             print(f"frontier: {label}", flush=True)
         r = sweep(slopes, u_max=u_max, strides=strides, robust="none", compare=False, holdout=0, seed=seed,
                   out=os.path.join(out, _folder(label)), beam=beam, fan=fan, progress=progress, tail=tail,
-                  equal_mass=equal, **sweep_options)
+                  equal_mass=equal, tail_friction=friction, **sweep_options)
         rows = [{"slope": x["slope"], "strides": x["strides"], "success": x["success"], "failure": x["failure"],
                  "max_abs_torque": x["max_abs_torque"], "max_abs_tail_torque": x.get("max_abs_tail_torque"),
-                 "mean_stride": x["mean_stride"], "params_file": x["params_file"], "replay": x["replay"]}
+                 "mean_stride": x["mean_stride"], "params_file": x["params_file"], "replay": x["replay"],
+                 "energy": energy_budget(x["params_file"])["strides"]}
                 for x in r["results"]]
         made = [x["slope"] for x in rows if x["success"]]
         report["robots"].append({
             "robot": label, "tail": None if tail is None else dict(zip(("mass", "inertia", "length", "com"), tail)),
-            "equal_mass": equal, "frontier": max(made) if made else None, "results": rows,
+            "equal_mass": equal, "tail_friction": None if friction is None else list(friction), "frontier": max(made) if made else None, "results": rows,
             "wall_s": r["wall_s"]["total"]})
         write(report, out)  # after every robot: an interruption keeps what is done
     report["wall_s"] = time.perf_counter() - t0
     write(report, out)
     return report
+
+
+def energy_budget(path: str) -> dict:
+    """Where a replayed parameter file's energy goes, stride by stride (J; float32 as ``jaxbrach
+    run`` replays it, every step sampled).
+
+    ``E = T + V`` is the robot's mechanical energy with the potential measured from a fixed
+    level (the first handhold), so a climb raises it. Per stride: ``gain`` (E at its end minus E
+    at its start, the grasp's impact excluded), ``elbow`` and ``tail`` (the motors' work, the
+    integral of ``tau * rate`` of their joints), ``friction`` (the rest, ``gain`` minus the
+    work: what the joints' friction took) and ``impact`` (the jump of E at the grasp that ends
+    it, <= 0). ``rise``: the handhold's rise over the stride (m), ``lift``: ``M g rise``.
+    """
+    sc = jb.load_params(path)
+    config = dataclasses.replace(sc.config, output="trace", decimate=1)
+    params = jb.cast(sc.params(), jnp.float32)
+    _, tr = jb.simulate(config, params, jnp.asarray(sc.q0, jnp.float32))
+    tr = jax.tree.map(lambda x: np.asarray(x, np.float64) if np.issubdtype(np.asarray(x).dtype, np.floating)
+                      else np.asarray(x), tr)
+    robot = params.robot
+    live = np.flatnonzero(tr.status == 0)  # samples while running (the rest repeat the end)
+    n = int(live[-1]) + 2 if live.size else 1
+    t, q, dq, support, handhold, stride = (x[:n] for x in (tr.t, tr.q, tr.dq, tr.support, tr.handhold, tr.stride))
+    tau = tr.tau[:n].reshape(n, -1)
+    mass = sum(float(link.mass) for link in robot.links) + (0.0 if robot.tail is None else float(robot.tail.mass))
+    g = float(robot.gravity)
+    e = np.asarray(jax.vmap(lambda a, b, c: jb.energy(robot, a, b, c))(q, dq, support)) + mass * g * handhold[:, 1]
+    power = tau[:, 0] * dq[:, 1] + (tau[:, 1] * dq[:, 2] if tau.shape[1] > 1 else 0.0)
+    elbow_power = tau[:, 0] * dq[:, 1]
+    strides = []
+    for k in range(int(stride.max()) + 1):
+        idx = np.flatnonzero(stride == k)
+        a, b = int(idx[0]), int(idx[-1])
+        if a == b:  # the stride that would follow the last grasp: the rollout ended there
+            continue
+        dt = np.diff(t[a:b + 1])
+        mid = lambda x: 0.5 * (x[a:b] + x[a + 1:b + 1])  # noqa: E731 (trapezoid rule)
+        elbow = float(np.sum(dt * mid(elbow_power)))
+        work = float(np.sum(dt * mid(power)))
+        gain = float(e[b] - e[a])
+        ended = b + 1 < n and stride[b + 1] == k + 1
+        rise = float(handhold[b + 1, 1] - handhold[a, 1]) if ended else 0.0
+        strides.append({"stride": k, "duration": float(t[b] - t[a]), "gain": gain, "elbow": elbow,
+                        "tail": work - elbow, "friction": gain - work,
+                        "impact": float(e[b + 1] - e[b]) if ended else 0.0, "grasped": bool(ended),
+                        "rise": rise, "lift": mass * g * rise})
+    return {"params_file": path, "mass": mass, "strides": strides}
 
 
 def table(report: dict) -> str:
@@ -109,16 +169,42 @@ def table(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+ENERGY = ("elbow", "tail", "friction", "impact", "lift")
+
+
+def energy_totals(row: dict) -> dict:
+    """A frontier row's :func:`energy_budget` summed over its strides (J), and ``lost``: the
+    share of the motors' work that friction took."""
+    totals = {k: sum(x[k] for x in row["energy"]) for k in ENERGY}
+    work = totals["elbow"] + totals["tail"]
+    return {**totals, "lost": -totals["friction"] / work if work > 0 else float("nan")}
+
+
+def energy_table(report: dict) -> str:
+    """Markdown: per robot and slope, where the energy went over the whole replayed rollout (J)."""
+    lines = ["| robot | slope | strides | elbow work | tail work | friction | impacts | lift M g h | "
+             "friction / work |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in report["robots"]:
+        for x in r["results"]:
+            if "energy" not in x:
+                continue
+            t = energy_totals(x)
+            lines.append(f"| {r['robot']} | {x['slope']:g} | {x['strides']} | {t['elbow']:.1f} | {t['tail']:.1f} | "
+                         f"{t['friction']:.1f} | {t['impact']:.1f} | {t['lift']:.1f} | {t['lost']:.0%} |")
+    return "\n".join(lines) + "\n"
+
+
 def write(report: dict, out: str) -> None:
     """``frontier.json``, ``frontier.md`` and ``frontier.png`` in ``out`` (atomic writes)."""
     os.makedirs(out, exist_ok=True)
     _atomic_text(os.path.join(out, "frontier.json"), json.dumps(report, indent=1) + "\n")
-    _atomic_text(os.path.join(out, "frontier.md"), table(report))
+    _atomic_text(os.path.join(out, "frontier.md"), table(report) + "\n" + energy_table(report))
     figure(report, os.path.join(out, "frontier.png"))
 
 
 def figure(report: dict, path: str) -> None:
-    """Frontier slope against tail mass, one line per tail length (dashed: equal total mass), the
+    """Frontier slope against tail mass, one line per tail length (dashed: equal total mass,
+    dash-dotted: frictionless tail joint), the
     two-link robot's frontier as a horizontal line; a robot with no success sits below the axis."""
     import matplotlib  # noqa: PLC0415 (only when a figure is written)
 
@@ -133,15 +219,16 @@ def figure(report: dict, path: str) -> None:
             y = floor if r["frontier"] is None else r["frontier"]
             ax.axhline(y, color="k", lw=1.2, label=f"two-link robot ({'none' if r['frontier'] is None else y})")
             continue
-        key = (r["tail"]["length"], r["equal_mass"])
+        key = (r["tail"]["length"], r["equal_mass"], r.get("tail_friction") is not None)
         groups.setdefault(key, []).append((r["tail"]["mass"], floor if r["frontier"] is None else r["frontier"]))
     markers = "o^sv"
-    for j, ((length, equal), pts) in enumerate(sorted(groups.items())):
+    for j, ((length, equal, free), pts) in enumerate(sorted(groups.items())):
         pts.sort()
         # a small sideways shift per line, so that robots at the same point stay visible
         x = [m + 0.012 * (j - (len(groups) - 1) / 2) for m, _ in pts]
-        ax.plot(x, [y for _, y in pts], ("--" if equal else "-") + markers[j % len(markers)], ms=7,
-                label=f"tail {length:g} m" + (", equal total mass" if equal else ""))
+        ax.plot(x, [y for _, y in pts], ("--" if equal else "-." if free else "-") + markers[j % len(markers)], ms=7,
+                label=f"tail {length:g} m" + (", equal total mass" if equal else "")
+                + (", frictionless joint" if free else ""))
     ax.axhline(floor, color="#999999", lw=0.8, ls=":")
     ax.set_xlabel("tail mass (kg)")
     ax.set_ylabel(f"steepest slope with {report['strides']} strides (rad)")

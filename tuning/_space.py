@@ -61,13 +61,17 @@ def seed_values(controller: str, stages: int, tail: bool = False) -> dict[str, n
     return values
 
 
-def tail_robot(tail, equal_mass: bool = False) -> jb.Robot:
+def tail_robot(tail, equal_mass: bool = False, friction=None) -> jb.Robot:
     """The paper's robot with a tail ``(mass, inertia, length, com)`` (kg, kg m^2, m, m from the
     pivot); ``equal_mass``: the links' masses and inertias scaled by ``(M - m_tail) / M`` (``M``
-    the two links' mass), so the robot weighs what the two-link robot does. ``None``: no tail."""
+    the two links' mass), so the robot weighs what the two-link robot does; ``friction``: the
+    tail joint's ``(viscous, coulomb)`` (N m s/rad, N m; default the paper robot's, the elbow's).
+    ``None``: no tail."""
     robot = jb.paper_robot()
     if tail is None:
         return robot
+    if friction is not None:
+        robot = dataclasses.replace(robot, tail_viscous=float(friction[0]), tail_coulomb=float(friction[1]))
     mass, inertia, length, com = (float(x) for x in tail)
     if equal_mass:
         total = sum(float(link.mass) for link in robot.links)
@@ -95,6 +99,7 @@ class Space:
             ``None`` for the two-link robot; with a tail the tail law's entries
             (:data:`TAIL_SCHEDULE`, per stride) and gains (:data:`TAIL_GAINS`) are parameters too.
         equal_mass: the tail's mass is taken from the links (:func:`tail_robot`).
+        tail_friction: the tail joint's ``(viscous, coulomb)``, or ``None`` for the default.
     """
 
     controller: str
@@ -103,6 +108,7 @@ class Space:
     fixed: tuple[tuple[str, tuple[float, ...]], ...]
     tail: tuple[float, float, float, float] | None = None
     equal_mass: bool = False
+    tail_friction: tuple[float, float] | None = None
 
     @property
     def gains(self) -> tuple[str, ...]:
@@ -115,7 +121,7 @@ class Space:
         return SCHEDULE + (TAIL_SCHEDULE if self.tail is not None else ())
 
     def robot(self) -> jb.Robot:
-        return tail_robot(self.tail, self.equal_mass)
+        return tail_robot(self.tail, self.equal_mass, self.tail_friction)
 
     @property
     def feedback(self) -> bool:
@@ -193,13 +199,14 @@ class Space:
 
 
 def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = None, feedback: bool = False,
-          tail=None, equal_mass: bool = False) -> Space:
+          tail=None, equal_mass: bool = False, tail_friction=None) -> Space:
     """A :class:`Space` for ``controller``; default: tune every gain and the whole schedule.
 
     ``fixed`` gives the values of what is not tuned (default: the seed's hand-tuned ones);
     ``feedback`` adds the stride feedback's gain (its coordinates come last). ``tail``
     ``(mass, inertia, length, com)``: the robot has a tail, and its law is tuned too (by default);
-    ``equal_mass`` takes the tail's mass from the links.
+    ``equal_mass`` takes the tail's mass from the links; ``tail_friction`` ``(viscous, coulomb)``
+    sets the tail joint's friction (default: the elbow's).
     """
     if controller not in CONTROLLERS:
         raise jb.InputError(f"controller={controller!r} is not one of: {', '.join(CONTROLLERS)}")
@@ -209,7 +216,11 @@ def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = Non
         tail = tuple(float(x) for x in tail)
         if feedback:
             raise jb.InputError("stride feedback is not supported for a robot with a tail yet")
-        jb.validate_robot(tail_robot(tail, equal_mass), "tail robot")
+        if tail_friction is not None:
+            tail_friction = tuple(float(x) for x in tail_friction)
+        jb.validate_robot(tail_robot(tail, equal_mass, tail_friction), "tail robot")
+    elif tail_friction is not None:
+        raise jb.InputError("tail_friction needs a tail")
     names = Space(controller, int(stages), (), (), tail)
     allowed = names.gains + names.schedule
     tuned = allowed if tuned is None else tuple(n for n in tuned if n != GAIN)
@@ -221,7 +232,7 @@ def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = Non
         base.update({k: np.broadcast_to(np.asarray(v, float), np.shape(base[k])) for k, v in fixed.items()})
     frozen = tuple((k, tuple(float(x) for x in np.atleast_1d(v))) for k, v in base.items() if k not in tuned)
     return Space(controller=controller, stages=int(stages), tuned=tuned + ((GAIN,) if feedback else ()), fixed=frozen,
-                 tail=tail, equal_mass=bool(equal_mass))
+                 tail=tail, equal_mass=bool(equal_mass), tail_friction=tail_friction)
 
 
 def open_loop(sp: Space) -> Space:
