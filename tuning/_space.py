@@ -110,6 +110,11 @@ class Space:
     equal_mass: bool = False
     tail_friction: tuple[float, float] | None = None
 
+    def __repr__(self) -> str:
+        # tail_friction shows only when set, so checkpoints fingerprinted before it existed stay valid
+        shown = [f.name for f in dataclasses.fields(self) if f.name != "tail_friction" or self.tail_friction is not None]
+        return f"{type(self).__qualname__}({', '.join(f'{n}={getattr(self, n)!r}' for n in shown)})"
+
     @property
     def gains(self) -> tuple[str, ...]:
         """Scalar parameters: the controller's gains (and the tail law's)."""
