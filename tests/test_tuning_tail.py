@@ -105,6 +105,9 @@ def test_energy_budget_balances_power_and_friction_only_dissipates(tmp_path):
     assert len(rough) >= 2 and rough[0]["grasped"] and rough[1]["grasped"]
     for k in rough:
         assert k["friction"] < -0.5, k  # the joints' friction takes energy, never gives it
+        # the energy residual is the friction torques' work, integrated joint by joint
+        assert all(j <= 1e-6 for j in k["joints"]) and len(k["joints"]) == 3
+        assert sum(k["joints"]) == pytest.approx(k["friction"], rel=0.01, abs=0.05)
         assert abs(k["tail"]) > 0.1 and k["impact"] <= 0.05, k
         if k["grasped"]:  # the handhold moved up the 0.6 rad member, and the lift is M g rise
             assert k["rise"] > 0 and k["lift"] == pytest.approx(5.031 * 9.81 * k["rise"], rel=1e-3)

@@ -10,10 +10,13 @@
   ``python -m tuning sweep|stride``; every result carries its ``jaxbrach run`` replay command;
 * :func:`frontier` (``python -m tuning frontier``): the tail experiment, the steepest slope per
   robot (two-link and tailed) tuned with the same budget;
-* :func:`sweep_table`, :func:`frontier_table`: their reports as Markdown tables.
+* :func:`sweep_table`, :func:`frontier_table`, :func:`frontier_energy_table`: their reports as
+  Markdown tables; :func:`energy_budget`: where a parameter file's energy goes, stride by stride.
 """
 
 from ._frontier import frontier, tail_of
+from ._frontier import energy_budget
+from ._frontier import energy_table as frontier_energy_table
 from ._frontier import table as frontier_table
 from ._objective import MARGIN_SCALE, STRIDE_SCALE, Task, candidate_params, evaluate, perturbations, progress, score
 from ._optimize import Settings, gradient_tune, gradients, random_search, values
@@ -37,7 +40,9 @@ __all__ = [
     "command",
     "evaluate",
     "frontier",
+    "frontier_energy_table",
     "frontier_table",
+    "energy_budget",
     "gradient_tune",
     "gradients",
     "perturbations",

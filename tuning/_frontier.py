@@ -116,8 +116,11 @@ def energy_budget(path: str) -> dict:
     level (the first handhold), so a climb raises it. Per stride: ``gain`` (E at its end minus E
     at its start, the grasp's impact excluded), ``elbow`` and ``tail`` (the motors' work, the
     integral of ``tau * rate`` of their joints), ``friction`` (the rest, ``gain`` minus the
-    work: what the joints' friction took) and ``impact`` (the jump of E at the grasp that ends
-    it, <= 0). ``rise``: the handhold's rise over the stride (m), ``lift``: ``M g rise``.
+    work: what the joints' friction took; ``joints`` splits it into the holding wrist's, the
+    elbow's and the tail joint's, each the integral of the friction torque, read as the
+    difference of :func:`jaxbrach.bias` with and without friction, times the joint's rate) and
+    ``impact`` (the jump of E at the grasp that ends it, <= 0). ``rise``: the handhold's rise
+    over the stride (m), ``lift``: ``M g rise``.
     """
     sc = jb.load_params(path)
     config = dataclasses.replace(sc.config, output="trace", decimate=1)
@@ -135,6 +138,10 @@ def energy_budget(path: str) -> dict:
     e = np.asarray(jax.vmap(lambda a, b, c: jb.energy(robot, a, b, c))(q, dq, support)) + mass * g * handhold[:, 1]
     power = tau[:, 0] * dq[:, 1] + (tau[:, 1] * dq[:, 2] if tau.shape[1] > 1 else 0.0)
     elbow_power = tau[:, 0] * dq[:, 1]
+    smooth = dataclasses.replace(robot, **{f: 0.0 for f in (
+        "wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "tail_viscous", "tail_coulomb")})
+    friction = jax.vmap(lambda a, b, c: jb.bias(robot, a, b, c) - jb.bias(smooth, a, b, c))(q, dq, support)
+    joint_power = -np.asarray(friction, np.float64) * dq  # (n, joints), W, <= 0
     strides = []
     for k in range(int(stride.max()) + 1):
         idx = np.flatnonzero(stride == k)
@@ -148,8 +155,9 @@ def energy_budget(path: str) -> dict:
         gain = float(e[b] - e[a])
         ended = b + 1 < n and stride[b + 1] == k + 1
         rise = float(handhold[b + 1, 1] - handhold[a, 1]) if ended else 0.0
+        joints = [float(np.sum(dt * mid(joint_power[:, j]))) for j in range(joint_power.shape[1])]
         strides.append({"stride": k, "duration": float(t[b] - t[a]), "gain": gain, "elbow": elbow,
-                        "tail": work - elbow, "friction": gain - work,
+                        "tail": work - elbow, "friction": gain - work, "joints": joints,
                         "impact": float(e[b + 1] - e[b]) if ended else 0.0, "grasped": bool(ended),
                         "rise": rise, "lift": mass * g * rise})
     return {"params_file": path, "mass": mass, "strides": strides}
@@ -177,29 +185,67 @@ def energy_totals(row: dict) -> dict:
     share of the motors' work that friction took."""
     totals = {k: sum(x[k] for x in row["energy"]) for k in ENERGY}
     work = totals["elbow"] + totals["tail"]
-    return {**totals, "lost": -totals["friction"] / work if work > 0 else float("nan")}
+    joints = np.sum([x.get("joints", [np.nan]) for x in row["energy"]], axis=0) if row["energy"] else [np.nan]
+    return {**totals, "lost": -totals["friction"] / work if work > 0 else float("nan"),
+            "elbow_joint": -float(joints[1]) / work if len(joints) > 1 and work > 0 else float("nan")}
 
 
 def energy_table(report: dict) -> str:
     """Markdown: per robot and slope, where the energy went over the whole replayed rollout (J)."""
     lines = ["| robot | slope | strides | elbow work | tail work | friction | impacts | lift M g h | "
-             "friction / work |", "|---|---|---|---|---|---|---|---|---|"]
+             "friction / work | elbow joint's / work |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in report["robots"]:
         for x in r["results"]:
             if "energy" not in x:
                 continue
             t = energy_totals(x)
             lines.append(f"| {r['robot']} | {x['slope']:g} | {x['strides']} | {t['elbow']:.1f} | {t['tail']:.1f} | "
-                         f"{t['friction']:.1f} | {t['impact']:.1f} | {t['lift']:.1f} | {t['lost']:.0%} |")
+                         f"{t['friction']:.1f} | {t['impact']:.1f} | {t['lift']:.1f} | {t['lost']:.0%} | "
+                         f"{t['elbow_joint']:.0%} |")
     return "\n".join(lines) + "\n"
 
 
 def write(report: dict, out: str) -> None:
-    """``frontier.json``, ``frontier.md`` and ``frontier.png`` in ``out`` (atomic writes)."""
+    """``frontier.json``, ``frontier.md``, ``frontier.png`` and (with energies) ``energy.png`` in
+    ``out`` (atomic writes)."""
     os.makedirs(out, exist_ok=True)
     _atomic_text(os.path.join(out, "frontier.json"), json.dumps(report, indent=1) + "\n")
     _atomic_text(os.path.join(out, "frontier.md"), table(report) + "\n" + energy_table(report))
     figure(report, os.path.join(out, "frontier.png"))
+    if any("energy" in x for r in report["robots"] for x in r["results"]):
+        energy_figure(report, os.path.join(out, "energy.png"))
+
+
+def energy_figure(report: dict, path: str) -> None:
+    """Per robot, at the lowest slope: the motors' work (elbow, tail) against where it went
+    (friction, impacts) as bars, the lift ``M g h`` as a marker (J, the whole replayed rollout)."""
+    import matplotlib  # noqa: PLC0415 (only when a figure is written)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    slope = min(report["slopes"])
+    rows = [(r["robot"], energy_totals(x), x["strides"]) for r in report["robots"] for x in r["results"]
+            if x["slope"] == slope and "energy" in x]
+    fig, ax = plt.subplots(figsize=(8.0, 0.4 * len(rows) + 1.4))
+    y = np.arange(len(rows))[::-1]
+    t = {k: np.array([row[1][k] for row in rows]) for k in ENERGY}
+    ax.barh(y, t["elbow"], color="#1f77b4", label="elbow work")
+    ax.barh(y, t["tail"], left=t["elbow"], color="#2ca02c", label="tail work")
+    ax.barh(y, t["friction"], color="#d62728", label="joint friction")
+    ax.barh(y, t["impact"], left=t["friction"], color="#ff7f0e", label="grasp impacts")
+    ax.plot(t["lift"], y, "kD", ms=5, label="lift M g h")
+    ax.set_yticks(y, [f"{name} ({k} strides)" for name, _, k in rows], fontsize=7)
+    ax.axvline(0, color="k", lw=0.8)
+    ax.set_xlabel("J over the replayed rollout (work in, losses out)")
+    ax.set_title(f"where the motors' work goes at {slope:g} rad", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.grid(alpha=0.25, axis="x")
+    fig.tight_layout()
+    tmp = f"{path}.tmp{os.getpid()}.png"
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
 
 
 def figure(report: dict, path: str) -> None:
