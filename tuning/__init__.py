@@ -15,7 +15,7 @@
 """
 
 from ._frontier import frontier, tail_of
-from ._frontier import energy_budget
+from ._frontier import energy_budget, energy_totals
 from ._frontier import energy_table as frontier_energy_table
 from ._frontier import table as frontier_table
 from ._objective import MARGIN_SCALE, STRIDE_SCALE, Task, candidate_params, evaluate, perturbations, progress, score
@@ -43,6 +43,7 @@ __all__ = [
     "frontier_energy_table",
     "frontier_table",
     "energy_budget",
+    "energy_totals",
     "gradient_tune",
     "gradients",
     "perturbations",

@@ -130,7 +130,7 @@ def energy_budget(path: str) -> dict:
                       else np.asarray(x), tr)
     robot = params.robot
     live = np.flatnonzero(tr.status == 0)  # samples while running (the rest repeat the end)
-    n = int(live[-1]) + 2 if live.size else 1
+    n = min(int(live[-1]) + 2, len(tr.t)) if live.size else 1
     t, q, dq, support, handhold, stride = (x[:n] for x in (tr.t, tr.q, tr.dq, tr.support, tr.handhold, tr.stride))
     tau = tr.tau[:n].reshape(n, -1)
     mass = sum(float(link.mass) for link in robot.links) + (0.0 if robot.tail is None else float(robot.tail.mass))
