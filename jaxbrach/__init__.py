@@ -48,7 +48,7 @@ from ._oscillator import Oscillator, oscillator
 from ._params_file import load_params, provenance_now, save_params
 from ._plot import animate_rollout, link_positions, plot_configurations, plot_panels
 from ._robustness import CRITERIA, robustness
-from ._robot import Chain, Link, Robot, chain, paper_robot, validate_robot
+from ._robot import Chain, Link, Robot, chain, paper_robot, validate_robot, without_friction
 from ._rollout import (
     FAILURES,
     SimConfig,
@@ -173,4 +173,5 @@ __all__ = [
     "validate_robot",
     "wilson",
     "with_parameters",
+    "without_friction",
 ]

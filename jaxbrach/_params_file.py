@@ -82,6 +82,11 @@ def _robot(robot: Robot) -> dict:
     return out
 
 
+def _infinite_default(field: dataclasses.Field) -> bool:
+    """Whether a field defaults to an infinity, which a file writes as ``null``."""
+    return isinstance(field.default, float) and not math.isfinite(field.default)
+
+
 def _kinded(table: dict, obj, where: str) -> dict:
     """A registered controller, tail law or world as ``{"kind": ..., field: value, ...}``: each
     dataclass field a number, or nested lists for its ``array_fields``; a field at an infinite
@@ -93,10 +98,9 @@ def _kinded(table: dict, obj, where: str) -> dict:
         if depth.get(f.name):
             out[f.name] = _list(value)
         else:
-            default = f.default if isinstance(f.default, float) and not math.isfinite(f.default) else None
             out[f.name] = _scalar(f"{where}.{f.name}", value)
-            if default is not None:
-                out[f.name] = _or_null(out[f.name], default)
+            if _infinite_default(f):
+                out[f.name] = _or_null(out[f.name], f.default)
     return out
 
 
@@ -307,7 +311,7 @@ def _kinded_reader(table: dict, every_field: bool = False):
         fields = {"kind": _required(_string)}
         for f in dataclasses.fields(cls):
             reader = _nested(depth[f.name]) if depth.get(f.name) else _number
-            if isinstance(f.default, float) and not math.isfinite(f.default):
+            if _infinite_default(f):
                 reader = _nullable(reader, f.default)
             fields[f.name] = (reader, every_field or f.default is dataclasses.MISSING)
         out = _object(fields)(value, where)

@@ -77,10 +77,13 @@ def paper_robot(*, friction: bool = True, tail: Link | None = None) -> Robot:
     heavy = Link(mass=3.499, inertia=0.090, length=0.5, com=0.414)
     light = Link(mass=1.232, inertia=0.033, length=0.5, com=0.5 - 0.333)
     robot = Robot(links=(heavy, light), tail=tail)
-    if not friction:
-        robot = dataclasses.replace(robot, wrist_viscous=0.0, wrist_coulomb=0.0, elbow_viscous=0.0,
-                                    elbow_coulomb=0.0, tail_viscous=0.0, tail_coulomb=0.0)
-    return robot
+    return robot if friction else without_friction(robot)
+
+
+def without_friction(robot: Robot) -> Robot:
+    """``robot`` with every joint's friction (wrists, elbow, tail) zero."""
+    return dataclasses.replace(robot, wrist_viscous=0.0, wrist_coulomb=0.0, elbow_viscous=0.0,
+                               elbow_coulomb=0.0, tail_viscous=0.0, tail_coulomb=0.0)
 
 
 class Chain(NamedTuple):

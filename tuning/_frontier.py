@@ -138,8 +138,7 @@ def energy_budget(path: str) -> dict:
     e = np.asarray(jax.vmap(lambda a, b, c: jb.energy(robot, a, b, c))(q, dq, support)) + mass * g * handhold[:, 1]
     power = tau[:, 0] * dq[:, 1] + (tau[:, 1] * dq[:, 2] if tau.shape[1] > 1 else 0.0)
     elbow_power = tau[:, 0] * dq[:, 1]
-    smooth = dataclasses.replace(robot, **{f: 0.0 for f in (
-        "wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "tail_viscous", "tail_coulomb")})
+    smooth = jb.without_friction(robot)
     friction = jax.vmap(lambda a, b, c: jb.bias(robot, a, b, c) - jb.bias(smooth, a, b, c))(q, dq, support)
     joint_power = -np.asarray(friction, np.float64) * dq  # (n, joints), W, <= 0
     strides = []
