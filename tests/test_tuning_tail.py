@@ -52,6 +52,24 @@ def test_tailed_result_replays_from_its_parameter_file(tmp_path):
     assert rec["objective"] == pytest.approx(float(tuning.score(TASK, again, jnp.float32(0.6))))
 
 
+def test_without_joint_friction_every_joint_is_frictionless_and_the_file_says_so(tmp_path):
+    friction = ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "tail_viscous", "tail_coulomb")
+    base = tuning.space("fl", 2, tail=TAIL)
+    free = tuning.space("fl", 2, tail=TAIL, joint_friction=False)
+    assert all(getattr(base.robot(), f) > 0 for f in friction if not f.startswith("tail"))
+    assert all(getattr(free.robot(), f) == 0 for f in friction)
+    assert free.robot().tail == base.robot().tail and free.robot().links == base.robot().links
+    # the default's fingerprint is the one checkpoints were written with before the option existed
+    assert "joint_friction" not in repr(base) and "joint_friction=False" in repr(free)
+    assert tuning.space("fl", 2, joint_friction=False).robot() == jb.without_friction(jb.paper_robot())
+    task = dataclasses.replace(TASK, space=free)
+    values = tuning.rounded(free, free.inverse(tuning.seed_values("fl", 2, tail=True)))
+    rec = tuning.record(task, values, 0.6, str(tmp_path / "free.json"))
+    assert jb.load_params(str(tmp_path / "free.json")).robot == free.robot()
+    again = tuning.replay(rec["replay"])
+    assert int(again.strides) == rec["strides"]
+
+
 def test_frontier_table_and_figure(tmp_path):
     rows = lambda made: [{"slope": s, "strides": 5 if ok else 2, "success": ok, "failure": "none" if ok else "multi_swing"}  # noqa: E731
                          for s, ok in zip((0.6, 0.9), made)]

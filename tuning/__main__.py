@@ -123,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: every tail of --tails)")
     p.add_argument("--frictionless", default="none", metavar="TAILS",
                    help="tails (as --tails) also run with a frictionless tail joint (default none)")
+    p.add_argument("--no-friction", action="store_true",
+                   help="every robot without friction in any joint (wrists, elbow, tail): a what-if")
     p.add_argument("--strides", type=int, default=5, help="consecutive strides from rest (default 5)")
     p.add_argument("--umax", type=float, default=5.0, help="N m, both motors' limit (default 5)")
     p.add_argument("--beam", type=int, default=32, help="curriculum beam (default %(default)s)")
@@ -213,7 +215,7 @@ def _frontier_command(args) -> int:
         jb.validate_robot(tail_robot(tail_of(mass, length), taken), f"tail {mass:g}x{length:g}")
     report = frontier(parse_slopes(args.slopes), tails, equal_mass=equal, frictionless=free, strides=args.strides,
                       u_max=args.umax, beam=args.beam, fan=args.fan, seed=args.seed, out=args.out,
-                      progress=not args.quiet)
+                      progress=not args.quiet, joint_friction=not args.no_friction)
     _print(report, _frontier.table(report) + "\n" + _frontier.energy_table(report), args.json)
     return 0
 

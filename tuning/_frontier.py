@@ -70,12 +70,13 @@ def _folder(label: str) -> str:
 
 
 def frontier(slopes, tails, *, equal_mass=(), frictionless=(), strides=5, u_max=5.0, beam=32, fan=128, seed=0, out=None,
-             progress=True, **sweep_options) -> dict:
+             progress=True, joint_friction=True, **sweep_options) -> dict:
     """Tune every robot on every slope (rad) with the same nominal budget; the JSON-ready report.
 
     ``tails``: ``[(mass, length)]`` (kg, m), each added to the robot; ``equal_mass``: tails
     (the same form) also run with their mass taken from the links; ``frictionless``: tails also
-    run with a frictionless joint. Per robot: per slope the replayed strides, success, parameter
+    run with a frictionless joint; ``joint_friction=False``: every robot without friction in any
+    joint (a what-if: whether friction is what stops the climb). Per robot: per slope the replayed strides, success, parameter
     file (``OUT/ROBOT/params/nominal-slope-X.json``) and its :func:`energy_budget`, and
     ``frontier``: the steepest slope with a success (``None`` if none). Each robot's sweep resumes from its checkpoints.
     ``sweep_options`` (e.g. ``restarts``, ``iterations``, ``duration``) go to every robot's
@@ -84,14 +85,14 @@ def frontier(slopes, tails, *, equal_mass=(), frictionless=(), strides=5, u_max=
     out = os.path.join("out", "frontier") if out is None else out
     slopes = [float(s) for s in slopes]
     report = {"slopes": slopes, "strides": strides, "u_max": u_max, "beam": beam, "fan": fan, "seed": seed,
-              "gyration": GYRATION, "robots": []}
+              "gyration": GYRATION, "joint_friction": bool(joint_friction), "robots": []}
     t0 = time.perf_counter()
     for label, tail, equal, friction in _robots(tails, equal_mass, frictionless):
         if progress:
             print(f"frontier: {label}", flush=True)
         r = sweep(slopes, u_max=u_max, strides=strides, robust="none", compare=False, holdout=0, seed=seed,
                   out=os.path.join(out, _folder(label)), beam=beam, fan=fan, progress=progress, tail=tail,
-                  equal_mass=equal, tail_friction=friction, **sweep_options)
+                  equal_mass=equal, tail_friction=friction, joint_friction=joint_friction, **sweep_options)
         rows = [{"slope": x["slope"], "strides": x["strides"], "success": x["success"], "failure": x["failure"],
                  "max_abs_torque": x["max_abs_torque"], "max_abs_tail_torque": x.get("max_abs_tail_torque"),
                  "mean_stride": x["mean_stride"], "params_file": x["params_file"], "replay": x["replay"],
@@ -189,6 +190,11 @@ def energy_totals(row: dict) -> dict:
             "elbow_joint": -float(joints[1]) / work if len(joints) > 1 and work > 0 else float("nan")}
 
 
+def _percent(share: float) -> str:
+    """``0.71`` -> ``"71%"``; a share that rounds to zero (a robot without friction) is ``"0%"``, not ``"-0%"``."""
+    return f"{0.0 if abs(share) < 0.005 else share:.0%}"
+
+
 def energy_table(report: dict) -> str:
     """Markdown: per robot and slope, where the energy went over the whole replayed rollout (J)."""
     lines = ["| robot | slope | strides | elbow work | tail work | friction | impacts | lift M g h | "
@@ -199,9 +205,14 @@ def energy_table(report: dict) -> str:
                 continue
             t = energy_totals(x)
             lines.append(f"| {r['robot']} | {x['slope']:g} | {x['strides']} | {t['elbow']:.1f} | {t['tail']:.1f} | "
-                         f"{t['friction']:.1f} | {t['impact']:.1f} | {t['lift']:.1f} | {t['lost']:.0%} | "
-                         f"{t['elbow_joint']:.0%} |")
+                         f"{t['friction']:.1f} | {t['impact']:.1f} | {t['lift']:.1f} | {_percent(t['lost'])} | "
+                         f"{_percent(t['elbow_joint'])} |")
     return "\n".join(lines) + "\n"
+
+
+def _friction_note(report: dict) -> str:
+    """A figure title's mark of a run without joint friction (empty for the paper's robot)."""
+    return "" if report.get("joint_friction", True) else "; no joint friction"
 
 
 def write(report: dict, out: str) -> None:
@@ -237,7 +248,7 @@ def energy_figure(report: dict, path: str) -> None:
     ax.set_yticks(y, [f"{name} ({k} strides)" for name, _, k in rows], fontsize=7)
     ax.axvline(0, color="k", lw=0.8)
     ax.set_xlabel("J over the replayed rollout (work in, losses out)")
-    ax.set_title(f"where the motors' work goes at {slope:g} rad", fontsize=9)
+    ax.set_title(f"where the motors' work goes at {slope:g} rad{_friction_note(report)}", fontsize=9)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.25, axis="x")
     fig.tight_layout()
@@ -279,7 +290,8 @@ def figure(report: dict, path: str) -> None:
     ax.set_ylabel(f"steepest slope with {report['strides']} strides (rad)")
     ax.set_ylim(floor - 0.05, max(report["slopes"]) + 0.05)
     ax.set_title(f"tuned with the same budget (beam {report['beam']} x fan {report['fan']}); "
-                 f"dotted: none of {', '.join(f'{s:g}' for s in report['slopes'])} rad", fontsize=8)
+                 f"dotted: none of {', '.join(f'{s:g}' for s in report['slopes'])} rad{_friction_note(report)}",
+                 fontsize=8)
     ax.legend(fontsize=7, loc="best")
     ax.grid(alpha=0.25)
     fig.tight_layout()

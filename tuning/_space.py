@@ -61,15 +61,20 @@ def seed_values(controller: str, stages: int, tail: bool = False) -> dict[str, n
     return values
 
 
-def tail_robot(tail, equal_mass: bool = False, friction=None) -> jb.Robot:
+def tail_robot(tail, equal_mass: bool = False, friction=None, joint_friction: bool = True) -> jb.Robot:
     """The paper's robot with a tail ``(mass, inertia, length, com)`` (kg, kg m^2, m, m from the
     pivot); ``equal_mass``: the links' masses and inertias scaled by ``(M - m_tail) / M`` (``M``
     the two links' mass), so the robot weighs what the two-link robot does; ``friction``: the
     tail joint's ``(viscous, coulomb)`` (N m s/rad, N m; default the paper robot's, the elbow's).
-    ``None``: no tail."""
+    ``None``: no tail. ``joint_friction=False``: no friction in any joint (wrists, elbow, tail;
+    :func:`jaxbrach.without_friction`), a what-if for a robot with frictionless drives."""
     robot = jb.paper_robot()
-    if tail is None:
-        return robot
+    if tail is not None:
+        robot = _with_tail(robot, tail, equal_mass, friction)
+    return robot if joint_friction else jb.without_friction(robot)
+
+
+def _with_tail(robot: jb.Robot, tail, equal_mass: bool, friction) -> jb.Robot:
     if friction is not None:
         robot = dataclasses.replace(robot, tail_viscous=float(friction[0]), tail_coulomb=float(friction[1]))
     mass, inertia, length, com = (float(x) for x in tail)
@@ -100,6 +105,7 @@ class Space:
             (:data:`TAIL_SCHEDULE`, per stride) and gains (:data:`TAIL_GAINS`) are parameters too.
         equal_mass: the tail's mass is taken from the links (:func:`tail_robot`).
         tail_friction: the tail joint's ``(viscous, coulomb)``, or ``None`` for the default.
+        joint_friction: ``False``: no friction in any joint (see :func:`tail_robot`).
     """
 
     controller: str
@@ -109,10 +115,13 @@ class Space:
     tail: tuple[float, float, float, float] | None = None
     equal_mass: bool = False
     tail_friction: tuple[float, float] | None = None
+    joint_friction: bool = True
 
     def __repr__(self) -> str:
-        # tail_friction shows only when set, so checkpoints fingerprinted before it existed stay valid
-        shown = [f.name for f in dataclasses.fields(self) if f.name != "tail_friction" or self.tail_friction is not None]
+        # fields added later show only when not at their default, so checkpoints fingerprinted
+        # before they existed stay valid
+        later = {"tail_friction": None, "joint_friction": True}
+        shown = [f.name for f in dataclasses.fields(self) if f.name not in later or getattr(self, f.name) != later[f.name]]
         return f"{type(self).__qualname__}({', '.join(f'{n}={getattr(self, n)!r}' for n in shown)})"
 
     @property
@@ -126,7 +135,7 @@ class Space:
         return SCHEDULE + (TAIL_SCHEDULE if self.tail is not None else ())
 
     def robot(self) -> jb.Robot:
-        return tail_robot(self.tail, self.equal_mass, self.tail_friction)
+        return tail_robot(self.tail, self.equal_mass, self.tail_friction, self.joint_friction)
 
     @property
     def feedback(self) -> bool:
@@ -204,14 +213,15 @@ class Space:
 
 
 def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = None, feedback: bool = False,
-          tail=None, equal_mass: bool = False, tail_friction=None) -> Space:
+          tail=None, equal_mass: bool = False, tail_friction=None, joint_friction: bool = True) -> Space:
     """A :class:`Space` for ``controller``; default: tune every gain and the whole schedule.
 
     ``fixed`` gives the values of what is not tuned (default: the seed's hand-tuned ones);
     ``feedback`` adds the stride feedback's gain (its coordinates come last). ``tail``
     ``(mass, inertia, length, com)``: the robot has a tail, and its law is tuned too (by default);
     ``equal_mass`` takes the tail's mass from the links; ``tail_friction`` ``(viscous, coulomb)``
-    sets the tail joint's friction (default: the elbow's).
+    sets the tail joint's friction (default: the elbow's); ``joint_friction=False`` removes every
+    joint's friction.
     """
     if controller not in CONTROLLERS:
         raise jb.InputError(f"controller={controller!r} is not one of: {', '.join(CONTROLLERS)}")
@@ -237,7 +247,8 @@ def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = Non
         base.update({k: np.broadcast_to(np.asarray(v, float), np.shape(base[k])) for k, v in fixed.items()})
     frozen = tuple((k, tuple(float(x) for x in np.atleast_1d(v))) for k, v in base.items() if k not in tuned)
     return Space(controller=controller, stages=int(stages), tuned=tuned + ((GAIN,) if feedback else ()), fixed=frozen,
-                 tail=tail, equal_mass=bool(equal_mass), tail_friction=tail_friction)
+                 tail=tail, equal_mass=bool(equal_mass), tail_friction=tail_friction,
+                 joint_friction=bool(joint_friction))
 
 
 def open_loop(sp: Space) -> Space:

@@ -97,7 +97,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
           restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=DEFAULT_ROBUST, samples=64, cvar=1.0,
           generations=16, population=32, feedback=False, compare=True, holdout=1000, holdout_seed=None, file_dt=1e-3, seed=0, out=None,
           init=None, max_swings=1, search="curriculum", beam=32, fan=128, devices=None, progress=True,
-          tail=None, equal_mass=False, tail_friction=None) -> dict:
+          tail=None, equal_mass=False, tail_friction=None, joint_friction=True) -> dict:
     """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
 
     ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.5 s`` per
@@ -131,6 +131,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     ``u_max``; ``equal_mass`` takes the tail's mass from the links (see
     :func:`~tuning._space.tail_robot`), ``tail_friction`` ``(viscous, coulomb)`` sets the tail
     joint's friction (default: the elbow's). Stride feedback is not available with a tail.
+    ``joint_friction=False`` tunes the robot without friction in any joint (a what-if).
     """
     if search not in ("curriculum", "global"):
         raise InputError(f"search={search!r} is not one of: curriculum, global")
@@ -149,7 +150,8 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     # the protocol's sizes checked on the task's scenario at every slope, before anything compiles
     if tail is not None and feedback:
         raise InputError("stride feedback is not supported for a robot with a tail yet (drop --feedback)")
-    probe = Task(space=space(controller, stages, tail=tail, equal_mass=equal_mass, tail_friction=tail_friction), strides=strides,
+    probe = Task(space=space(controller, stages, tail=tail, equal_mass=equal_mass, tail_friction=tail_friction,
+                             joint_friction=joint_friction), strides=strides,
                  duration=duration, u_max=u_max, dt=dt, max_swings=max_swings).validate()
     for slope in slopes:
         jb.Study(scenario=probe.scenario(float(slope)), n=1, design="random", axes=protocol).validate()
@@ -165,7 +167,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     for arm in arms:
         arm_axes = () if arm == "nominal" else protocol
         task = Task(space=space(controller, stages, feedback=arm == "feedback", tail=tail, equal_mass=equal_mass,
-                                tail_friction=tail_friction),
+                                tail_friction=tail_friction, joint_friction=joint_friction),
                     strides=strides, duration=duration,
                     u_max=u_max, dt=dt, robust=arm_axes, samples=samples if arm_axes else 0,
                     cvar=cvar if arm_axes else 1.0, max_swings=max_swings).validate()
@@ -246,6 +248,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
                  "tail": None if tail is None else dict(zip(("mass", "inertia", "length", "com"), map(float, tail))),
                  "equal_mass": bool(equal_mass),
                  "tail_friction": None if tail_friction is None else [float(x) for x in tail_friction],
+                 "joint_friction": bool(joint_friction),
                  "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)"},
         "out": out,
     }
