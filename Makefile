@@ -20,8 +20,10 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python -m jaxbrach.demo --out out
 
+# the suite on TEST_WORKERS processes (pytest-xdist; tests/conftest.py groups the tests by module)
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
 notebooks: $(STAMP)
 	$(BIN)/python notebooks/execute.py

@@ -9,7 +9,8 @@ pure functions of a chain (the robot ordered from the handhold) and the state:
 * ``acceleration(terms, tau)``: ``qdd`` for the motor torques ``tau`` (N m);
 * ``points(c, q)``: positions relative to the handhold (at least ``elbow`` and ``gripper``);
 * ``strikers(p)``: the points besides the elbow that must not rise through the member;
-* ``tail_state(c, q, dq)`` (bodies with a tail): the tail's absolute angle (rad) and rate (rad/s);
+* ``tail_observation(c, terms, q, dq)`` (bodies with a tail): what the tail law sees
+  (:class:`~jaxbrach.TailObservation`: the tail's absolute angle and rate, the swing's rate, the energy);
 * ``impact(c_old, c_new, q, dq)``, ``swap(q, dq)``: the grasp's plastic impact and role swap;
 * ``energy(c, q, dq)``, ``mass_matrix(c, q)``.
 
@@ -23,6 +24,7 @@ import jax.numpy as jnp
 
 from . import _dynamics as dyn
 from . import _tail
+from ._controllers import TailObservation
 from ._robot import Robot, chain
 
 
@@ -75,8 +77,10 @@ class Tailed:
         return (p.tail_tip,)
 
     @staticmethod
-    def tail_state(c, q, dq):
-        return _tail.absolute_angles(c, q)[2], _tail.absolute_rates(c, dq)[2]
+    def tail_observation(c, terms, q, dq) -> TailObservation:
+        """What the tail law sees (:class:`~jaxbrach.TailObservation`), from ``terms`` at ``q, dq``."""
+        return TailObservation(angle=_tail.absolute_angles(c, q)[2], rate=_tail.absolute_rates(c, dq)[2],
+                               theta_rate=dq[0] + 0.5 * dq[1], energy=_tail.energy_from_terms(c, terms, q, dq))
 
 
 def body_of(robot: Robot):

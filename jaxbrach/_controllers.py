@@ -4,13 +4,13 @@ All controllers read the shared model terms of the current state (the body's ``t
 :mod:`jaxbrach._body`), so the model is evaluated once per RK4 stage for both the plant and the
 controller (unless the controller is given a model of its own, as in model-error studies). Gains
 are pytree leaves, so they batch under ``vmap`` and differentiate. A robot with a tail adds a
-tail law (:class:`PhaseLockedTail`) beside the elbow controller.
+tail law (:class:`PhaseLockedTail`, :class:`EnergyPumpingTail`) beside the elbow controller.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar, Protocol
+from typing import ClassVar, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -133,9 +133,46 @@ TAIL_LAWS: dict[str, type] = {}
 
 def register_tail_law(cls: type) -> type:
     """Make the tail-law class ``cls`` known under ``cls.kind``: a dataclass with
-    ``torque(angle, rate, stride, setting, clock)`` and ``validate(name)``; returns ``cls``."""
+    ``torque(obs, stride, setting, clock)`` (``obs`` a :class:`TailObservation`) and
+    ``validate(name)``; returns ``cls``."""
     return register(TAIL_LAWS, cls, "tail law", ("torque", "validate"))
 
+
+class TailObservation(NamedTuple):
+    """What a tail law sees at one state (scalars; the body computes it from the terms the elbow
+    controller uses, so a controller given a model of its own sees that model's energy).
+
+    ``angle``, ``rate``: the tail's absolute angle (rad from the downward vertical,
+    counter-clockwise) and rate (rad/s); ``theta_rate``: the swing's phase rate
+    ``theta1' + theta2'/2`` (rad/s, the oscillator's variable); ``energy``: the robot's mechanical
+    energy ``T + V`` (J, potential zero at the handhold's height, as :func:`jaxbrach.energy`).
+    """
+
+    angle: jax.Array
+    rate: jax.Array
+    theta_rate: jax.Array
+    energy: jax.Array
+
+
+def _stride_entries(law, stride, fields):
+    """Entry ``min(stride, S - 1)`` of each per-stride field of ``law``."""
+    k = jnp.minimum(stride, jnp.shape(getattr(law, fields[0]))[-1] - 1)
+    return tuple(jnp.asarray(getattr(law, f))[k] for f in fields)
+
+
+def _validate_schedule(law, name: str):
+    """A tail law's per-stride fields (``array_fields``): finite arrays of one length S >= 1; its
+    other fields: positive gains."""
+    fields = tuple(law.array_fields)
+    gains = [f.name for f in dataclasses.fields(law) if f.name not in law.array_fields]
+    shapes = {np.shape(getattr(law, f))[-1:] for f in fields}
+    if len(shapes) != 1 or shapes == {()}:
+        raise InputError(f"{name}: {', '.join(fields)} must be arrays of one length S >= 1")
+    for field in fields:
+        check_finite(f"{name}.{field}", getattr(law, field))
+    for gain in gains:
+        check_positive(f"{name}.{gain}", getattr(law, gain))
+    return law
 
 
 @register_tail_law
@@ -168,35 +205,75 @@ class PhaseLockedTail:
     kp: jax.Array | float = 20.0
     kd: jax.Array | float = 2.0
 
-    def torque(self, angle, rate, stride, setting: Stride, clock):
-        """Tail torque (N m) for the tail's absolute ``angle`` (rad) and ``rate`` (rad/s) at
-        ``clock`` s into stride ``stride`` (int) with oscillator ``setting``."""
-        k = jnp.minimum(stride, jnp.shape(self.amplitude)[-1] - 1)
-        amplitude, phase, offset = (jnp.asarray(x)[k] for x in (self.amplitude, self.phase, self.offset))
+    def torque(self, obs: TailObservation, stride, setting: Stride, clock):
+        """Tail torque (N m) at ``clock`` s into stride ``stride`` (int) with oscillator ``setting``."""
+        amplitude, phase, offset = _stride_entries(self, stride, ("amplitude", "phase", "offset"))
         (sin_p,), (cos_p,) = sincos(setting.omega * clock + phase)
         beta = offset + amplitude * sin_p
         dbeta = amplitude * setting.omega * cos_p
-        return self.kp * wrap_angle(beta - angle) + self.kd * (dbeta - rate)
+        return self.kp * wrap_angle(beta - obs.angle) + self.kd * (dbeta - obs.rate)
 
     def validate(self, name: str):
-        shapes = {np.shape(x)[-1:] for x in (self.amplitude, self.phase, self.offset)}
-        if len(shapes) != 1 or shapes == {()}:
-            raise InputError(f"{name}: amplitude, phase and offset must be arrays of one length S >= 1")
-        for field in ("amplitude", "phase", "offset"):
-            check_finite(f"{name}.{field}", getattr(self, field))
-        check_positive(f"{name}.kp", self.kp)
-        check_positive(f"{name}.kd", self.kd)
-        return self
+        return _validate_schedule(self, name)
 
 
+@register_tail_law
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class EnergyPumpingTail:
+    """Tail motor pumping the swing's energy towards a per-stride target (energy feedback).
+
+    ``tau = pump_k tanh((target_k - E) / band) theta' + kp wrap(offset_k - phi3) - kd phi3'``:
+    ``E`` the robot's mechanical energy (J, potential zero at the handhold), ``theta'`` the
+    swing's phase rate ``theta1' + theta2'/2`` (rad/s), ``phi3, phi3'`` the tail's absolute angle
+    and rate (see :class:`TailObservation`). Stride ``k`` uses entry ``min(k, S - 1)`` of the
+    ``(S,)`` arrays ``pump`` (N m s/rad, signed), ``target`` (J) and ``offset`` (rad);
+    ``band`` (J), ``kp`` (N m/rad), ``kd`` (N m s/rad) are positive scalars.
+
+    Why this law: the tail's motor pushes link 0 back with the opposite torque, so a torque in
+    phase with the swing's rate (``pump`` of the right sign) adds to the arm's swing what it takes
+    from the tail, the Åström–Furuta energy-pumping law with the tail as the reaction mass; the
+    energy error makes it stop pumping once the swing has the energy its stride needs (a target
+    per stride: each starts from another state) and brake when it has too much, and
+    the PD term keeps the tail near ``offset`` instead of winding up. Unlike
+    :class:`PhaseLockedTail` it follows the swing's state, not the clock: it is the energy
+    feedback a phase-locked reference lacks.
+    """
+
+    kind: ClassVar[str] = "energy-pumping"
+    array_fields: ClassVar[dict] = {"pump": 1, "target": 1, "offset": 1}  # per stride
+    pump: jax.Array
+    target: jax.Array
+    offset: jax.Array
+    band: jax.Array | float = 1.0
+    kp: jax.Array | float = 20.0
+    kd: jax.Array | float = 2.0
+
+    def torque(self, obs: TailObservation, stride, setting: Stride, clock):
+        """Tail torque (N m) for the observation ``obs`` in stride ``stride`` (int)."""
+        pump, target, offset = _stride_entries(self, stride, ("pump", "target", "offset"))
+        shortfall = jnp.tanh((target - obs.energy) / self.band)
+        return pump * shortfall * obs.theta_rate + self.kp * wrap_angle(offset - obs.angle) - self.kd * obs.rate
+
+    def validate(self, name: str):
+        return _validate_schedule(self, name)
+
+
+def _schedules(*values):
+    """Scalars or per-stride sequences as float arrays broadcast to one length S."""
+    arrays = [jnp.atleast_1d(jnp.asarray(x, dtype=float)) for x in values]
+    length = max(x.shape[-1] for x in arrays)
+    return [jnp.broadcast_to(x, x.shape[:-1] + (length,)) for x in arrays]
 
 
 def tail_law(amplitude, phase=0.0, offset=0.0, kp=20.0, kd=2.0) -> PhaseLockedTail:
     """A :class:`PhaseLockedTail` from scalars or per-stride sequences (broadcast to one length)."""
-    a, p, o = (jnp.atleast_1d(jnp.asarray(x, dtype=float)) for x in (amplitude, phase, offset))
-    length = max(a.shape[-1], p.shape[-1], o.shape[-1])
-    a, p, o = (jnp.broadcast_to(x, x.shape[:-1] + (length,)) for x in (a, p, o))
-    return PhaseLockedTail(a, p, o, kp, kd)
+    return PhaseLockedTail(*_schedules(amplitude, phase, offset), kp, kd)
+
+
+def energy_tail_law(pump, target, offset=0.0, band=1.0, kp=20.0, kd=2.0) -> EnergyPumpingTail:
+    """An :class:`EnergyPumpingTail` from scalars or per-stride sequences (broadcast to one length)."""
+    return EnergyPumpingTail(*_schedules(pump, target, offset), band, kp, kd)
 
 
 def validate_tail_law(law, name: str = "tail_controller"):

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import _dynamics as dyn
 from ._body import body_of
-from ._controllers import Controller, PhaseLockedTail, limit_torque, validate_controller, validate_tail_law
+from ._controllers import Controller, EnergyPumpingTail, PhaseLockedTail, limit_torque, validate_controller, validate_tail_law
 from ._integrate import dense_state, hermite_peak, locate_crossing, rk4_stages
 from ._masked import where_any
 from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
@@ -154,7 +154,8 @@ class SimParams:
             the controller runs in continuous time).
         feedback: stride-to-stride feedback on the oscillator setting (``None``: the open-loop
             schedule); see :class:`~jaxbrach.StrideFeedback`.
-        tail_controller: the tail motor's law (:class:`~jaxbrach.PhaseLockedTail`) for a robot
+        tail_controller: the tail motor's law (:class:`~jaxbrach.PhaseLockedTail`,
+            :class:`~jaxbrach.EnergyPumpingTail`, or a registered one) for a robot
             with a tail (``None``: a passive tail, no tail torque); must be ``None`` without one.
         tail_u_max: N m, tail torque limit (``inf`` for none).
     """
@@ -167,7 +168,7 @@ class SimParams:
     model: Robot | None = None
     disturbance: Disturbance | None = None
     feedback: StrideFeedback | None = None
-    tail_controller: PhaseLockedTail | None = None
+    tail_controller: PhaseLockedTail | EnergyPumpingTail | None = None
     tail_u_max: jax.Array | float = float("inf")
 
 
@@ -460,7 +461,8 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
             return limit_torque(control(terms, q, dq, clock), params.u_max, config.smooth_limit)
         law = params.tail_controller
         tau_tail = (jnp.zeros_like(q[0]) if law is None else limit_torque(
-            law.torque(*body.tail_state(c, q, dq), s.stride, s.setting, clock), params.tail_u_max, config.smooth_limit))
+            law.torque(body.tail_observation(c if c_model is None else c_model, terms, q, dq), s.stride, s.setting,
+                       clock), params.tail_u_max, config.smooth_limit))
         tau = limit_torque(control(terms, q, dq, clock, tau_tail), params.u_max, config.smooth_limit)
         return jnp.stack([tau, tau_tail])
 

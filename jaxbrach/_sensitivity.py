@@ -36,7 +36,7 @@ from ._oscillator import Oscillator
 from ._rollout import SimConfig, SimParams, as_state_array, elbow_peak, rollout, validate
 
 OSCILLATOR_FIELDS = tuple(f.name for f in dataclasses.fields(Oscillator))  # alpha0, nu0, omega
-TAIL_PREFIX = "tail_"  # a tail law's fields as parameters: tail_amplitude, tail_phase, tail_offset, tail_kp, tail_kd
+TAIL_PREFIX = "tail_"  # a tail law's fields as parameters: tail_amplitude, ..., tail_kp (tail_pump, ... for energy pumping)
 
 
 class Quantities(NamedTuple):
@@ -77,7 +77,7 @@ def _tail_names(params: SimParams) -> tuple[str, ...]:
 
 def parameter_names(params: SimParams) -> tuple[str, ...]:
     """Names :func:`with_parameters` accepts: the controller's gains, the oscillator's, then a
-    tail law's (prefixed ``tail_``; its amplitude, phase and offset are per-stride schedules)."""
+    tail law's (prefixed ``tail_``; its per-stride fields, e.g. amplitude or pump, are schedules)."""
     return tuple(f.name for f in dataclasses.fields(params.controller)) + OSCILLATOR_FIELDS + _tail_names(params)
 
 

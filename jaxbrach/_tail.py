@@ -190,7 +190,11 @@ def tail_points(c: TailChain, q) -> TailPoints:
 
 def energy(c: TailChain, q, dq):
     """Mechanical energy ``T + V`` (J), potential zero at the handhold height."""
-    t = tail_terms(c, q, jnp.zeros_like(dq))
+    return energy_from_terms(c, tail_terms(c, q, jnp.zeros_like(dq)), q, dq)
+
+
+def energy_from_terms(c: TailChain, t: TailTerms, q, dq):
+    """:func:`energy` from the terms ``t`` already evaluated at ``q`` (``M`` does not depend on ``dq``)."""
     m_dq = jnp.stack([t.m11 * dq[0] + t.m12 * dq[1] + t.m13 * dq[2],
                       t.m12 * dq[0] + t.m22 * dq[1] + t.m23 * dq[2],
                       t.m13 * dq[0] + t.m23 * dq[1] + t.m33 * dq[2]])

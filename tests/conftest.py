@@ -89,3 +89,16 @@ def rk4_energy_run(robot, q0, dq0, support, tau, dt=1e-3, steps=10_000):
     y0 = jnp.concatenate([q0, dq0])
     y1, _ = jax.lax.scan(rk4, y0, None, length=steps)
     return jb.energy(robot, y0[:n], y0[n:], support), jb.energy(robot, y1[:n], y1[n:], support), y1
+
+
+def pytest_collection_modifyitems(config, items):
+    """Groups for pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``): a test module is one
+    group, so its module-scoped set-up compiles once on one worker; each notebook is a group of
+    its own (they are independent and the longest tests). The notebooks are collected first, so
+    the longest work starts first and the other worker takes the modules meanwhile."""
+    notebooks = "tests/test_notebooks.py"
+    for item in items:
+        module = item.nodeid.split("::")[0]
+        alone = module == notebooks and "quick_mode" in item.nodeid
+        item.add_marker(pytest.mark.xdist_group(item.nodeid if alone else module))
+    items.sort(key=lambda item: not item.nodeid.startswith(notebooks))

@@ -149,6 +149,23 @@ def test_tail_round_trips_as_version_2_and_two_link_files_stay_version_1(tmp_pat
         jb.load_params(tmp_path / "bad.json")
 
 
+def test_energy_pumping_tail_law_round_trips_and_names_a_missing_field(tmp_path):
+    tail = jb.Link(mass=0.3, inertia=0.00075, length=0.5, com=0.5)
+    law = jb.energy_tail_law([1.5, -0.5], [-20.0, -15.5], [0.1, 0.0], band=0.7, kp=15.0, kd=1.2)
+    sc = jb.scenario("climb-fl").replace(robot=jb.paper_robot(tail=tail), tail_controller=law, tail_u_max=5.0,
+                                         q0=(0.0, 0.0, 0.0))
+    jb.save_params(tmp_path / "energy.json", sc)
+    doc = json.loads((tmp_path / "energy.json").read_text())
+    assert doc["tail_controller"] == {"kind": "energy-pumping", "pump": [1.5, -0.5], "target": [-20.0, -15.5],
+                                      "offset": [0.1, 0.0], "band": 0.7, "kp": 15.0, "kd": 1.2}
+    back = jb.load_params(tmp_path / "energy.json")
+    assert type(back.tail_controller) is jb.EnergyPumpingTail and same(back.params(), sc.params())
+    del doc["tail_controller"]["target"]
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(jb.InputError, match="tail_controller.target"):
+        jb.load_params(tmp_path / "bad.json")
+
+
 def test_save_refuses_what_a_file_cannot_hold(tmp_path):
     sc = jb.scenario("climb-fl")
     cases = [

@@ -122,6 +122,29 @@ def test_energy_matches_lagrangian_and_power_balance(support):
     np.testing.assert_allclose(rate, tau[:, 0] * dq[:, 1] + tau[:, 1] * dq[:, 2], rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.parametrize("support", [0, 1])
+def test_tail_observation_against_the_bodies(support):
+    # what a tail law sees, from the evaluated terms, against the bodies' own positions and velocities
+    robot = jb.paper_robot(tail=TAILS[0])
+
+    @jax.jit
+    @jax.vmap
+    def both(q, dq):
+        c = jb.tail_chain(robot, support)
+        obs = jb.Tailed.tail_observation(c, jb.Tailed.terms(c, q, dq), q, dq)
+        masses, inertias, pos, vel, rate = _motion(robot, support, q, dq)
+        energy = (0.5 * jnp.sum(masses * jnp.sum(vel**2, axis=1)) + 0.5 * jnp.sum(inertias * rate**2)
+                  + robot.gravity * jnp.sum(masses * pos[:, 1]))
+        return obs, energy, _bodies(robot, q, support)[2][3], rate[2]
+
+    q, dq, _ = _states(30, 11 + support)
+    obs, energy, angle, rate = both(q, dq)
+    np.testing.assert_allclose(obs.energy, energy, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.cos(obs.angle - angle), 1.0, atol=1e-12)
+    np.testing.assert_allclose(obs.rate, rate, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(obs.theta_rate, dq[:, 0] + 0.5 * dq[:, 1], rtol=1e-12)
+
+
 def test_energy_conserved_along_a_trajectory():
     robot = jb.paper_robot(tail=TAILS[1], friction=False)
     q0, dq0 = jnp.array([0.4, -0.8, 1.2]), jnp.array([1.5, -2.0, 3.0])

@@ -112,6 +112,15 @@ def test_tailed_inputs_validated_before_compiling():
     with pytest.raises(jb.InputError, match="tail_controller.amplitude"):
         bad = dataclasses.replace(LAW, amplitude=jnp.array([np.nan, 0.1]))
         jb.simulate(sc.config, dataclasses.replace(params, tail_controller=bad), np.zeros(3))
+    energy = jb.energy_tail_law(pump=[1.0, -1.0], target=-20.0)
+    with pytest.raises(jb.InputError, match="tail_controller.band=-1"):
+        jb.simulate(sc.config, dataclasses.replace(params, tail_controller=dataclasses.replace(energy, band=-1.0)), np.zeros(3))
+    with pytest.raises(jb.InputError, match="tail_controller.target"):
+        bad = dataclasses.replace(energy, target=jnp.array([-20.0, np.inf]))
+        jb.simulate(sc.config, dataclasses.replace(params, tail_controller=bad), np.zeros(3))
+    with pytest.raises(jb.InputError, match="pump, target, offset must be arrays of one length"):
+        bad = dataclasses.replace(energy, offset=jnp.zeros(3))
+        jb.simulate(sc.config, dataclasses.replace(params, tail_controller=bad), np.zeros(3))
     with pytest.raises(jb.InputError, match="tail_u_max=0"):
         jb.simulate(sc.config, dataclasses.replace(params, tail_u_max=0.0), np.zeros(3))
     with pytest.raises(jb.InputError, match="disturbance: .* not supported for a robot with a tail"):
@@ -150,6 +159,46 @@ def test_tail_law_parameters_in_the_sensitivity_api():
     np.testing.assert_allclose(sens.jacobian.grasp_times[0, 0], fd, rtol=1e-4)
     with pytest.raises(jb.InputError, match="'tail_kp' is not a parameter"):
         jb.jacobian(config, sc.params(), jnp.zeros(2), ("tail_kp",))
+
+
+def test_energy_pumping_torque_follows_the_energy_error():
+    # tau = pump tanh((target - E)/band) theta' + kp wrap(offset - phi3) - kd phi3', stride by stride
+    law = jb.energy_tail_law(pump=[2.0, -1.5], target=[-20.0, -10.0], offset=[0.1, -0.2], band=0.5, kp=12.0, kd=1.5)
+    setting = jb.scenario("climb-fl").oscillator  # unused by this law: it follows the state, not the clock
+    for stride, (pump, target, offset) in enumerate([(2.0, -20.0, 0.1), (-1.5, -10.0, -0.2), (-1.5, -10.0, -0.2)]):
+        for energy in (target - 5.0, target, target + 0.3):
+            obs = jb.TailObservation(angle=0.3 + 2 * np.pi, rate=-0.7, theta_rate=1.9, energy=energy)
+            want = pump * np.tanh((target - energy) / 0.5) * 1.9 + 12.0 * (offset - 0.3) + 1.5 * 0.7
+            got = law.torque(obs, jnp.asarray(stride), setting, 0.4)
+            np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def test_energy_law_without_pumping_is_the_phase_locked_law_at_zero_amplitude():
+    # with pump = 0 both laws are the same PD on the tail's absolute angle: same rollout
+    sc = jb.scenario("climb-fl")  # first grasp at about 2.5 s
+    config = dataclasses.replace(sc.config, duration=3.0)
+    held = jb.tail_law(amplitude=0.0, phase=0.4, offset=[0.3, -0.2], kp=11.0, kd=0.7)
+    pumped = jb.energy_tail_law(pump=0.0, target=-12.0, offset=[0.3, -0.2], band=0.8, kp=11.0, kd=0.7)
+    a, b = (jb.simulate(config, _tailed(sc.params(), law=law), np.zeros(3)) for law in (held, pumped))
+    assert int(a.strides) >= 1
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+
+
+def test_gradient_through_the_energy_law_matches_finite_differences():
+    # the first grasp time against the pump gain and the energy target: forward mode against central FD
+    sc = jb.scenario("climb-fl")
+    config = dataclasses.replace(sc.config, duration=3.0)
+    params = _tailed(sc.params(), law=jb.energy_tail_law(1.0, -27.0, 0.0, 1.0, 20.0, 2.0))
+    assert jb.parameter_names(params)[-6:] == ("tail_pump", "tail_target", "tail_offset", "tail_band", "tail_kp",
+                                               "tail_kd")
+    sens = jb.jacobian(config, params, jnp.zeros(3), ("tail_pump", "tail_target"))
+    assert np.isfinite(float(sens.values.grasp_times[0]))
+    f = jax.jit(lambda theta: jb.rollout(config, jb.with_parameters(params, theta), jnp.zeros(3)).grasp_times[0])
+    for j, (name, x, h) in enumerate((("tail_pump", 1.0, 1e-5), ("tail_target", -27.0, 1e-4))):
+        fd = (f({name: jnp.array([x + h])}) - f({name: jnp.array([x - h])})) / (2 * h)
+        np.testing.assert_allclose(sens.jacobian.grasp_times[0, j], fd, rtol=1e-4)
+        assert abs(float(fd)) > 2e-5  # s per unit: the law's energy feedback does move the grasp
 
 
 @pytest.mark.parametrize("dt", [1e-3, 5e-4])

@@ -15,41 +15,54 @@ import jaxbrach as jb
 import tuning
 from tuning import _frontier
 from tuning.__main__ import main as tuning_main
-from tuning._space import TAIL_GAINS, TAIL_SCHEDULE, tail_robot
+from tuning._space import TAIL_LAW_SPACES, tail_robot
 
 TAIL = _frontier.tail_of(0.6, 0.5)
 TASK = tuning.Task(space=tuning.space("fl", 2, tail=TAIL), strides=1, duration=2.4, u_max=5.0, dt=0.004)
 
 
-def test_tail_space_values_inverse_and_params():
-    sp = TASK.space
-    assert sp.gains == ("lam1", "lam2", "kp", "kd") and sp.schedule[-3:] == TAIL_SCHEDULE
-    assert sp.dim == 4 + 6 * 2
-    seed = tuning.seed_values("fl", 2, tail=True)
+@pytest.mark.parametrize("law, gains, schedule, cls", [
+    ("phase-locked", ("kp", "kd"), ("amplitude", "phase", "offset"), jb.PhaseLockedTail),
+    ("energy-pumping", ("band", "kp", "kd"), ("pump", "target", "offset"), jb.EnergyPumpingTail)])
+def test_tail_space_values_inverse_and_params(law, gains, schedule, cls):
+    sp = tuning.space("fl", 2, tail=TAIL, tail_law=law)
+    assert sp.gains == ("lam1", "lam2") + gains and sp.schedule == ("alpha0", "nu0", "omega") + schedule
+    assert sp.dim == 2 + len(gains) + 6 * 2
+    seed = tuning.seed_values("fl", 2, tail_law=law)
+    assert sp.seed().keys() == seed.keys()
     back = sp.values(jnp.asarray(sp.inverse(seed)))
-    for name in TAIL_SCHEDULE + TAIL_GAINS:
+    for name in schedule + gains:
         np.testing.assert_allclose(np.atleast_1d(back[name]), np.broadcast_to(seed[name], np.shape(np.atleast_1d(back[name]))),
                                    rtol=1e-4, atol=1e-5)
     params = sp.params(back, 0.6, 5.0)
     assert params.robot.tail == jb.Link(*TAIL) and params.tail_u_max == 5.0
-    assert isinstance(params.tail_controller, jb.PhaseLockedTail)
+    assert type(params.tail_controller) is cls and cls.kind == law
+    # the default law keeps the fingerprint checkpoints were written with before the option existed
+    assert ("tail_law" in repr(sp)) == (law != "phase-locked")
     # the equal-mass robot weighs what the two-link robot does
     two = sum(float(link.mass) for link in jb.paper_robot().links)
     equal = tail_robot(TAIL, equal_mass=True)
     assert sum(float(link.mass) for link in equal.links) + float(equal.tail.mass) == pytest.approx(two)
 
 
-def test_tailed_result_replays_from_its_parameter_file(tmp_path):
-    values = tuning.rounded(TASK.space, TASK.space.inverse(tuning.seed_values("fl", 2, tail=True)))
-    rec = tuning.record(TASK, values, 0.6, str(tmp_path / "tail.json"))
+@pytest.mark.parametrize("law", list(TAIL_LAW_SPACES))
+def test_tailed_result_replays_from_its_parameter_file(tmp_path, law):
+    task = dataclasses.replace(TASK, space=tuning.space("fl", 2, tail=TAIL, tail_law=law))
+    seed = task.space.seed()
+    if law == "energy-pumping":  # pumping at the search's edge, so the law's torque matters
+        seed = {**seed, "pump": np.array([3.0, -3.0]), "target": np.array([-5.0, -5.0])}
+    values = tuning.rounded(task.space, task.space.inverse(seed))
+    rec = tuning.record(task, values, 0.6, str(tmp_path / "tail.json"))
     doc = json.loads((tmp_path / "tail.json").read_text())
     assert doc["version"] == 2 and doc["robot"]["tail"]["mass"] == 0.6 and doc["q0"] == [0.0, 0.0, 0.0]
-    assert doc["tail_controller"]["amplitude"] == values["amplitude"]
+    assert doc["tail_controller"]["kind"] == law
+    for name in task.space.law.schedule:
+        assert doc["tail_controller"][name] == values[name]
     again = tuning.replay(rec["replay"])  # through the CLI's parser, as `jaxbrach run --params`
     assert int(again.strides) == rec["strides"] and jb.FAILURES[int(again.failure)] == rec["failure"]
     assert rec["max_abs_tail_torque"] <= 5.0 + 1e-5 and rec["max_abs_torque"] <= 5.0 + 1e-5
     # the score of the replay is the task's score of the same rollout (the file holds the tail law)
-    assert rec["objective"] == pytest.approx(float(tuning.score(TASK, again, jnp.float32(0.6))))
+    assert rec["objective"] == pytest.approx(float(tuning.score(task, again, jnp.float32(0.6))))
 
 
 def test_without_joint_friction_every_joint_is_frictionless_and_the_file_says_so(tmp_path):
@@ -63,7 +76,7 @@ def test_without_joint_friction_every_joint_is_frictionless_and_the_file_says_so
     assert "joint_friction" not in repr(base) and "joint_friction=False" in repr(free)
     assert tuning.space("fl", 2, joint_friction=False).robot() == jb.without_friction(jb.paper_robot())
     task = dataclasses.replace(TASK, space=free)
-    values = tuning.rounded(free, free.inverse(tuning.seed_values("fl", 2, tail=True)))
+    values = tuning.rounded(free, free.inverse(tuning.seed_values("fl", 2, tail_law="phase-locked")))
     rec = tuning.record(task, values, 0.6, str(tmp_path / "free.json"))
     assert jb.load_params(str(tmp_path / "free.json")).robot == free.robot()
     again = tuning.replay(rec["replay"])
@@ -104,6 +117,15 @@ def test_tail_cli_errors(capsys):
     assert "below the links' 4.731 kg" in capsys.readouterr().err
     assert tuning_main(["sweep", "--robot", "three-link"]) == 2
     assert "--robot='three-link' is not one of" in capsys.readouterr().err
+    assert tuning_main(["sweep", "--tail-law", "energy-pumping"]) == 2
+    assert "--tail-law=energy-pumping needs --robot tail" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse's own message names the choices
+        tuning_main(["frontier", "--tail-law", "spinning"])
+    assert "invalid choice: 'spinning' (choose from 'phase-locked', 'energy-pumping')" in capsys.readouterr().err
+    with pytest.raises(jb.InputError, match="tail_law='spinning' is not one of: phase-locked, energy-pumping"):
+        tuning.space("fl", 2, tail=TAIL, tail_law="spinning")
+    with pytest.raises(jb.InputError, match="tail_law='energy-pumping' needs a tail"):
+        tuning.space("fl", 2, tail_law="energy-pumping")
 
 
 def test_energy_budget_balances_power_and_friction_only_dissipates(tmp_path):

@@ -17,7 +17,7 @@ from jaxbrach.cli import dispatch
 from ._stride import stride_control, stride_table
 from . import _frontier
 from ._frontier import GYRATION, frontier, parse_tails, tail_of
-from ._space import tail_robot
+from ._space import TAIL_LAW_SPACES, tail_robot
 from ._sweep import DEFAULT_ROBUST, HOLDOUT_OFFSET, sweep, table
 
 
@@ -111,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"kg m^2 about its COM (default: mass x {GYRATION:g}^2, a compact tip mass)")
     p.add_argument("--equal-mass", action="store_true", help="--robot tail: take the tail's mass from the links "
                    "(masses and inertias scaled), so the robot weighs what the two-link robot does")
+    p.add_argument("--tail-law", default="phase-locked", choices=tuple(TAIL_LAW_SPACES),
+                   help="--robot tail: the tail motor's law (default %(default)s)")
     _common(p)
     p.set_defaults(func=_sweep, restarts=4, iterations=25, lr=0.03, dt=0.004)
     p = sub.add_parser("frontier", help="the tail experiment: the steepest slope with K single-swing strides, "
@@ -125,6 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tails (as --tails) also run with a frictionless tail joint (default none)")
     p.add_argument("--no-friction", action="store_true",
                    help="every robot without friction in any joint (wrists, elbow, tail): a what-if")
+    p.add_argument("--tail-law", default="phase-locked", choices=tuple(TAIL_LAW_SPACES),
+                   help="every tailed robot's tail law (default %(default)s)")
     p.add_argument("--strides", type=int, default=5, help="consecutive strides from rest (default 5)")
     p.add_argument("--umax", type=float, default=5.0, help="N m, both motors' limit (default 5)")
     p.add_argument("--beam", type=int, default=32, help="curriculum beam (default %(default)s)")
@@ -186,7 +190,7 @@ def _sweep(args) -> int:
                    holdout_seed=args.holdout_seed, file_dt=args.file_dt, seed=args.seed,
                    out=args.out or os.path.join("out", "tuning"), init=init, max_swings=_swings(args.max_swings, 1),
                    search=args.search, beam=args.beam, fan=args.fan, devices=_devices(args.devices),
-                   progress=not args.quiet, tail=tail, equal_mass=args.equal_mass)
+                   progress=not args.quiet, tail=tail, equal_mass=args.equal_mass, tail_law=args.tail_law)
     _print(report, table(report), args.json)
     return 0
 
@@ -198,6 +202,8 @@ def _tail(args):
     if args.robot == "two-link":
         if args.equal_mass:
             raise InputError("--equal-mass needs --robot tail")
+        if args.tail_law != "phase-locked":
+            raise InputError(f"--tail-law={args.tail_law} needs --robot tail")
         return None
     mass, inertia, length, com = tail_of(args.tail_mass, args.tail_length)
     tail = (mass, inertia if args.tail_inertia is None else args.tail_inertia, length,
@@ -215,7 +221,7 @@ def _frontier_command(args) -> int:
         jb.validate_robot(tail_robot(tail_of(mass, length), taken), f"tail {mass:g}x{length:g}")
     report = frontier(parse_slopes(args.slopes), tails, equal_mass=equal, frictionless=free, strides=args.strides,
                       u_max=args.umax, beam=args.beam, fan=args.fan, seed=args.seed, out=args.out,
-                      progress=not args.quiet, joint_friction=not args.no_friction)
+                      progress=not args.quiet, joint_friction=not args.no_friction, tail_law=args.tail_law)
     _print(report, _frontier.table(report) + "\n" + _frontier.energy_table(report), args.json)
     return 0
 

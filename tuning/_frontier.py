@@ -70,13 +70,14 @@ def _folder(label: str) -> str:
 
 
 def frontier(slopes, tails, *, equal_mass=(), frictionless=(), strides=5, u_max=5.0, beam=32, fan=128, seed=0, out=None,
-             progress=True, joint_friction=True, **sweep_options) -> dict:
+             progress=True, joint_friction=True, tail_law="phase-locked", **sweep_options) -> dict:
     """Tune every robot on every slope (rad) with the same nominal budget; the JSON-ready report.
 
     ``tails``: ``[(mass, length)]`` (kg, m), each added to the robot; ``equal_mass``: tails
     (the same form) also run with their mass taken from the links; ``frictionless``: tails also
     run with a frictionless joint; ``joint_friction=False``: every robot without friction in any
-    joint (a what-if: whether friction is what stops the climb). Per robot: per slope the replayed strides, success, parameter
+    joint (a what-if: whether friction is what stops the climb); ``tail_law``: every tailed
+    robot's law (a kind of :data:`~tuning._space.TAIL_LAW_SPACES`). Per robot: per slope the replayed strides, success, parameter
     file (``OUT/ROBOT/params/nominal-slope-X.json``) and its :func:`energy_budget`, and
     ``frontier``: the steepest slope with a success (``None`` if none). Each robot's sweep resumes from its checkpoints.
     ``sweep_options`` (e.g. ``restarts``, ``iterations``, ``duration``) go to every robot's
@@ -85,14 +86,15 @@ def frontier(slopes, tails, *, equal_mass=(), frictionless=(), strides=5, u_max=
     out = os.path.join("out", "frontier") if out is None else out
     slopes = [float(s) for s in slopes]
     report = {"slopes": slopes, "strides": strides, "u_max": u_max, "beam": beam, "fan": fan, "seed": seed,
-              "gyration": GYRATION, "joint_friction": bool(joint_friction), "robots": []}
+              "gyration": GYRATION, "joint_friction": bool(joint_friction), "tail_law": tail_law, "robots": []}
     t0 = time.perf_counter()
     for label, tail, equal, friction in _robots(tails, equal_mass, frictionless):
         if progress:
             print(f"frontier: {label}", flush=True)
         r = sweep(slopes, u_max=u_max, strides=strides, robust="none", compare=False, holdout=0, seed=seed,
                   out=os.path.join(out, _folder(label)), beam=beam, fan=fan, progress=progress, tail=tail,
-                  equal_mass=equal, tail_friction=friction, joint_friction=joint_friction, **sweep_options)
+                  equal_mass=equal, tail_friction=friction, joint_friction=joint_friction,
+                  tail_law="phase-locked" if tail is None else tail_law, **sweep_options)
         rows = [{"slope": x["slope"], "strides": x["strides"], "success": x["success"], "failure": x["failure"],
                  "max_abs_torque": x["max_abs_torque"], "max_abs_tail_torque": x.get("max_abs_tail_torque"),
                  "mean_stride": x["mean_stride"], "params_file": x["params_file"], "replay": x["replay"],
@@ -211,8 +213,11 @@ def energy_table(report: dict) -> str:
 
 
 def _friction_note(report: dict) -> str:
-    """A figure title's mark of a run without joint friction (empty for the paper's robot)."""
-    return "" if report.get("joint_friction", True) else "; no joint friction"
+    """A figure title's marks of a run without joint friction or with another tail law (empty for
+    the paper's robot and the phase-locked law)."""
+    law = report.get("tail_law", "phase-locked")
+    return ("" if report.get("joint_friction", True) else "; no joint friction") + (
+        "" if law == "phase-locked" else f"; {law} tail law")
 
 
 def write(report: dict, out: str) -> None:

@@ -45,7 +45,7 @@ import numpy as np
 
 import jaxbrach as jb
 
-from ._space import CONTROLLERS, TAIL_GAINS, TAIL_SCHEDULE, TAIL_SEED, Space
+from ._space import CONTROLLERS, Space
 
 MARGIN_SCALE = 0.05  # m
 STRIDE_SCALE = 0.005  # m
@@ -128,7 +128,9 @@ class Task:
         sc = base.replace(world=jb.Member(slope=float(slope)), u_max=float(self.u_max),
                           q0=(0.0,) * self.space.coordinates, config=config, robot=self.space.robot())
         if self.space.tail is not None:
-            sc = sc.replace(tail_controller=jb.tail_law(*(TAIL_SEED[k] for k in TAIL_SCHEDULE + TAIL_GAINS)),
+            seed = self.space.law.seed
+            sc = sc.replace(tail_controller=self.space.tail_controller(
+                {k: np.full((1,), v) if k in self.space.schedule else v for k, v in seed.items()}),
                             tail_u_max=float(self.u_max))
         return sc
 

@@ -20,7 +20,7 @@ import jaxbrach as jb
 from jaxbrach import cli
 
 from ._objective import Task, progress, score
-from ._space import CONTROLLERS, GAIN, SCHEDULE, TAIL_GAINS, TAIL_SCHEDULE, Space
+from ._space import CONTROLLERS, GAIN, SCHEDULE, Space
 
 
 def _fmt(x) -> str:
@@ -63,8 +63,9 @@ def result_scenario(task: Task, values: dict, slope: float, file_dt: float, prov
         world=jb.Member(slope=float(_fmt(slope))), u_max=float(task.u_max), q0=(0.0,) * task.space.coordinates,
         provenance=provenance, robot=task.space.robot())
     if task.space.tail is not None:
-        sc = sc.replace(tail_controller=jb.PhaseLockedTail(
-            *(np.asarray(values[k], float) for k in TAIL_SCHEDULE), *(float(values[k]) for k in TAIL_GAINS)),
+        sp = task.space
+        sc = sc.replace(tail_controller=sp.tail_controller(
+            {k: np.asarray(values[k], float) if k in sp.schedule else float(values[k]) for k in sp.law.schedule + sp.law.gains}),
             tail_u_max=float(task.u_max))
     if GAIN in values:
         params = jb.cast(sc.params(), jnp.float32)

@@ -21,9 +21,30 @@ import jaxbrach as jb
 # controller name -> (scenario replayed by `jaxbrach run`, gain names in the controller's order)
 CONTROLLERS = {"fl": ("climb-fl", ("lam1", "lam2")), "smc": ("climb-smc", ("lam1", "k0", "c2", "eps"))}
 SCHEDULE = ("alpha0", "nu0", "omega")
-TAIL_SCHEDULE = ("amplitude", "phase", "offset")  # the tail law's per-stride entries (jaxbrach.PhaseLockedTail)
-TAIL_GAINS = ("kp", "kd")
-TAIL_SEED = {"amplitude": 0.5, "phase": 0.0, "offset": 0.0, "kp": 20.0, "kd": 2.0}  # the search's centre
+
+
+@dataclasses.dataclass(frozen=True)
+class TailLawSpace:
+    """How a tail law is tuned: its class, its per-stride fields, its scalar gains (in the
+    class's field order, schedule first) and the search's centre."""
+
+    law: type
+    schedule: tuple[str, ...]
+    gains: tuple[str, ...]
+    seed: dict
+
+    def build(self, values: dict):
+        """The law from ``values`` (schedules ``(S,)``, gains scalars)."""
+        return self.law(*(values[k] for k in self.schedule + self.gains))
+
+
+# tail-law kind (as parameter files spell it) -> how it is tuned
+TAIL_LAW_SPACES = {
+    "phase-locked": TailLawSpace(jb.PhaseLockedTail, ("amplitude", "phase", "offset"), ("kp", "kd"),
+                                 {"amplitude": 0.5, "phase": 0.0, "offset": 0.0, "kp": 20.0, "kd": 2.0}),
+    "energy-pumping": TailLawSpace(jb.EnergyPumpingTail, ("pump", "target", "offset"), ("band", "kp", "kd"),
+                                   {"pump": 0.0, "target": -15.0, "offset": 0.0, "band": 1.0, "kp": 20.0, "kd": 2.0}),
+}
 GAIN = "gain"  # the stride feedback's gain, (S, 3, 4): FEEDBACK_ROWS x FEEDBACK_COLS per stride
 FEEDBACK_SIZE = 12
 
@@ -41,23 +62,27 @@ BOUNDS = {
     "amplitude": (0.0, 1.5, False),  # rad
     "phase": (-math.pi, math.pi, False),  # rad
     "offset": (-1.5, 1.5, False),  # rad, the tail's absolute angle (0: hanging down; beyond +-pi/2 it points up)
+    "pump": (-3.0, 3.0, False),  # N m s/rad, signed: the sign decides whether the tail pumps or brakes
+    "target": (-35.0, 5.0, False),  # J, potential zero at the handhold (the paper robot hangs at -24 J)
+    "band": (0.1, 10.0, True),  # J
     "kp": (2.0, 100.0, True),  # N m/rad
     "kd": (0.2, 10.0, True),  # N m s/rad
     GAIN: (-2.0, 2.0, False),  # rad or rad/s per rad or rad/s of deviation (see jaxbrach.StrideFeedback)
 }
 
 
-def seed_values(controller: str, stages: int, tail: bool = False) -> dict[str, np.ndarray]:
+def seed_values(controller: str, stages: int, tail_law: str | None = None) -> dict[str, np.ndarray]:
     """The seed's hand-tuned climbing parameters (its experiments 6 and 7), schedule of ``stages``;
-    with ``tail``, the tail law's :data:`TAIL_SEED` too."""
+    with a ``tail_law`` (a kind of :data:`TAIL_LAW_SPACES`), that law's search centre too."""
     name, gains = CONTROLLERS[controller]
     sc = jb.scenario(name)
     values = {g: np.asarray(getattr(sc.controller, g), float) for g in gains}
     for key in SCHEDULE:
         values[key] = np.broadcast_to(np.asarray(getattr(sc.oscillator, key), float)[-1], (stages,)).copy()
-    if tail:
-        values.update({k: np.full((stages,), TAIL_SEED[k]) for k in TAIL_SCHEDULE})
-        values.update({k: np.asarray(TAIL_SEED[k], float) for k in TAIL_GAINS})
+    if tail_law is not None:
+        law = TAIL_LAW_SPACES[tail_law]
+        values.update({k: np.full((stages,), law.seed[k]) for k in law.schedule})
+        values.update({k: np.asarray(law.seed[k], float) for k in law.gains})
     return values
 
 
@@ -106,6 +131,7 @@ class Space:
         equal_mass: the tail's mass is taken from the links (:func:`tail_robot`).
         tail_friction: the tail joint's ``(viscous, coulomb)``, or ``None`` for the default.
         joint_friction: ``False``: no friction in any joint (see :func:`tail_robot`).
+        tail_law: the tail law's kind (a key of :data:`TAIL_LAW_SPACES`), with a tail.
     """
 
     controller: str
@@ -116,23 +142,37 @@ class Space:
     equal_mass: bool = False
     tail_friction: tuple[float, float] | None = None
     joint_friction: bool = True
+    tail_law: str = "phase-locked"
 
     def __repr__(self) -> str:
         # fields added later show only when not at their default, so checkpoints fingerprinted
         # before they existed stay valid
-        later = {"tail_friction": None, "joint_friction": True}
+        later = {"tail_friction": None, "joint_friction": True, "tail_law": "phase-locked"}
         shown = [f.name for f in dataclasses.fields(self) if f.name not in later or getattr(self, f.name) != later[f.name]]
         return f"{type(self).__qualname__}({', '.join(f'{n}={getattr(self, n)!r}' for n in shown)})"
 
     @property
     def gains(self) -> tuple[str, ...]:
         """Scalar parameters: the controller's gains (and the tail law's)."""
-        return CONTROLLERS[self.controller][1] + (TAIL_GAINS if self.tail is not None else ())
+        return CONTROLLERS[self.controller][1] + (self.law.gains if self.tail is not None else ())
 
     @property
     def schedule(self) -> tuple[str, ...]:
         """Per-stride parameters (``S`` entries each): the oscillator's (and the tail law's)."""
-        return SCHEDULE + (TAIL_SCHEDULE if self.tail is not None else ())
+        return SCHEDULE + (self.law.schedule if self.tail is not None else ())
+
+    @property
+    def law(self) -> TailLawSpace:
+        """How the tail law is tuned (meaningful with a tail)."""
+        return TAIL_LAW_SPACES[self.tail_law]
+
+    def seed(self) -> dict[str, np.ndarray]:
+        """:func:`seed_values` for this space: the seed's parameters (and the tail law's search centre)."""
+        return seed_values(self.controller, self.stages, self.tail_law if self.tail is not None else None)
+
+    def tail_controller(self, values: dict):
+        """The tail law at ``values``, or ``None`` for the two-link robot."""
+        return None if self.tail is None else self.law.build(values)
 
     def robot(self) -> jb.Robot:
         return tail_robot(self.tail, self.equal_mass, self.tail_friction, self.joint_friction)
@@ -195,7 +235,7 @@ class Space:
         """The rollout parameters for ``values`` on a member at ``slope`` rad, torque limit ``u_max``."""
         gains = {g: values[g] for g in CONTROLLERS[self.controller][1]}
         controller = jb.FeedbackLinearization(**gains) if self.controller == "fl" else jb.SlidingMode(**gains)
-        tail = None if self.tail is None else jb.PhaseLockedTail(*(values[k] for k in TAIL_SCHEDULE + TAIL_GAINS))
+        tail = self.tail_controller(values)
         return jb.SimParams(
             robot=self.robot(),
             controller=controller,
@@ -213,7 +253,8 @@ class Space:
 
 
 def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = None, feedback: bool = False,
-          tail=None, equal_mass: bool = False, tail_friction=None, joint_friction: bool = True) -> Space:
+          tail=None, equal_mass: bool = False, tail_friction=None, joint_friction: bool = True,
+          tail_law: str = "phase-locked") -> Space:
     """A :class:`Space` for ``controller``; default: tune every gain and the whole schedule.
 
     ``fixed`` gives the values of what is not tuned (default: the seed's hand-tuned ones);
@@ -221,12 +262,14 @@ def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = Non
     ``(mass, inertia, length, com)``: the robot has a tail, and its law is tuned too (by default);
     ``equal_mass`` takes the tail's mass from the links; ``tail_friction`` ``(viscous, coulomb)``
     sets the tail joint's friction (default: the elbow's); ``joint_friction=False`` removes every
-    joint's friction.
+    joint's friction; ``tail_law`` picks the tail's law (``"phase-locked"``, ``"energy-pumping"``).
     """
     if controller not in CONTROLLERS:
         raise jb.InputError(f"controller={controller!r} is not one of: {', '.join(CONTROLLERS)}")
     if int(stages) != stages or stages < 1:
         raise jb.InputError(f"stages={stages} must be an integer >= 1")
+    if tail_law not in TAIL_LAW_SPACES:
+        raise jb.InputError(f"tail_law={tail_law!r} is not one of: {', '.join(TAIL_LAW_SPACES)}")
     if tail is not None:
         tail = tuple(float(x) for x in tail)
         if feedback:
@@ -236,19 +279,21 @@ def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = Non
         jb.validate_robot(tail_robot(tail, equal_mass, tail_friction), "tail robot")
     elif tail_friction is not None:
         raise jb.InputError("tail_friction needs a tail")
-    names = Space(controller, int(stages), (), (), tail)
+    elif tail_law != "phase-locked":
+        raise jb.InputError(f"tail_law={tail_law!r} needs a tail")
+    names = Space(controller, int(stages), (), (), tail, tail_law=tail_law)
     allowed = names.gains + names.schedule
     tuned = allowed if tuned is None else tuple(n for n in tuned if n != GAIN)
     for name in tuned:
         if name not in allowed:
             raise jb.InputError(f"cannot tune {name!r} for {controller}; choose from: {', '.join(allowed)}")
-    base = seed_values(controller, stages, tail=tail is not None)
+    base = seed_values(controller, stages, tail_law=tail_law if tail is not None else None)
     if fixed:
         base.update({k: np.broadcast_to(np.asarray(v, float), np.shape(base[k])) for k, v in fixed.items()})
     frozen = tuple((k, tuple(float(x) for x in np.atleast_1d(v))) for k, v in base.items() if k not in tuned)
     return Space(controller=controller, stages=int(stages), tuned=tuned + ((GAIN,) if feedback else ()), fixed=frozen,
                  tail=tail, equal_mass=bool(equal_mass), tail_friction=tail_friction,
-                 joint_friction=bool(joint_friction))
+                 joint_friction=bool(joint_friction), tail_law=tail_law)
 
 
 def open_loop(sp: Space) -> Space:

@@ -43,7 +43,7 @@ from ._objective import Task, perturbations
 from ._optimize import Settings, fingerprint, gradient_tune, per_row, random_search, samples_of, values
 from ._polish import Polish, polish
 from ._replay import plain, record, rounded
-from ._space import open_loop, seed_values, space, with_feedback
+from ._space import open_loop, space, with_feedback
 
 REACH = 0.1  # rad, how far down the slope a continuation looks for a starting point
 DEFAULT_ROBUST = "mass=0.05,inertia=0.05,com=0.05,q0=0.016"  # +-5 % of each link's values, +-0.05 rad start
@@ -97,7 +97,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
           restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=DEFAULT_ROBUST, samples=64, cvar=1.0,
           generations=16, population=32, feedback=False, compare=True, holdout=1000, holdout_seed=None, file_dt=1e-3, seed=0, out=None,
           init=None, max_swings=1, search="curriculum", beam=32, fan=128, devices=None, progress=True,
-          tail=None, equal_mass=False, tail_friction=None, joint_friction=True) -> dict:
+          tail=None, equal_mass=False, tail_friction=None, joint_friction=True, tail_law="phase-locked") -> dict:
     """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
 
     ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.5 s`` per
@@ -126,8 +126,10 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     interrupted sweep resumes; results are written as ``sweep.json``, ``.csv``, ``.md``, ``.png``.
 
     ``tail`` ``(mass, inertia, length, com)`` (kg, kg m^2, m, m from its pivot): tune the robot
-    with that tail, its phase-locked law (:class:`jaxbrach.PhaseLockedTail`, per-stride
-    amplitude, phase, offset and the PD gains) jointly with the rest, both motors limited to
+    with that tail, its law (``tail_law``: ``"phase-locked"``, :class:`jaxbrach.PhaseLockedTail`,
+    per-stride amplitude, phase, offset and the PD gains; ``"energy-pumping"``,
+    :class:`jaxbrach.EnergyPumpingTail`, per-stride pump, target energy, offset, and the band and PD
+    gains) jointly with the rest, both motors limited to
     ``u_max``; ``equal_mass`` takes the tail's mass from the links (see
     :func:`~tuning._space.tail_robot`), ``tail_friction`` ``(viscous, coulomb)`` sets the tail
     joint's friction (default: the elbow's). Stride feedback is not available with a tail.
@@ -151,7 +153,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     if tail is not None and feedback:
         raise InputError("stride feedback is not supported for a robot with a tail yet (drop --feedback)")
     probe = Task(space=space(controller, stages, tail=tail, equal_mass=equal_mass, tail_friction=tail_friction,
-                             joint_friction=joint_friction), strides=strides,
+                             joint_friction=joint_friction, tail_law=tail_law), strides=strides,
                  duration=duration, u_max=u_max, dt=dt, max_swings=max_swings).validate()
     for slope in slopes:
         jb.Study(scenario=probe.scenario(float(slope)), n=1, design="random", axes=protocol).validate()
@@ -167,7 +169,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     for arm in arms:
         arm_axes = () if arm == "nominal" else protocol
         task = Task(space=space(controller, stages, feedback=arm == "feedback", tail=tail, equal_mass=equal_mass,
-                                tail_friction=tail_friction, joint_friction=joint_friction),
+                                tail_friction=tail_friction, joint_friction=joint_friction, tail_law=tail_law),
                     strides=strides, duration=duration,
                     u_max=u_max, dt=dt, robust=arm_axes, samples=samples if arm_axes else 0,
                     cvar=cvar if arm_axes else 1.0, max_swings=max_swings).validate()
@@ -209,7 +211,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
                record(t["task"], rounded(t["task"].space, picks[main][i][name][0]), float(slope), file_of(name, slope),
                       file_dt=file_dt, provenance={**provenance, "arm": f"{main} ({name} search)"})
                for name in ("gradient", "random")}
-        ref = record(t["task"], plain(t["task"].space, seed_values(controller, stages, tail=tail is not None)), float(slope),
+        ref = record(t["task"], plain(t["task"].space, t["task"].space.seed()), float(slope),
                      file_of("seed-values", slope), file_dt=file_dt, provenance={**provenance, "arm": "seed values"})
         rec["gradient_objective"] = own["gradient"]["objective"]
         rec["random_objective"] = own["random"]["objective"]
@@ -249,6 +251,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
                  "equal_mass": bool(equal_mass),
                  "tail_friction": None if tail_friction is None else [float(x) for x in tail_friction],
                  "joint_friction": bool(joint_friction),
+                 "tail_law": tail_law if tail is not None else None,
                  "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)"},
         "out": out,
     }
@@ -268,7 +271,7 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
     The curriculum is always the nominal one, run once in ``shared`` for every arm (resumed
     from its checkpoints); a robust arm then polishes each search's beam (:mod:`._polish`)."""
     n_slopes, dim = len(slopes), task.space.dim
-    seed_z = task.space.inverse(seed_values(task.space.controller, task.space.stages, tail=task.space.tail is not None))
+    seed_z = task.space.inverse(task.space.seed())
     pert = perturbations(task, slopes, seed) if task.robust else None
     check = perturbations(task, slopes, seed + 1) if task.robust else nudges(task, slopes, seed)
     if progress:
@@ -278,8 +281,7 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
         nominal = dataclasses.replace(task, space=open_loop(task.space), robust=(), samples=0, cvar=1.0)
         key = fingerprint(slopes=slopes.tolist(), task=repr(nominal), settings=repr(settings), beam=repr(sizes), seed=seed)
         os.makedirs(shared, exist_ok=True)
-        center = nominal.space.inverse(seed_values(task.space.controller, task.space.stages,
-                                                   tail=task.space.tail is not None))
+        center = nominal.space.inverse(task.space.seed())
         found = {arm: curriculum(nominal, slopes, center,
                                  sizes, settings, arm=arm, seed=seed, folder=shared, fingerprint=key,
                                  progress=progress) for arm in searches}
