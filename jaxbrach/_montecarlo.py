@@ -99,6 +99,7 @@ AXES = (
 )  # fixed order: axis k draws from fold_in(rollout key, k) whatever else the study perturbs
 LINK_AXES = ("mass0", "mass1", "inertia0", "inertia1", "com0", "com1")
 FRICTION_AXES = ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb")  # Robot's field names
+TAIL_STREAM = 1  # a tail's factors come from its axis' stream folded with this, so the links' stay unchanged
 _SIGNED_AXES = LINK_AXES + FRICTION_AXES + ("response",)
 _MODEL_AXES = ("mass", "inertia", "com", "friction") + LINK_AXES + FRICTION_AXES
 _DISTURBANCE_AXES = ("noise", "q_noise", "dq_noise", "torque_noise", "delay", "impulse", "response", "pulses")
@@ -443,6 +444,7 @@ class Draw:
         u_max: N m, motor limit.
         world: the perturbed member.
         disturbance: noise, delay and impulse (``None`` unless a disturbance axis is active).
+        tail_u_max: N m, the tail motor's limit (``None`` without a tail).
         model_error: static: a model axis (mass, inertia, com, friction) is active, so a
             model-based controller computes with the nominal robot, not the plant.
     """
@@ -453,6 +455,7 @@ class Draw:
     world: Member
     disturbance: Disturbance | None
     model_error: bool = dataclasses.field(default=False, metadata=dict(static=True))
+    tail_u_max: jax.Array | None = None
 
 
 def rollout_key(seed: int, index):
@@ -474,20 +477,21 @@ def draw(study: Study, key, sizes) -> Draw:
     def size(axis):
         return sizes[AXES.index(axis)].astype(dtype)
 
-    def uniform(axis, shape):
-        return jax.random.uniform(jax.random.fold_in(key, AXES.index(axis)), shape, dtype)
+    def uniform(axis, shape, stream=None):  # stream: a further stream of the axis (the tail's)
+        k = jax.random.fold_in(key, AXES.index(axis))
+        return jax.random.uniform(k if stream is None else jax.random.fold_in(k, stream), shape, dtype)
 
-    def magnitude(axis, extra=0):
-        u = uniform(axis, (1 + extra,))
+    def magnitude(axis, extra=0, stream=None):
+        u = uniform(axis, (1 + extra,), stream)
         return (size(axis) if grid else size(axis) * u[0]), u[1:]
 
     # an axis the study does not perturb (size 0 at every point) gives exactly the factor 1 or
     # the offset 0 its draw would: written as constants, they do not depend on the rollout, so
     # the runner keeps what they make unbatched, shared by all lanes (as bench's shared params)
-    def spread(axis, shape):
+    def spread(axis, shape, stream=None):
         if axis not in active:
             return jnp.ones(shape, dtype)
-        return 1.0 + size(axis) * (2.0 * uniform(axis, shape) - 1.0)
+        return 1.0 + size(axis) * (2.0 * uniform(axis, shape, stream) - 1.0)
 
     def signed(axis):
         if axis not in active:
@@ -513,6 +517,16 @@ def draw(study: Study, key, sizes) -> Draw:
         elbow_viscous=nominal.elbow_viscous * ff[2],
         elbow_coulomb=nominal.elbow_coulomb * ff[3],
     )
+    tail_u_max = None
+    if nominal.tail is not None:  # the tail's mass, inertia, friction and motor limit, from streams of their own
+        fm, fi, ff = (spread(a, shape, TAIL_STREAM) for a, shape in (("mass", ()), ("inertia", ()), ("friction", (2,))))
+        # its centre of mass stays where it is: a tip mass has no room beyond its tip
+        robot = dataclasses.replace(
+            robot, tail=dataclasses.replace(nominal.tail, mass=nominal.tail.mass * fm, inertia=nominal.tail.inertia * fi),
+            tail_viscous=nominal.tail_viscous * ff[0], tail_coulomb=nominal.tail_coulomb * ff[1])
+        tail_u_max = jnp.asarray(sc.tail_u_max, dtype)
+        if "torque" in active:
+            tail_u_max = tail_u_max * (1.0 - magnitude("torque", stream=TAIL_STREAM)[0])
     robot = jax.tree.map(lambda x: jnp.asarray(x, dtype), robot)
 
     u_max = jnp.asarray(sc.u_max, dtype)
@@ -556,7 +570,8 @@ def draw(study: Study, key, sizes) -> Draw:
             if "pulses" in study.active else None,
         )
     return Draw(q0=q0, robot=robot, u_max=u_max, world=world, disturbance=disturbance,
-                model_error=bool(study.active & set(_MODEL_AXES)))
+                model_error=bool(study.active & set(_MODEL_AXES)), tail_u_max=tail_u_max)
+
 
 
 def _pulses(s, u, duration: float) -> Pulses:
@@ -634,7 +649,7 @@ def _point_of(study: Study, indices):
 
 
 def apply_draw(params: SimParams, d: Draw) -> SimParams:
-    """``params`` on draw ``d``: the drawn plant, world, motor limit and disturbance.
+    """``params`` on draw ``d``: the drawn plant, world, motor limits and disturbance.
 
     With model error in the draw (``d.model_error``) a controller that uses a model (FL, TD)
     computes with the nominal robot ``params.robot``; otherwise ``params.model`` is kept.
@@ -643,7 +658,8 @@ def apply_draw(params: SimParams, d: Draw) -> SimParams:
     """
     with_model = d.model_error and params.controller.uses_model
     return dataclasses.replace(params, robot=d.robot, world=d.world, u_max=d.u_max, disturbance=d.disturbance,
-                               model=params.robot if with_model else params.model)
+                               model=params.robot if with_model else params.model,
+                               tail_u_max=params.tail_u_max if d.tail_u_max is None else d.tail_u_max)
 
 
 def sim_params(study: Study, kind: str, d: Draw) -> SimParams:

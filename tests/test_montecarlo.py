@@ -111,6 +111,30 @@ def test_protocol_ranges():
     assert np.all(np.abs(q[:, 1]) <= 0.9 * np.pi)
 
 
+def test_protocol_perturbs_a_tail_and_leaves_the_links_draws_alone():
+    # a tailed robot's draws: the links' factors are the two-link robot's, bit for bit; the tail's
+    # mass, inertia, friction and motor limit have their own, within the sizes; its COM stays
+    axes = jb.parse_axes("mass=0.05,inertia=0.1,friction=0.2,torque=0.1,q0=0.016")
+    tailed, two = (jb.draw_batch(jb.scenario(name), axes, 64, 3) for name in ("climb-tail-fl", "climb-fl"))
+    for a, b in zip(tailed.robot.links, two.robot.links):
+        for field in ("mass", "inertia", "com"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    np.testing.assert_array_equal(tailed.u_max, two.u_max)
+    assert two.tail_u_max is None
+    nominal = jb.scenario("climb-tail-fl").robot
+    for value, base, size in ((tailed.robot.tail.mass, nominal.tail.mass, 0.05),
+                              (tailed.robot.tail.inertia, nominal.tail.inertia, 0.1),
+                              (tailed.robot.tail_viscous, nominal.tail_viscous, 0.2),
+                              (tailed.robot.tail_coulomb, nominal.tail_coulomb, 0.2)):
+        ratio = np.asarray(value) / base
+        assert np.all(np.abs(ratio - 1) <= size + 1e-12) and np.std(ratio) > size / 4
+    np.testing.assert_array_equal(tailed.robot.tail.com, nominal.tail.com)
+    tail_limit = np.asarray(tailed.tail_u_max) / 5.0
+    assert np.all((tail_limit >= 0.9) & (tail_limit <= 1.0)) and not np.array_equal(tail_limit, np.asarray(tailed.u_max) / 5.0)
+    params = mc.apply_draw(jb.scenario("climb-tail-fl").params(), jax.tree.map(lambda x: x[0], tailed))
+    assert float(params.tail_u_max) == pytest.approx(float(tailed.tail_u_max[0]))
+
+
 def test_runner_matches_core_rollouts(result):
     d = mc.draws(STUDY, np.arange(STUDY.total))
     params = jax.vmap(lambda dd: mc.sim_params(STUDY, "fl", dd))(d)
