@@ -573,7 +573,6 @@ def draw(study: Study, key, sizes) -> Draw:
                 model_error=bool(study.active & set(_MODEL_AXES)), tail_u_max=tail_u_max)
 
 
-
 def _pulses(s, u, duration: float) -> Pulses:
     """:data:`PULSES` pulses of largest amplitude ``s`` (N m) from uniforms ``u`` (PULSES, 4).
 
