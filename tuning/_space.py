@@ -25,24 +25,30 @@ SCHEDULE = ("alpha0", "nu0", "omega")
 
 @dataclasses.dataclass(frozen=True)
 class TailLawSpace:
-    """How a tail law is tuned: its class, its per-stride fields, its scalar gains (in the
-    class's field order, schedule first) and the search's centre."""
+    """How a tail law is tuned: its class and the search's centre; the class's ``array_fields``
+    are the per-stride entries, its other fields the scalar gains."""
 
     law: type
-    schedule: tuple[str, ...]
-    gains: tuple[str, ...]
     seed: dict
+
+    @property
+    def schedule(self) -> tuple[str, ...]:
+        return tuple(self.law.array_fields)
+
+    @property
+    def gains(self) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(self.law) if f.name not in self.law.array_fields)
 
     def build(self, values: dict):
         """The law from ``values`` (schedules ``(S,)``, gains scalars)."""
-        return self.law(*(values[k] for k in self.schedule + self.gains))
+        return self.law(**{k: values[k] for k in self.schedule + self.gains})
 
 
 # tail-law kind (as parameter files spell it) -> how it is tuned
 TAIL_LAW_SPACES = {
-    "phase-locked": TailLawSpace(jb.PhaseLockedTail, ("amplitude", "phase", "offset"), ("kp", "kd"),
+    "phase-locked": TailLawSpace(jb.PhaseLockedTail,
                                  {"amplitude": 0.5, "phase": 0.0, "offset": 0.0, "kp": 20.0, "kd": 2.0}),
-    "energy-pumping": TailLawSpace(jb.EnergyPumpingTail, ("pump", "target", "offset"), ("band", "kp", "kd"),
+    "energy-pumping": TailLawSpace(jb.EnergyPumpingTail,
                                    {"pump": 0.0, "target": -15.0, "offset": 0.0, "band": 1.0, "kp": 20.0, "kd": 2.0}),
 }
 GAIN = "gain"  # the stride feedback's gain, (S, 3, 4): FEEDBACK_ROWS x FEEDBACK_COLS per stride
@@ -287,7 +293,7 @@ def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = Non
     for name in tuned:
         if name not in allowed:
             raise jb.InputError(f"cannot tune {name!r} for {controller}; choose from: {', '.join(allowed)}")
-    base = seed_values(controller, stages, tail_law=tail_law if tail is not None else None)
+    base = names.seed()
     if fixed:
         base.update({k: np.broadcast_to(np.asarray(v, float), np.shape(base[k])) for k, v in fixed.items()})
     frozen = tuple((k, tuple(float(x) for x in np.atleast_1d(v))) for k, v in base.items() if k not in tuned)
