@@ -34,6 +34,7 @@ from ._dynamics import (
     swap_coordinates,
 )
 from ._errors import InputError
+from ._integrate import dense_state, rk4_stages
 from ._feedback import OMEGA_FLOOR, StrideFeedback, feedback_reference
 from ._montecarlo_cli import plots as study_plots
 from ._montecarlo import (
@@ -120,6 +121,7 @@ __all__ = [
     "State",
     "StrideFeedback",
     "Study",
+    "rk4_stages",
     "robustness",
     "StudyResult",
     "Summary",
@@ -133,6 +135,7 @@ __all__ = [
     "bias",
     "cast",
     "chain",
+    "dense_state",
     "draw_batch",
     "energy",
     "feedback_reference",
