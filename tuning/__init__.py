@@ -10,10 +10,15 @@
   ``python -m tuning sweep|stride``; every result carries its ``jaxbrach run`` replay command;
 * :func:`frontier` (``python -m tuning frontier``): the tail experiment, the steepest slope per
   robot (two-link and tailed) tuned with the same budget;
+* :func:`bound` (``python -m tuning bound FILE``): law-free, the steepest slope at which *any*
+  torque history within the motor limits climbs a file's strides (multiple shooting with
+  Levenberg-Marquardt from the file's own climb, then up the slope); :func:`bound_table`;
 * :func:`sweep_table`, :func:`frontier_table`, :func:`frontier_energy_table`: their reports as
   Markdown tables; :func:`energy_budget`: where a parameter file's energy goes, stride by stride.
 """
 
+from ._bound import bound
+from ._bound import table as bound_table
 from ._frontier import frontier, tail_of
 from ._frontier import energy_budget, energy_totals
 from ._frontier import energy_table as frontier_energy_table
@@ -36,6 +41,8 @@ __all__ = [
     "Settings",
     "Space",
     "Task",
+    "bound",
+    "bound_table",
     "candidate_params",
     "command",
     "evaluate",

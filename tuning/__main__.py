@@ -1,4 +1,4 @@
-"""``python -m tuning sweep|stride``: gradient-based tuning from the command line.
+"""``python -m tuning sweep|frontier|bound|stride``: gradient-based tuning from the command line.
 
 Errors in user input print one line (``tuning: error: ...``) and exit with status 2.
 """
@@ -50,6 +50,12 @@ def parse_slopes(text: str) -> list[float]:
         if not -1.5 < v < 1.5:
             raise InputError(f"slope {v:g} rad must be inside (-1.5, 1.5)")
     return [round(v, 6) for v in values]
+
+
+def _outputs(p, folder: str, quiet: str):
+    p.add_argument("--out", default=os.path.join("out", folder), help="folder (default %(default)s)")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    p.add_argument("--quiet", action="store_true", help=quiet)
 
 
 def _common(p):
@@ -134,10 +140,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--beam", type=int, default=32, help="curriculum beam (default %(default)s)")
     p.add_argument("--fan", type=int, default=128, help="curriculum fan (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--out", default=os.path.join("out", "frontier"), help="folder (default %(default)s)")
-    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _outputs(p, "frontier", "no progress bar")
     p.set_defaults(func=_frontier_command)
+    p = sub.add_parser("bound", help="law-free: the steepest slope at which any torque history climbs a file's "
+                                     "strides (multiple shooting from the file's climb, then up the slope)")
+    p.add_argument("params", help="a parameter file whose rollout climbs its strides on a member")
+    p.add_argument("--step", type=float, default=0.025, help="rad, first slope step (halved on a miss; default %(default)s)")
+    p.add_argument("--min-step", type=float, default=0.00625, help="rad, smallest step (default %(default)s)")
+    p.add_argument("--stop", type=float, default=1.5, help="rad, steepest slope tried (default %(default)s)")
+    p.add_argument("--iters", type=int, default=800, help="Levenberg-Marquardt iterations per slope (default %(default)s)")
+    p.add_argument("--knots", type=int, default=40, help="torque values per motor and stride (default %(default)s)")
+    p.add_argument("--segments", type=int, default=4, help="shooting segments per stride (default %(default)s)")
+    p.add_argument("--steps", type=int, default=300, help="RK4 steps per stride (default %(default)s)")
+    p.add_argument("--refine", type=int, default=4, help="solve the steepest plan again at this many times the steps (default %(default)s)")
+    _outputs(p, "bound", "no progress lines")
+    p.set_defaults(func=_bound_command)
     p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")
     p.add_argument("--slope", type=float, default=0.1, help="rad (default 0.1)")
     p.add_argument("--target", type=float, default=0.5, help="m, commanded stride length (default 0.5)")
@@ -223,6 +240,19 @@ def _frontier_command(args) -> int:
                       u_max=args.umax, beam=args.beam, fan=args.fan, seed=args.seed, out=args.out,
                       progress=not args.quiet, joint_friction=not args.no_friction, tail_law=args.tail_law)
     _print(report, _frontier.table(report) + "\n" + _frontier.energy_table(report), args.json)
+    return 0
+
+
+def _bound_command(args) -> int:
+    import jax  # noqa: PLC0415 (after argument checks)
+
+    jax.config.update("jax_enable_x64", True)
+    from . import _bound  # noqa: PLC0415
+
+    report = _bound.bound(args.params, step=args.step, min_step=args.min_step, stop=args.stop, iters=args.iters,
+                          knots=args.knots, segments=args.segments, steps=args.steps, refine=args.refine, out=args.out,
+                          progress=not args.quiet)
+    _print(report, _bound.table(report), args.json)
     return 0
 
 

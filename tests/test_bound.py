@@ -1,0 +1,137 @@
+"""The law-free bound (tuning._bound): its rules read the member as the rollout's world does, the
+single-swing residual, and a solve from the tailed climb's own trace that survives finer steps."""
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxbrach as jb
+from tuning import _bound as bd
+
+SLOPE = 0.6
+
+
+@pytest.fixture(scope="module")
+def tail_climb():
+    """climb-tail-fl at 1 ms, float64, traced every step, and its bound problem."""
+    sc = jb.scenario("climb-tail-fl")
+    params = jb.cast(sc.params(), jnp.float64)
+    config = dataclasses.replace(sc.config, output="trace", decimate=1, dt=1e-3)
+    summary, trace = jb.simulate(config, params, jnp.asarray(sc.q0, jnp.float64))
+    assert int(summary.strides) == 5
+    problem = bd.Problem(robot=params.robot, q0=jnp.asarray(sc.q0, jnp.float64), u_max=jnp.asarray([5.0, 5.0]))
+    return params, trace, problem
+
+
+def test_rules_read_the_member_as_the_world_does(tail_climb):
+    """Over every stride of the traced climb, the bound's handhold-relative guard and heights
+    equal the rollout's Member world evaluated at the trace's global handhold."""
+    params, trace, problem = tail_climb
+    world = params.world
+    body = jb.body_of(params.robot)
+    for k in range(5):
+        idx = np.flatnonzero(np.asarray(trace.stride) == k)
+        c = body.chain(params.robot, int(np.asarray(trace.support)[idx[0]]))
+        path = jnp.concatenate([trace.q[idx], trace.dq[idx]], axis=1)
+        r = bd.rules(problem, body, c, path, world.slope, k)
+        handhold = trace.handhold[idx[0]]
+        p = jax.vmap(lambda q: body.points(c, q))(trace.q[idx])
+        guard, _ = world.guard(handhold + p.gripper, handhold, k)
+        np.testing.assert_allclose(r.guard, guard, atol=1e-12)
+        np.testing.assert_allclose(r.striker_heights[0], world.height(handhold + p.elbow), atol=1e-12)
+        np.testing.assert_allclose(r.striker_heights[1], world.height(handhold + p.tail_tip), atol=1e-12)
+        # the trace's last sample of a stride is the step before the grasp: just below the guard
+        assert -0.02 < float(r.guard[-1]) < 0.0
+
+
+def test_single_swing_residual():
+    """A second forward swing (rate up, down past -SWING_RATE, up) costs; one back-swing then one
+    forward swing does not."""
+    problem = bd.Problem(robot=jb.paper_robot(), q0=jnp.zeros(2), u_max=jnp.asarray([5.0]), steps=4)
+
+    def second(rates):
+        n = len(rates)
+        r = bd.StrideRules(guard=jnp.full(n, -1.0).at[-1].set(0.0), guard_rate=jnp.ones(n),
+                           along=jnp.full(n, 0.5), gripper_height=jnp.full(n, -1.0),
+                           striker_heights=jnp.full((1, n), -1.0), theta_rate=jnp.asarray(rates))
+        return float(jnp.max(bd.stride_residuals(problem, r, 2.0)))
+
+    assert second([-1.0, -0.5, 0.5, 1.0, 1.0]) == 0.0
+    assert second([0.5, -0.5, 0.5, 1.0, 1.0]) == pytest.approx(0.5 - bd.SWING_RATE + bd.RATE_MARGIN)
+
+
+def test_bound_solves_the_climb_survives_finer_steps_and_resumes(tail_climb, tmp_path):
+    """``bound`` on the tailed climb's first stride: the torque history fitted to the climb
+    solves at the file's 0.6 rad (largest residual below FEASIBLE) within 5 N m, solves again at
+    2x the steps with its torques nearly unchanged, and a rerun resumes from the checkpoint
+    without solving again."""
+    sc = jb.scenario("climb-tail-fl")
+    path = str(tmp_path / "one-stride.json")
+    jb.save_params(path, dataclasses.replace(sc, config=dataclasses.replace(sc.config, target_strides=1)))
+    out = str(tmp_path / "bound")
+    settings = dict(step=0.05, min_step=0.05, stop=0.65, refine=2, out=out, progress=False)
+    report = bd.bound(path, **settings)
+    assert report["start_slope"] == SLOPE and report["strides"] == 1 and report["robot"] == "tail"
+    assert report["solves"][0]["largest_residual"] < bd.FEASIBLE
+    assert len(report["solves"]) == 2 and report["steepest"] in (SLOPE, 0.65)
+    refined = report["refined"]
+    assert refined["residual_after"] < bd.FEASIBLE and refined["torque_change"] < 0.5
+    assert all(max(row["peak_torque"]) <= 5.0 + 1e-6 for row in report["per_stride"])
+    assert all(row["stride"] >= 0.1 and row["clearance"] >= bd.MARGIN - 1e-9 for row in report["per_stride"])
+    saved = np.load(tmp_path / "bound" / "plan.npz")
+    assert saved["a:u"].shape == (1, 40, 2) and float(saved["a:slope"]) == report["steepest"]
+    again = bd.bound(path, **settings)
+    assert again["solves"] == report["solves"] and again["steepest"] == report["steepest"]
+    with open(tmp_path / "bound" / "bound.json") as fh:
+        assert json.load(fh) == again
+
+
+def test_bound_refuses_what_it_cannot_read(tmp_path):
+    """A ladder, unlimited motors and a bad step count are refused before anything compiles."""
+    sc = jb.scenario("climb-tail-fl")
+    ladder = str(tmp_path / "ladder.json")
+    jb.save_params(ladder, dataclasses.replace(sc, world=jb.ladder(0.4)))
+    with pytest.raises(jb.InputError, match="member"):
+        bd.bound(ladder, out=str(tmp_path / "a"), progress=False)
+    free = str(tmp_path / "free.json")
+    jb.save_params(free, dataclasses.replace(sc, tail_u_max=float("inf")))
+    with pytest.raises(jb.InputError, match="finite motor limits"):
+        bd.bound(free, out=str(tmp_path / "b"), progress=False)
+    good = str(tmp_path / "good.json")
+    jb.save_params(good, sc)
+    with pytest.raises(jb.InputError, match="multiple of"):
+        bd.bound(good, steps=301, out=str(tmp_path / "c"), progress=False)
+
+
+def test_block_jacobian_is_the_full_one():
+    """The stride-by-stride Jacobian equals forward mode over every entry of the plan (tailed
+    robot, three strides, so the first, a middle and the last stride's columns are all read)."""
+    tail = jb.Link(mass=0.3, inertia=0.3 * 0.05**2, length=0.5, com=0.5)
+    problem = bd.Problem(robot=jb.cast(jb.paper_robot(tail=tail), jnp.float64), q0=jnp.zeros(3),
+                         u_max=jnp.asarray([5.0, 5.0]), strides=3, knots=2, segments=2, steps=4)
+    size = 3 * 2 * 2 + 3 + (3 * 2 - 1) * 6
+    z = jnp.asarray(np.random.default_rng(0).normal(size=size))
+    r, j = bd.linearise(z, jnp.asarray(SLOPE), problem)
+    np.testing.assert_array_equal(r, bd.residual(z, jnp.asarray(SLOPE), problem))
+    np.testing.assert_allclose(j, jax.jacfwd(bd.residual)(z, jnp.asarray(SLOPE), problem), rtol=1e-12, atol=1e-12)
+    # a tilt turns theta1 of every later stride's starts by the whole angle, the first stride's by its share
+    x = bd.unpack(problem, jnp.asarray(bd.tilt(problem, z, 0.1))).x - bd.unpack(problem, z).x
+    np.testing.assert_allclose(x[:, 0], [0.05, 0.1, 0.1, 0.1, 0.1], atol=1e-15)
+    np.testing.assert_array_equal(x[:, 1:], 0.0)
+
+
+def test_bound_command_reports_bad_input_in_one_line(tmp_path, capsys):
+    """``python -m tuning bound`` on a missing file or a bad step: exit 2 and one line naming it."""
+    from tuning.__main__ import main
+
+    assert main(["bound", str(tmp_path / "missing.json"), "--out", str(tmp_path / "o")]) == 2
+    assert "missing.json: cannot read" in capsys.readouterr().err
+    good = str(tmp_path / "good.json")
+    jb.save_params(good, jb.scenario("climb-tail-fl"))
+    assert main(["bound", good, "--step", "0", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tuning: error: step=0.0 must be > 0") and err.count("\n") == 1
