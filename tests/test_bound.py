@@ -88,6 +88,8 @@ def test_bound_solves_the_climb_survives_finer_steps_and_resumes(tail_climb, tmp
     assert again["solves"] == report["solves"] and again["steepest"] == report["steepest"]
     with open(tmp_path / "bound" / "bound.json") as fh:
         assert json.load(fh) == again
+    text = bd.table(again)
+    assert f"**{again['steepest']:g} rad**" in text and "at 2x the steps" in text and text.count("\n| 1 |") == 1
 
 
 def test_bound_refuses_what_it_cannot_read(tmp_path):
