@@ -153,8 +153,7 @@ class StrideRules(NamedTuple):
 
 def rules(problem: Problem, body, c, path, slope, stride) -> StrideRules:
     n = body.coordinates
-    along_dir = jnp.stack([jnp.cos(slope), jnp.sin(slope)])
-    normal = jnp.stack([-jnp.sin(slope), jnp.cos(slope)])
+    along_dir, normal = jb.Member(slope=slope).frame()
     # after a grasp the handhold is the gripper where the guard crossed: capture_tol below the member
     offset = jnp.where(stride == 0, 0.0, -problem.capture_tol)
 
@@ -284,8 +283,7 @@ def levenberg_marquardt(problem: Problem, z, slope, iters=800, mu=1e-3, tol=FEAS
     start = time.perf_counter()
     z = jnp.asarray(z)
     args = (jnp.asarray(slope, z.dtype), problem)
-    value, linearise = _residual, _linearise
-    r, j = linearise(z, *args)
+    r, j = _linearise(z, *args)
     cost = float(r @ r)
     it = 0
     for it in range(1, iters + 1):
@@ -297,7 +295,7 @@ def levenberg_marquardt(problem: Problem, z, slope, iters=800, mu=1e-3, tol=FEAS
         accepted = False
         for _ in range(12):
             step = -jnp.linalg.solve(jtj + mu * jnp.diag(d), g)
-            r_new = value(z + step, *args)
+            r_new = _residual(z + step, *args)
             cost_new = float(r_new @ r_new)
             if np.isfinite(cost_new) and cost_new < cost:
                 z, cost, accepted = z + step, cost_new, True
@@ -306,7 +304,7 @@ def levenberg_marquardt(problem: Problem, z, slope, iters=800, mu=1e-3, tol=FEAS
             mu *= 4.0
         if not accepted:
             break
-        r, j = linearise(z, *args)
+        r, j = _linearise(z, *args)
     worst = float(jnp.max(jnp.abs(r)))
     return Solve(np.asarray(z), cost, worst, it, time.perf_counter() - start)
 
