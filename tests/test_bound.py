@@ -137,3 +137,41 @@ def test_bound_command_reports_bad_input_in_one_line(tmp_path, capsys):
     assert main(["bound", good, "--step", "0", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("tuning: error: step=0.0 must be > 0") and err.count("\n") == 1
+
+
+def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
+    """``bound(..., tails=...)`` on a two-link climb's stride: the tail hung from the two-link
+    plan hangs straight down below the elbow at every segment start, is carried to its mass at
+    the file's slope through solved plans, walks the slope, keeps its tip below the member, and
+    a rerun resumes from the tail's checkpoint (the same report, no growth or walk again)."""
+    sc = jb.scenario("climb-tail-fl")  # without its tail: one single-swing stride at 0.6 rad
+    # Coulomb friction smoothed over 0.3 rad/s (not 0.01): a light tail's joint is stiff to RK4
+    # (coulomb / (coulomb_scale * inertia), 1/s) at 300 steps per stride otherwise
+    robot = dataclasses.replace(sc.robot, tail=None, coulomb_scale=0.3)
+    path = str(tmp_path / "two-link.json")
+    jb.save_params(path, dataclasses.replace(sc, robot=robot, tail_controller=None, q0=(0.0, 0.0),
+                                             config=dataclasses.replace(sc.config, target_strides=1)))
+    slope = SLOPE
+    settings = dict(step=0.05, min_step=0.05, stop=slope + 0.05, refine=2, tails=[(0.04, 0.5)], out=str(tmp_path / "b"),
+                    progress=False)
+    report = bd.bound(path, **settings)
+    (tail,) = report["tails"]
+    assert tail["tail"] == dict(mass=0.04, inertia=0.04 * 0.05**2, length=0.5, com=0.5)
+    assert tail["mass_reached"] == 0.04 and tail["growth"][0]["mass"] == pytest.approx(0.04 * bd.HANG_SHARE)
+    solved = [g for g in tail["growth"] if g["largest_residual"] < bd.FEASIBLE]
+    assert [g["mass"] for g in solved][-1] == 0.04 and all(a["mass"] < b["mass"] for a, b in zip(solved, solved[1:]))
+    assert tail["steepest"] in (slope, slope + 0.05) and tail["refined"]["residual_after"] < bd.FEASIBLE
+    assert all(row["clearance"] >= bd.MARGIN - 1e-9 and max(row["peak_torque"]) <= 5.0 + 1e-6
+               for row in tail["per_stride"])
+    # the hung start: the tail vertical below the elbow wherever a segment starts
+    two = bd.problem_of(jb.load_params(path))
+    tailed = bd.with_tail(two, jb.Link(mass=0.01, inertia=1e-5, length=0.5, com=0.5), 5.0)
+    saved = np.load(tmp_path / "b" / "plan.npz")
+    x = bd.unpack(tailed, jnp.asarray(bd.hang_tail(two, saved["a:z"], tailed))).x
+    body = jb.body_of(tailed.robot)
+    p = jax.vmap(lambda q: body.points(body.chain(tailed.robot, 0), q))(x[:, :3])  # one stride: link 0 holds
+    np.testing.assert_allclose(p.tail_tip - p.elbow, np.broadcast_to([0.0, -0.5], p.elbow.shape), atol=1e-12)
+    again = bd.bound(path, **settings)
+    assert again["tails"] == report["tails"]
+    assert (tmp_path / "b" / "tails.png").stat().st_size > 0
+    assert "| tail 0.04 kg x 0.5 m | 0.04 |" in bd.table(again)

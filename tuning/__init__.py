@@ -12,7 +12,8 @@
   robot (two-link and tailed) tuned with the same budget;
 * :func:`bound` (``python -m tuning bound FILE``): law-free, the steepest slope at which *any*
   torque history within the motor limits climbs a file's strides (multiple shooting with
-  Levenberg-Marquardt from the file's own climb, then up the slope); :func:`bound_table`;
+  Levenberg-Marquardt from the file's own climb, then up the slope; ``--tails``: tails hung
+  from the two-link plan, grown to their mass and walked up too); :func:`bound_table`;
 * :func:`sweep_table`, :func:`frontier_table`, :func:`frontier_energy_table`: their reports as
   Markdown tables; :func:`energy_budget`: where a parameter file's energy goes, stride by stride.
 """

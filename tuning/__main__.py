@@ -153,6 +153,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--segments", type=int, default=4, help="shooting segments per stride (default %(default)s)")
     p.add_argument("--steps", type=int, default=300, help="RK4 steps per stride (default %(default)s)")
     p.add_argument("--refine", type=int, default=4, help="solve the steepest plan again at this many times the steps (default %(default)s)")
+    p.add_argument("--tails", default="none",
+                   help="a two-link file only: tip-mass tails MASSxLENGTH (kg x m), comma-separated, each hung from "
+                        "the two-link plan at the file's slope, grown to its mass, walked up (default none)")
+    p.add_argument("--tail-umax", type=float, default=None, help="N m, the tails' motor limit (default: the file's elbow limit)")
     _outputs(p, "bound", "no progress lines")
     p.set_defaults(func=_bound_command)
     p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")
@@ -244,14 +248,16 @@ def _frontier_command(args) -> int:
 
 
 def _bound_command(args) -> int:
+    tails = [] if args.tails == "none" else parse_tails(args.tails)
     import jax  # noqa: PLC0415 (after argument checks)
 
     jax.config.update("jax_enable_x64", True)
     from . import _bound  # noqa: PLC0415
 
     report = _bound.bound(args.params, step=args.step, min_step=args.min_step, stop=args.stop, iters=args.iters,
-                          knots=args.knots, segments=args.segments, steps=args.steps, refine=args.refine, out=args.out,
-                          progress=not args.quiet)
+                          knots=args.knots, segments=args.segments, steps=args.steps, refine=args.refine,
+                          tails=tails, tail_u_max=args.tail_umax,
+                          out=args.out, progress=not args.quiet)
     _print(report, _bound.table(report), args.json)
     return 0
 

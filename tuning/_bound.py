@@ -27,6 +27,12 @@ warm-started from the last plan turned with the member (:func:`tilt`), and halve
 a solve fails. What it finds is a *lower* bound on what the physics allows (a local method may
 miss a solution, and its result depends on the start), and :func:`verify` solves the plan
 again at several times the steps to show it is not an artefact of the step size.
+
+The same question with a tail, from the same start (``bound(..., tails=...)``): a tail is hung
+from the two-link plan, held straight down by its motor (:func:`hang_tail`), at a small share of
+its mass, inertia and joint friction (:func:`tail_scaled`: the share keeps the tail joint's
+stiffness to RK4, ``coulomb / (coulomb_scale * inertia)``, the whole tail's), grown to the whole
+tail at the start slope (:func:`grow_tail`) and walked up the slope as the two-link robot was.
 """
 
 from __future__ import annotations
@@ -47,7 +53,8 @@ import numpy as np
 import jaxbrach as jb
 
 from . import _checkpoint
-from ._sweep import _atomic_text
+from ._frontier import tail_of
+from ._sweep import _atomic_figure, _atomic_text
 
 MARGIN = 1e-3  # m, clearance from the member and from an early grasp
 ALONG_MARGIN = 0.02  # m, beyond min_stride at the grasp
@@ -57,6 +64,7 @@ SWING_RATE = 0.05  # rad/s, the rollout's swing hysteresis (jaxbrach._rollout.SW
 RATE_MARGIN = 0.01  # rad/s
 FEASIBLE = 1e-7  # the largest residual of a solution
 MIN_DURATION = 0.3  # s, a stride's shortest duration (T = MIN_DURATION + softplus(raw))
+HANG_SHARE = 1 / 32  # of a tail's mass (and inertia and friction) when it is first hung from a two-link plan
 
 
 @jax.tree_util.register_dataclass
@@ -410,6 +418,102 @@ def verify(problem: Problem, z, slope, refine=4, iters=800) -> Refined:
     return Refined(refine, before, s.worst, s.iterations, change)
 
 
+def with_tail(problem: Problem, tail: jb.Link, u_max: float) -> Problem:
+    """The two-link ``problem`` with ``tail`` at the elbow, its motor limited to ``u_max`` (N m),
+    resting hanging straight down (``theta3 = 0``); the tail joint's friction is the robot's."""
+    robot = jb.cast(dataclasses.replace(problem.robot, tail=tail), problem.q0.dtype)
+    return dataclasses.replace(problem, robot=robot, q0=jnp.append(problem.q0, 0.0),
+                               u_max=jnp.append(problem.u_max, u_max))
+
+
+def tail_scaled(problem: Problem, share: float) -> Problem:
+    """``problem`` with its tail's mass, inertia and joint friction scaled by ``share``: the tail
+    joint's stiffness ``coulomb / (coulomb_scale * inertia)`` (1/s, what limits RK4's step near
+    zero tail rate) stays the full tail's while the tail is grown."""
+    robot = problem.robot
+    tail = robot.tail
+    lighter = dataclasses.replace(tail, mass=tail.mass * share, inertia=tail.inertia * share)
+    return dataclasses.replace(problem, robot=dataclasses.replace(
+        robot, tail=lighter, tail_viscous=robot.tail_viscous * share, tail_coulomb=robot.tail_coulomb * share))
+
+
+def hang_tail(two: Problem, z, tailed: Problem) -> np.ndarray:
+    """Two-link plan ``z`` as a warm start for ``tailed`` (the same problem with a tail): the
+    tail held hanging straight down (absolute angle zero, so it never nears the member) along
+    the planned swing, the elbow and tail torques the tailed body's inverse dynamics there
+    (clipped to the limits), each segment start on the branch of the tail angle its segment
+    arrives at. Close to a solution when the tail is light."""
+    b2, bt = jb.body_of(two.robot), jb.body_of(tailed.robot)
+    plan = unpack(two, jnp.asarray(z))
+    frac = np.linspace(0.0, 1.0, two.knots)
+    sigma = [float(bt.chain(tailed.robot, k % 2).sigma) for k in range(two.strides)]
+
+    def hanging(v, k, angle):  # the tail's coordinate (or its rate) that keeps it vertical
+        return jnp.append(v, -v[0] - sigma[k] * (v[1] + (jnp.pi if angle else 0.0)))
+
+    u = []
+    for k in range(two.strides):
+        c2, _, path, _ = stride_path(two, k, jnp.asarray(z)[stride_columns(two, k)])
+        ct = bt.chain(tailed.robot, k % 2)
+        knots = []
+        for f, y in zip(frac, path[np.round(frac * two.steps).astype(int)]):
+            q, dq = y[:2], y[2:]
+            ddq = b2.acceleration(b2.terms(c2, q, dq), _torque(plan.u[k], f)[0])
+            q3, dq3 = hanging(q, k, True), hanging(dq, k, False)
+            knots.append(np.asarray(bt.mass_matrix(ct, q3) @ hanging(ddq, k, False) + bt.terms(ct, q3, dq3).bias)[1:])
+        u.append(np.clip(knots, -np.asarray(tailed.u_max), np.asarray(tailed.u_max)))
+    x = np.asarray(plan.x)
+    # a segment start's stride: segment r + 1 of the plan (the first, stride 0's, is rest)
+    s = np.array([sigma[(r + 1) // two.segments] for r in range(len(x))])
+    x3 = np.stack([x[:, 0], x[:, 1], -x[:, 0] - s * (x[:, 1] + np.pi), x[:, 2], x[:, 3], -x[:, 2] - s * x[:, 3]], 1)
+    x3[:, 2] = np.mod(x3[:, 2] + np.pi, 2 * np.pi) - np.pi
+    u = jnp.asarray(np.asarray(u))
+    for _ in range(len(x3)):
+        z3 = pack(Plan(u, plan.t_raw, jnp.asarray(x3)))
+        defects = np.concatenate([np.asarray(stride_path(tailed, k, z3[stride_columns(tailed, k)])[3]).reshape(-1, 6)
+                                  for k in range(tailed.strides)])
+        off = np.flatnonzero(np.abs(defects[:, 2]) > np.pi)
+        if not off.size:
+            break
+        x3[off[0]:, 2] -= 2 * np.pi * np.round(defects[off[0], 2] / (2 * np.pi))
+    return np.asarray(z3)
+
+
+class Grown(NamedTuple):
+    """A tail carried up in mass at a fixed slope: the largest share of its mass (and inertia and
+    friction, :func:`tail_scaled`) solved, its plan, every solve as ``(share, largest residual,
+    iterations, seconds)``, and the growth factor next."""
+
+    share: float
+    z: np.ndarray
+    solves: list
+    factor: float
+
+
+def grow_tail(tailed: Problem, z, slope, share, *, factor=2.0, min_factor=1.02, iters=800, solves=(),
+              progress=None, checkpoint=None) -> Grown:
+    """Carry plan ``z``, solved at ``slope`` (rad) for ``tailed``'s tail scaled by ``share``, up to
+    the whole tail: each trial share ``min(1, share * factor)`` warm-started from the last
+    solution, the factor's excess over 1 halved on a miss (and grown by half on a success, up to
+    2), stopping at the whole tail or when the factor falls below ``min_factor``.
+    ``progress(share, solve, ok)`` and ``checkpoint(grown)`` are called after each solve."""
+    solves = list(solves)
+    while share < 1.0 and factor >= min_factor:
+        trial = min(1.0, share * factor)
+        s = levenberg_marquardt(tail_scaled(tailed, trial), z, slope, iters=iters)
+        ok = s.worst < FEASIBLE
+        solves.append((trial, s.worst, s.iterations, s.seconds))
+        if ok:
+            share, z, factor = trial, s.z, min(2.0, 1.0 + 1.5 * (factor - 1.0))
+        else:
+            factor = 1.0 + 0.5 * (factor - 1.0)
+        if progress is not None:
+            progress(trial, s, ok)
+        if checkpoint is not None:
+            checkpoint(Grown(share, z, solves, factor))
+    return Grown(share, np.asarray(z), solves, factor)
+
+
 def problem_of(sc: jb.Scenario, *, knots=40, segments=4, steps=300) -> Problem:
     """The bound's problem for a scenario's robot, start, motors, member and time budget."""
     if getattr(sc.world, "kind", None) != "member":
@@ -446,14 +550,21 @@ def describe(problem: Problem, z, slope) -> dict:
 
 
 def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots=40, segments=4, steps=300,
-          refine=4, out=os.path.join("out", "bound"), progress=True) -> dict:
+          refine=4, tails=(), tail_u_max=None, out=os.path.join("out", "bound"), progress=True) -> dict:
     """The law-free bound from a parameter file whose rollout climbs (see the module's text).
 
     Replays the file at 1 ms in float64 with every step traced, fits the free torques to that
     climb, solves at the file's slope, then walks the slope up (:func:`steepest`). Writes
     ``out/bound.json`` (the report, also returned) and ``out/plan.npz`` (the steepest plan: torque
     knots ``u`` (N m), ``durations`` (s), segment starts ``x``, ``slope``; also the checkpoint a
-    rerun of the same command resumes from). Needs float64 (``jax_enable_x64``)."""
+    rerun of the same command resumes from). Needs float64 (``jax_enable_x64``).
+
+    ``tails``: ``[(mass, length)]`` (kg, m, tip-mass tails as the frontier's), for a two-link
+    file: the steepest two-link plan is turned back to the file's slope and solved there, each
+    tail is hung from it (:func:`hang_tail`, at
+    ``HANG_SHARE`` of its mass), grown to its mass there (:func:`grow_tail`) and walked up the slope as the
+    two-link robot was, its motor limited to ``tail_u_max`` (N m, default the elbow's): the bound
+    against tail mass from one start. Each writes ``out/tail-MxL/plan.npz`` (its checkpoint)."""
     if not jax.config.jax_enable_x64:
         raise jb.InputError("the bound needs float64: jax.config.update('jax_enable_x64', True) first")
     for name, value, low in (("step", step, 0.0), ("min_step", min_step, 0.0), ("iters", iters, 0), ("refine", refine, 0)):
@@ -461,6 +572,11 @@ def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots
             raise jb.InputError(f"{name}={value} must be > {low}")
     sc = jb.load_params(path)
     problem = problem_of(sc, knots=knots, segments=segments, steps=steps)
+    tail_u_max = float(sc.u_max if tail_u_max is None else tail_u_max)
+    if tails and sc.robot.tail is not None:
+        raise jb.InputError(f"--tails are hung from a two-link plan; {path} has a tail already")
+    if tails and not (np.isfinite(tail_u_max) and tail_u_max > 0):
+        raise jb.InputError(f"tail_u_max={tail_u_max} N m must be finite and > 0")
     slope = float(sc.world.slope)
     settings = dict(step=step, min_step=min_step, stop=stop, iters=iters, knots=knots, segments=segments, steps=steps,
                     refine=refine)
@@ -521,8 +637,77 @@ def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots
         "settings": settings,
         **describe(problem, frontier.z, frontier.slope),
     }
+    if tails:
+        report["tails"] = [_tail_bound(problem, frontier, slope, tail_of(*tail), tail_u_max, fingerprint, out, say,
+                                       step=step, min_step=min_step, stop=stop, iters=iters, refine=refine)
+                           for tail in tails]
     _atomic_text(os.path.join(out, "bound.json"), json.dumps(report, indent=1) + "\n")
+    if tails:
+        tail_figure(report, os.path.join(out, "tails.png"))
     return report
+
+
+def _tail_bound(two: Problem, walked: Frontier, slope, tail, u_max, fingerprint, out, say, *, step, min_step, stop,
+                iters, refine) -> dict:
+    """One tail of :func:`bound`'s ``tails`` (``(mass, inertia, length, com)``): hung from the
+    two-link ``walked.z`` turned back to ``slope`` and solved there, grown to its mass, walked
+    up; its report entry."""
+    mass, inertia, length, com = tail
+    tailed = with_tail(two, jb.Link(mass=mass, inertia=inertia, length=length, com=com), u_max)
+    label = f"tail {mass:g} kg x {length:g} m"
+    folder = os.path.join(out, f"tail-{mass:g}x{length:g}")
+    os.makedirs(folder, exist_ok=True)
+    plan_path = os.path.join(folder, "plan.npz")
+    fingerprint = json.dumps({"two_link": fingerprint, "tail": list(tail), "u_max": u_max})
+
+    def save(grown: Grown, walk: Frontier | None, next_step: float):
+        walked = walk or Frontier(float("nan"), grown.z, [])
+        _checkpoint.save(plan_path, fingerprint, dict(
+            share=grown.share, grown_z=grown.z, growth=np.asarray(grown.solves, float).reshape(-1, 4), factor=grown.factor,
+            walked=walk is not None, slope=walked.slope, z=walked.z, solves=np.asarray(walked.solves, float).reshape(-1, 4),
+            step=next_step))
+
+    if os.path.exists(plan_path):
+        saved, _ = _checkpoint.load(plan_path, fingerprint)
+        grown = Grown(float(saved["share"]), saved["grown_z"], [tuple(r) for r in saved["growth"]], float(saved["factor"]))
+        walk = Frontier(float(saved["slope"]), saved["z"], [tuple(r) for r in saved["solves"]]) if saved["walked"] else None
+        next_step = float(saved["step"])
+        say(f"bound: {label}: resuming ({'walking' if walk else 'growing'})")
+    else:
+        back = levenberg_marquardt(two, tilt(two, walked.z, slope - walked.slope), slope, iters=iters)
+        say(f"bound: {label}: the two-link plan turned back to {slope:g} rad: largest residual {back.worst:.2e}")
+        light = tail_scaled(tailed, HANG_SHARE)
+        s = levenberg_marquardt(light, hang_tail(two, back.z, light), slope, iters=iters)
+        hung = s.worst < FEASIBLE
+        say(f"bound: {label}: hung at {HANG_SHARE * mass:.3g} kg, {slope:g} rad: {'solved' if hung else 'no plan'} "
+            f"(largest residual {s.worst:.2e}, {s.iterations} iterations, {s.seconds:.0f} s)")
+        grown = Grown(HANG_SHARE if hung else 0.0, s.z, [(HANG_SHARE, s.worst, s.iterations, s.seconds)],
+                      2.0 if hung else 0.0)
+        walk, next_step = None, step
+        save(grown, walk, next_step)
+    if walk is None and grown.share > 0:
+        grown = grow_tail(tailed, grown.z, slope, grown.share, factor=grown.factor, iters=iters, solves=grown.solves,
+                          progress=lambda m, s, ok: say(
+                              f"bound: {label}: {m * mass:.3g} kg at {slope:g} rad: {'solved' if ok else 'no plan'} "
+                              f"(largest residual {s.worst:.2e}, {s.iterations} iterations, {s.seconds:.0f} s)"),
+                          checkpoint=lambda g: save(g, None, step))
+        if grown.share >= 1.0:
+            walk = Frontier(slope, grown.z, [(slope, *grown.solves[-1][1:])])
+            save(grown, walk, next_step)
+    entry = {"tail": dict(mass=mass, inertia=inertia, length=length, com=com), "u_max": [float(v) for v in tailed.u_max],
+             "mass_reached": grown.share * mass,
+             "growth": [dict(mass=a * mass, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in grown.solves]}
+    if walk is None:
+        say(f"bound: {label}: the tail could not be carried to {mass:g} kg at {slope:g} rad (reached {grown.share * mass:.3g} kg)")
+        return {**entry, "steepest": None}
+    walk = steepest(tailed, walk.z, walk.slope, step=next_step, min_step=min_step, stop=stop, iters=iters,
+                    solves=walk.solves, progress=lambda a, s, ok: say(
+                        f"bound: {label}: {a:g} rad: {'solved' if ok else 'no plan'} (largest residual {s.worst:.2e}, "
+                        f"{s.iterations} iterations, {s.seconds:.0f} s)"),
+                    checkpoint=lambda f, s: save(grown, f, s))
+    return {**entry, "steepest": walk.slope, "refined": verify(tailed, walk.z, walk.slope, refine=refine, iters=iters)._asdict(),
+            "solves": [dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in walk.solves],
+            **describe(tailed, walk.z, walk.slope)}
 
 
 def table(report: dict) -> str:
@@ -536,4 +721,43 @@ def table(report: dict) -> str:
     for k, row in enumerate(report["per_stride"]):
         lines.append(f"| {k + 1} | {row['duration']:.3f} | {row['stride']:.3f} | {row['peak_torque']} | "
                      f"{row['at_limit']} | {row['clearance']:.4f} |")
+    if report.get("tails"):
+        def refined(r):
+            return f"{r['residual_before']:.1e} -> {r['residual_after']:.1e}"
+
+        lines += ["", f"against tail mass, every tail hung from the two-link plan at {report['start_slope']:g} rad:", "",
+                  "| robot | carried to (kg) | steepest (rad) | at the finer steps: residual -> re-solved |",
+                  "|---|---|---|---|", f"| two-link | - | {report['steepest']:g} | {refined(report['refined'])} |"]
+        for t in report["tails"]:
+            walked = t["steepest"] is not None
+            lines.append(f"| tail {t['tail']['mass']:g} kg x {t['tail']['length']:g} m | {t['mass_reached']:g} | "
+                         f"{t['steepest']:g} | {refined(t['refined'])} |" if walked else
+                         f"| tail {t['tail']['mass']:g} kg x {t['tail']['length']:g} m | {t['mass_reached']:g} | "
+                         f"not carried to its mass | - |")
     return "\n".join(lines)
+
+
+def tail_figure(report: dict, path: str) -> None:
+    """The steepest slope solved against tail mass (the two-link robot at 0 kg), one line per
+    tail length; a tail not carried to its mass is drawn hollow at the start slope."""
+    import matplotlib  # noqa: PLC0415 (figures only)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for length in sorted({t["tail"]["length"] for t in report["tails"]}):
+        rows = sorted((t for t in report["tails"] if t["tail"]["length"] == length), key=lambda t: t["tail"]["mass"])
+        walked = [(0.0, report["steepest"])] + [(t["tail"]["mass"], t["steepest"]) for t in rows if t["steepest"] is not None]
+        line, = ax.plot(*zip(*walked), "o-", label=f"tail {length:g} m")
+        stuck = [t["tail"]["mass"] for t in rows if t["steepest"] is None]
+        if stuck:
+            ax.plot(stuck, [report["start_slope"]] * len(stuck), "o", mfc="none", color=line.get_color())
+    ax.axhline(report["start_slope"], color="0.6", lw=0.8, ls=":", label="start slope")
+    ax.set_xlabel("tail mass (kg)")
+    ax.set_ylabel("steepest slope solved (rad)")
+    ax.set_title(f"law-free bound, {report['strides']} single-swing strides, |tau| <= {report['u_max'][0]:g} N m",
+                 fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _atomic_figure(fig, path, dpi=120)

@@ -23,7 +23,7 @@ import numpy as np
 import jaxbrach as jb
 from jaxbrach import InputError
 
-from ._sweep import _atomic_text, sweep
+from ._sweep import _atomic_figure, _atomic_text, sweep
 
 GYRATION = 0.05  # m, a tail's radius of gyration about its centre of mass (a compact tip mass)
 
@@ -257,10 +257,7 @@ def energy_figure(report: dict, path: str) -> None:
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.25, axis="x")
     fig.tight_layout()
-    tmp = f"{path}.tmp{os.getpid()}.png"
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    _atomic_figure(fig, path)
 
 
 def figure(report: dict, path: str) -> None:
@@ -300,7 +297,4 @@ def figure(report: dict, path: str) -> None:
     ax.legend(fontsize=7, loc="best")
     ax.grid(alpha=0.25)
     fig.tight_layout()
-    tmp = f"{path}.tmp{os.getpid()}.png"
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    _atomic_figure(fig, path)

@@ -59,6 +59,16 @@ def _atomic_text(path: str, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _atomic_figure(fig, path: str, dpi: int = 110) -> None:
+    """Save ``fig`` as the PNG ``path`` atomically, then close it."""
+    import matplotlib.pyplot as plt  # noqa: PLC0415 (figures only)
+
+    tmp = f"{path}.tmp{os.getpid()}.png"
+    fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
 def _cached_random(path, key, run):
     """Run ``run()`` unless ``path`` holds its result for the same ``key`` (resume)."""
     if os.path.exists(path):
@@ -465,7 +475,4 @@ def figure(report: dict, path: str) -> None:
     b.set_ylim(-0.2, report["task"]["strides"] + 0.2)
     b.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-    tmp = f"{path}.tmp{os.getpid()}.png"
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    _atomic_figure(fig, path)
