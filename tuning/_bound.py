@@ -729,11 +729,9 @@ def table(report: dict) -> str:
                   "| robot | carried to (kg) | steepest (rad) | at the finer steps: residual -> re-solved |",
                   "|---|---|---|---|", f"| two-link | - | {report['steepest']:g} | {refined(report['refined'])} |"]
         for t in report["tails"]:
-            walked = t["steepest"] is not None
-            lines.append(f"| tail {t['tail']['mass']:g} kg x {t['tail']['length']:g} m | {t['mass_reached']:g} | "
-                         f"{t['steepest']:g} | {refined(t['refined'])} |" if walked else
-                         f"| tail {t['tail']['mass']:g} kg x {t['tail']['length']:g} m | {t['mass_reached']:g} | "
-                         f"not carried to its mass | - |")
+            walk = (f"{t['steepest']:g} | {refined(t['refined'])}" if t["steepest"] is not None
+                    else "not carried to its mass | -")
+            lines.append(f"| tail {t['tail']['mass']:g} kg x {t['tail']['length']:g} m | {t['mass_reached']:g} | {walk} |")
     return "\n".join(lines)
 
 
