@@ -285,9 +285,10 @@ def validate_study(study: Study) -> None:
     if study.design not in ("grid", "random"):
         raise InputError(f"design={study.design!r} is not one of: grid, random")
     ctrls = tuple(study.controllers)
-    if not ctrls or len(set(ctrls)) != len(ctrls) or any(c not in KINDS for c in ctrls):
-        raise InputError(f"controllers={','.join(ctrls) or '(none)'} must be distinct names from: {', '.join(KINDS)}")
     offered = study_controllers(study.scenario)
+    kinds = KINDS + tuple(k for k in offered if k not in KINDS)  # a file's own registered kind too
+    if not ctrls or len(set(ctrls)) != len(ctrls) or any(c not in kinds for c in ctrls):
+        raise InputError(f"controllers={','.join(ctrls) or '(none)'} must be distinct names from: {', '.join(kinds)}")
     if any(c not in offered for c in ctrls):
         raise InputError(f"controllers={','.join(ctrls)}: scenario {sc.name}, given as a Scenario (or parameter file), "
                          f"has a {type(sc.controller).__name__} controller; a study of it runs that controller only: "
@@ -409,6 +410,15 @@ def _corner_robots(robot: Robot, row: np.ndarray, grid_design: bool) -> Robot:
 
 
 # --- controllers -----------------------------------------------------------------------------
+
+
+def _field_record(value):
+    """A controller field in a study's JSON: a gain as a number, a short array as a list, a long
+    one (a plan's gains) by its shape only."""
+    a = np.asarray(value)
+    if a.ndim == 0:
+        return float(a)
+    return a.tolist() if a.size <= 64 else {"shape": list(a.shape)}
 
 
 def study_controllers(sc: str | Scenario) -> dict:
@@ -1002,7 +1012,7 @@ class StudyResult:
             **({"counts": list(s.counts)} if s.counts is not None else {}),
             "duration_s": s.config.duration, "dt_s": s.config.dt, "target_strides": s.config.target_strides,
             "controller_params": {k: {"type": type(ctrls[k][0]).__name__,
-                                      **{f.name: float(getattr(ctrls[k][0], f.name))
+                                      **{f.name: _field_record(getattr(ctrls[k][0], f.name))
                                          for f in dataclasses.fields(ctrls[k][0])},
                                       "alpha0": np.asarray(ctrls[k][1].alpha0).tolist(),
                                       "nu0": np.asarray(ctrls[k][1].nu0).tolist(),

@@ -22,7 +22,8 @@ import numpy as np
 
 from . import _dynamics as dyn
 from ._body import body_of
-from ._controllers import Controller, EnergyPumpingTail, PhaseLockedTail, limit_torque, validate_controller, validate_tail_law
+from ._controllers import (Controller, EnergyPumpingTail, PhaseLockedTail, drives_all_motors, limit_torque,
+                           validate_controller, validate_tail_law)
 from ._integrate import dense_state, hermite_peak, locate_crossing, rk4_stages
 from ._masked import where_any
 from ._errors import InputError, check_choice, check_finite, check_positive, is_concrete
@@ -449,6 +450,7 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
     c_model = None if params.model is None else _chain(params.model, s.support, config)
     h = dt + s.lag
     clock0 = (s.step - s.reset_step).astype(h.dtype) * dt + s.reset_lag - s.lag
+    whole_body = drives_all_motors(params.controller)
 
     def control(terms, q, dq, clock, tau_tail=None):
         alpha, dalpha, ddalpha = evaluate(s.setting, clock)
@@ -456,7 +458,14 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
 
     def motors(terms, q, dq, clock):
         """The limited motor torques: the elbow's, or (elbow, tail) with the tail law first, so the
-        elbow's feedback linearization compensates the tail torque the plant receives."""
+        elbow's feedback linearization compensates the tail torque the plant receives; or every
+        motor's from a controller that drives them all (:class:`~jaxbrach.PlanTracking`)."""
+        if whole_body:
+            tau = params.controller.motor_torques(q, dq, s.stride, clock)
+            if body.motors == 1:
+                return limit_torque(tau[0], params.u_max, config.smooth_limit)
+            return jnp.stack([limit_torque(tau[0], params.u_max, config.smooth_limit),
+                              limit_torque(tau[1], params.tail_u_max, config.smooth_limit)])
         if body.motors == 1:
             return limit_torque(control(terms, q, dq, clock), params.u_max, config.smooth_limit)
         law = params.tail_controller
@@ -747,7 +756,12 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
         raise InputError("feedback: stride feedback is not supported for a robot with a tail yet")
     if is_concrete(params.tail_u_max):
         check_positive("tail_u_max", params.tail_u_max, allow_inf=True)
-    validate_controller(params.controller)
+    validate_controller(params.controller, body=body)
+    if drives_all_motors(params.controller) and params.tail_controller is not None:
+        raise InputError(f"tail_controller: controller kind {params.controller.kind!r} drives the tail motor itself; "
+                         "set tail_controller to None")
+    if drives_all_motors(params.controller) and params.disturbance is not None:
+        raise InputError(f"disturbance: controller kind {params.controller.kind!r} is not supported with a disturbance yet")
     validate_world(params.world)
     validate_oscillator(params.oscillator)
     validate_feedback(params.feedback, np.shape(params.oscillator.alpha0)[-1])

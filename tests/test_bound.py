@@ -11,6 +11,7 @@ import pytest
 
 import jaxbrach as jb
 from tuning import _bound as bd
+from tuning.__main__ import main as tuning_main
 
 SLOPE = 0.6
 
@@ -64,17 +65,24 @@ def test_single_swing_residual():
     assert second([0.5, -0.5, 0.5, 1.0, 1.0]) == pytest.approx(0.5 - bd.SWING_RATE + bd.RATE_MARGIN)
 
 
-def test_bound_solves_the_climb_survives_finer_steps_and_resumes(tail_climb, tmp_path):
+@pytest.fixture(scope="module")
+def one_stride(tmp_path_factory):
+    """``bound`` on the tailed climb's first stride: the file, the settings and the report."""
+    tmp_path = tmp_path_factory.mktemp("one-stride")
+    sc = jb.scenario("climb-tail-fl")
+    path = str(tmp_path / "one-stride.json")
+    jb.save_params(path, dataclasses.replace(sc, config=dataclasses.replace(sc.config, target_strides=1)))
+    settings = dict(step=0.05, min_step=0.05, stop=0.65, refine=2, out=str(tmp_path / "bound"), progress=False)
+    return path, settings, bd.bound(path, **settings)
+
+
+def test_bound_solves_the_climb_survives_finer_steps_and_resumes(one_stride):
     """``bound`` on the tailed climb's first stride: the torque history fitted to the climb
     solves at the file's 0.6 rad (largest residual below FEASIBLE) within 5 N m, solves again at
     2x the steps with its torques nearly unchanged, and a rerun resumes from the checkpoint
     without solving again."""
-    sc = jb.scenario("climb-tail-fl")
-    path = str(tmp_path / "one-stride.json")
-    jb.save_params(path, dataclasses.replace(sc, config=dataclasses.replace(sc.config, target_strides=1)))
-    out = str(tmp_path / "bound")
-    settings = dict(step=0.05, min_step=0.05, stop=0.65, refine=2, out=out, progress=False)
-    report = bd.bound(path, **settings)
+    path, settings, report = one_stride
+    out = settings["out"]
     assert report["start_slope"] == SLOPE and report["strides"] == 1 and report["robot"] == "tail"
     assert report["solves"][0]["largest_residual"] < bd.FEASIBLE
     assert len(report["solves"]) == 2 and report["steepest"] in (SLOPE, 0.65)
@@ -82,11 +90,11 @@ def test_bound_solves_the_climb_survives_finer_steps_and_resumes(tail_climb, tmp
     assert refined["residual_after"] < bd.FEASIBLE and refined["torque_change"] < 0.5
     assert all(max(row["peak_torque"]) <= 5.0 + 1e-6 for row in report["per_stride"])
     assert all(row["stride"] >= 0.1 and row["clearance"] >= bd.MARGIN - 1e-9 for row in report["per_stride"])
-    saved = np.load(tmp_path / "bound" / "plan.npz")
+    saved = np.load(f"{out}/plan.npz")
     assert saved["a:u"].shape == (1, 40, 2) and float(saved["a:slope"]) == report["steepest"]
     again = bd.bound(path, **settings)
     assert again["solves"] == report["solves"] and again["steepest"] == report["steepest"]
-    with open(tmp_path / "bound" / "bound.json") as fh:
+    with open(f"{out}/bound.json") as fh:
         assert json.load(fh) == again
     text = bd.table(again)
     assert f"**{again['steepest']:g} rad**" in text and "at 2x the steps" in text and text.count("\n| 1 |") == 1
@@ -175,3 +183,34 @@ def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
     assert again["tails"] == report["tails"]
     assert (tmp_path / "b" / "tails.png").stat().st_size > 0
     assert "| tail 0.04 kg x 0.5 m | 0.04 |" in bd.table(again)
+
+
+def test_track_replays_the_refined_plan_from_its_parameter_file(one_stride, tmp_path, capsys):
+    """``python -m tuning track`` on the bound's re-solved plan: the parameter file it writes
+    climbs the planned stride through ``jaxbrach run --params`` at 0.5, 1 and 2 ms, grasping
+    within 10 ms of the planned time; from a start 0.03 rad off the plan the feedback brings the
+    grasp closer to the planned time than the plan's torques alone; a plan of another file is
+    refused in one line."""
+    path, settings, report = one_stride
+    plan = f"{settings['out']}/refined.npz"
+    out = str(tmp_path / "track")
+    assert tuning_main(["track", path, plan, "--out", out, "--samples", "61"]) == 0
+    assert "| plan-tracking | 2 | 1 | none |" in capsys.readouterr().out
+    with open(f"{out}/track.json") as fh:
+        track = json.load(fh)
+    (duration,) = track["planned_durations"]
+    tracked = [r for r in track["replays"] if r["law"] == "plan-tracking"]
+    assert [r["dt"] for r in tracked] == [5e-4, 1e-3, 2e-3] and track["slope"] == report["steepest"]
+    assert all(r["success"] and r["strides"] == 1 and abs(r["end_time"] - duration) < 0.01 for r in tracked)
+    assert all(r["max_abs_torque"] <= 5.0 and r["max_abs_tail_torque"] <= 5.0 for r in tracked)
+    sc = jb.load_params(track["params_file"])
+    assert jb.controller_kind(sc.controller) == "plan" and sc.controller.gain.shape == (1, 61, 2, 6)
+    off = jnp.asarray(sc.q0, jnp.float32) + jnp.asarray([0.03, 0.0, 0.0], jnp.float32)
+    alone = sc.replace(controller=dataclasses.replace(sc.controller, gain=jnp.zeros_like(sc.controller.gain)))
+    late = [abs(float(jb.simulate(s.config, jb.cast(s.params(), jnp.float32), off).grasp_times[0]) - duration)
+            for s in (sc, alone)]
+    assert late[0] < late[1], late
+    other = str(tmp_path / "other.json")
+    jb.save_params(other, jb.load_params(path).replace(name="other"))
+    assert tuning_main(["track", other, plan, "--out", out]) == 2
+    assert "is not a plan solved from" in capsys.readouterr().err

@@ -208,7 +208,7 @@ REFUSED = [
     ("u_max", True, "u_max: expected a number, got true"),
     ("sim.target_strides", 1.5, "sim.target_strides: expected an integer, got 1.5"),
     ("controller.k0", DELETE, "controller.k0: missing (required)"),
-    ("controller.kind", "pid", 'controller.kind: expected one of "fl", "smc", "td"; got "pid"'),
+    ("controller.kind", "pid", 'controller.kind: expected one of "fl", "smc", "td", "plan"; got "pid"'),
     ("sim", DELETE, "sim: missing (required)"),
     ("version", 3, "version: 3 is newer than this jaxbrach reads (2)"),
     ("schema", "other", 'schema: expected "jaxbrach.params"'),

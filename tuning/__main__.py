@@ -1,4 +1,4 @@
-"""``python -m tuning sweep|frontier|bound|stride``: gradient-based tuning from the command line.
+"""``python -m tuning sweep|frontier|bound|track|stride``: gradient-based tuning from the command line.
 
 Errors in user input print one line (``tuning: error: ...``) and exit with status 2.
 """
@@ -159,6 +159,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tail-umax", type=float, default=None, help="N m, the tails' motor limit (default: the file's elbow limit)")
     _outputs(p, "bound", "no progress lines")
     p.set_defaults(func=_bound_command)
+    p = sub.add_parser("track", help="a law that replays a bound's plan: feed-forward torques plus TVLQR, written "
+                                     "as a parameter file and replayed at several steps")
+    p.add_argument("params", help="the parameter file the bound started from")
+    p.add_argument("plan", help="the bound's re-solved plan (its refined.npz, or tail-MxL/refined.npz)")
+    p.add_argument("--samples", type=int, default=121, help="reference and gain samples per stride (default %(default)s)")
+    p.add_argument("--angle", type=float, default=0.05, help="rad, angle error of unit cost (default %(default)s)")
+    p.add_argument("--rate", type=float, default=0.5, help="rad/s, rate error of unit cost (default %(default)s)")
+    p.add_argument("--torque", type=float, default=1.0, help="N m, feedback torque of unit cost (default %(default)s)")
+    p.add_argument("--terminal", type=float, default=1.0, help="the grasp's state cost in running costs (default %(default)s)")
+    _outputs(p, "track", "(no progress lines to hide)")
+    p.set_defaults(func=_track_command)
     p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")
     p.add_argument("--slope", type=float, default=0.1, help="rad (default 0.1)")
     p.add_argument("--target", type=float, default=0.5, help="m, commanded stride length (default 0.5)")
@@ -259,6 +270,18 @@ def _bound_command(args) -> int:
                           tails=tails, tail_u_max=args.tail_umax,
                           out=args.out, progress=not args.quiet)
     _print(report, _bound.table(report), args.json)
+    return 0
+
+
+def _track_command(args) -> int:
+    import jax  # noqa: PLC0415 (after argument checks)
+
+    jax.config.update("jax_enable_x64", True)
+    from . import _track  # noqa: PLC0415
+
+    report = _track.track(args.params, args.plan, out=args.out, samples=args.samples, angle=args.angle, rate=args.rate,
+                          torque=args.torque, terminal=args.terminal)
+    _print(report, _track.table(report), args.json)
     return 0
 
 

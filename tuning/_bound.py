@@ -118,30 +118,30 @@ def durations(plan: Plan):
     return MIN_DURATION + jax.nn.softplus(plan.t_raw)
 
 
-def _torque(u_k, frac):
-    """The piecewise linear torque (motors,) at ``frac`` of the stride, from knots (knots, motors)."""
-    grid = jnp.linspace(0.0, 1.0, u_k.shape[0])
-    return jax.vmap(lambda col: jnp.interp(frac, grid, col), in_axes=1)(u_k)
+def plan_step(body, c, u_k, y, f0, df, h, extra=0.0):
+    """One RK4 step (the simulator's, :func:`jaxbrach.rk4_stages`) of ``h`` s from ``y`` (2 n,)
+    at fraction ``f0`` of a stride whose fraction advances ``df`` per step, under the torque
+    knots ``u_k`` plus ``extra`` (N m, (motors,), held over the step): the state after it."""
+    n = body.coordinates
+
+    def field(state, stage):  # stage: fraction 0...1 of the step
+        q, dq = state
+        tau = jb.knot_torque(u_k, f0 + stage * df) + extra
+        return (dq, body.acceleration(body.terms(c, q, dq), tau[0] if body.motors == 1 else tau)), None
+
+    y0 = (y[:n], y[n:])
+    ks, _ = jb.rk4_stages(field, y0, h)
+    return jnp.concatenate(jb.dense_state(y0, ks, h, 1.0))
 
 
 def segment_path(body, c, x0, u_k, duration, steps, first, last):
     """RK4 over fractions ``first...last`` of one stride (``duration`` s, torque knots ``u_k``) in
     ``steps`` steps: the states (steps + 1, 2 n)."""
-    n = body.coordinates
     h = duration * (last - first) / steps
     df = (last - first) / steps
 
     def step(y, i):
-        f0 = first + i * df
-
-        def field(state, stage):  # the simulator's RK4 (jaxbrach.rk4_stages), stage fraction 0...1
-            q, dq = state
-            tau = _torque(u_k, f0 + stage * df)
-            return (dq, body.acceleration(body.terms(c, q, dq), tau[0] if body.motors == 1 else tau)), None
-
-        y0 = (y[:n], y[n:])
-        ks, _ = jb.rk4_stages(field, y0, h)
-        y1 = jnp.concatenate(jb.dense_state(y0, ks, h, 1.0))
+        y1 = plan_step(body, c, u_k, y, first + i * df, df, h)
         return y1, y1
 
     _, ys = jax.lax.scan(step, x0, jnp.arange(steps, dtype=x0.dtype))
@@ -406,16 +406,31 @@ class Refined(NamedTuple):
     torque_change: float
 
 
-def verify(problem: Problem, z, slope, refine=4, iters=800) -> Refined:
+def verify(problem: Problem, z, slope, refine=4, iters=800, save: str | None = None, source: str = "") -> Refined:
     """Integrate plan ``z`` at ``slope`` with ``refine`` times the steps and solve it again from
     there: a solution that is not an artefact of the step size solves again in a few iterations
-    with its torques nearly unchanged."""
+    with its torques nearly unchanged. ``save``: write the re-solved plan there
+    (:func:`save_plan`, ``source`` the sha256 of the parameter file it came from)."""
     finer = dataclasses.replace(problem, steps=problem.steps * refine)
     z = jnp.asarray(z)
     before = float(jnp.max(jnp.abs(_residual(z, jnp.asarray(slope, z.dtype), finer))))
     s = levenberg_marquardt(finer, z, slope, iters=iters)
     change = float(jnp.max(jnp.abs(unpack(problem, jnp.asarray(s.z)).u - unpack(problem, z).u)))
+    if save:
+        save_plan(save, finer, s.z, slope, s.worst, source)
     return Refined(refine, before, s.worst, s.iterations, change)
+
+
+def save_plan(path: str, problem: Problem, z, slope, worst, source: str) -> None:
+    """A solved plan as ``.npz`` (atomic; what ``python -m tuning track`` replays): ``z``, the
+    slope (rad), its largest residual, the problem's knots, segments and steps, its tail
+    (mass, inertia, length, com; empty without) and motor limits, and ``source``, the sha256 of
+    the parameter file whose robot, start and rules the problem took."""
+    tail = problem.robot.tail
+    _checkpoint.save(path, source, dict(
+        z=z, slope=slope, largest_residual=worst, knots=problem.knots, segments=problem.segments, steps=problem.steps,
+        tail=[] if tail is None else [float(getattr(tail, f.name)) for f in dataclasses.fields(tail)],
+        u_max=problem.u_max))
 
 
 def with_tail(problem: Problem, tail: jb.Link, u_max: float) -> Problem:
@@ -458,7 +473,7 @@ def hang_tail(two: Problem, z, tailed: Problem) -> np.ndarray:
         knots = []
         for f, y in zip(frac, path[np.round(frac * two.steps).astype(int)]):
             q, dq = y[:2], y[2:]
-            ddq = b2.acceleration(b2.terms(c2, q, dq), _torque(plan.u[k], f)[0])
+            ddq = b2.acceleration(b2.terms(c2, q, dq), jb.knot_torque(plan.u[k], f)[0])
             q3, dq3 = hanging(q, k, True), hanging(dq, k, False)
             knots.append(np.asarray(bt.mass_matrix(ct, q3) @ hanging(ddq, k, False) + bt.terms(ct, q3, dq3).bias)[1:])
         u.append(np.clip(knots, -np.asarray(tailed.u_max), np.asarray(tailed.u_max)))
@@ -557,14 +572,17 @@ def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots
     climb, solves at the file's slope, then walks the slope up (:func:`steepest`). Writes
     ``out/bound.json`` (the report, also returned) and ``out/plan.npz`` (the steepest plan: torque
     knots ``u`` (N m), ``durations`` (s), segment starts ``x``, ``slope``; also the checkpoint a
-    rerun of the same command resumes from). Needs float64 (``jax_enable_x64``).
+    rerun of the same command resumes from) and ``out/refined.npz`` (the steepest plan re-solved
+    at ``refine`` times the steps, :func:`save_plan`: what ``python -m tuning track`` replays).
+    Needs float64 (``jax_enable_x64``).
 
     ``tails``: ``[(mass, length)]`` (kg, m, tip-mass tails as the frontier's), for a two-link
     file: the steepest two-link plan is turned back to the file's slope and solved there, each
     tail is hung from it (:func:`hang_tail`, at
     ``HANG_SHARE`` of its mass), grown to its mass there (:func:`grow_tail`) and walked up the slope as the
     two-link robot was, its motor limited to ``tail_u_max`` (N m, default the elbow's): the bound
-    against tail mass from one start. Each writes ``out/tail-MxL/plan.npz`` (its checkpoint)."""
+    against tail mass from one start. Each writes ``out/tail-MxL/plan.npz`` (its checkpoint) and
+    ``out/tail-MxL/refined.npz``."""
     if not jax.config.jax_enable_x64:
         raise jb.InputError("the bound needs float64: jax.config.update('jax_enable_x64', True) first")
     for name, value, low in (("step", step, 0.0), ("min_step", min_step, 0.0), ("iters", iters, 0), ("refine", refine, 0)):
@@ -581,7 +599,8 @@ def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots
     settings = dict(step=step, min_step=min_step, stop=stop, iters=iters, knots=knots, segments=segments, steps=steps,
                     refine=refine)
     with open(path, "rb") as fh:
-        fingerprint = json.dumps({"file": hashlib.sha256(fh.read()).hexdigest(), **settings}, sort_keys=True)
+        source = hashlib.sha256(fh.read()).hexdigest()
+    fingerprint = json.dumps({"file": source, **settings}, sort_keys=True)
     os.makedirs(out, exist_ok=True)
     plan_path = os.path.join(out, "plan.npz")
     say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
@@ -631,14 +650,15 @@ def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots
         "strides": problem.strides,
         "start_slope": slope,
         "steepest": frontier.slope,
-        "refined": verify(problem, frontier.z, frontier.slope, refine=refine, iters=iters)._asdict(),
+        "refined": verify(problem, frontier.z, frontier.slope, refine=refine, iters=iters,
+                          save=os.path.join(out, "refined.npz"), source=source)._asdict(),
         "solves": [dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1))
                    for a, b, c, d in frontier.solves],
         "settings": settings,
         **describe(problem, frontier.z, frontier.slope),
     }
     if tails:
-        report["tails"] = [_tail_bound(problem, frontier, slope, tail_of(*tail), tail_u_max, fingerprint, out, say,
+        report["tails"] = [_tail_bound(problem, frontier, slope, tail_of(*tail), tail_u_max, fingerprint, source, out, say,
                                        step=step, min_step=min_step, stop=stop, iters=iters, refine=refine)
                            for tail in tails]
     _atomic_text(os.path.join(out, "bound.json"), json.dumps(report, indent=1) + "\n")
@@ -647,7 +667,7 @@ def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots
     return report
 
 
-def _tail_bound(two: Problem, walked: Frontier, slope, tail, u_max, fingerprint, out, say, *, step, min_step, stop,
+def _tail_bound(two: Problem, walked: Frontier, slope, tail, u_max, fingerprint, source, out, say, *, step, min_step, stop,
                 iters, refine) -> dict:
     """One tail of :func:`bound`'s ``tails`` (``(mass, inertia, length, com)``): hung from the
     two-link ``walked.z`` turned back to ``slope`` and solved there, grown to its mass, walked
@@ -705,7 +725,9 @@ def _tail_bound(two: Problem, walked: Frontier, slope, tail, u_max, fingerprint,
                         f"bound: {label}: {a:g} rad: {'solved' if ok else 'no plan'} (largest residual {s.worst:.2e}, "
                         f"{s.iterations} iterations, {s.seconds:.0f} s)"),
                     checkpoint=lambda f, s: save(grown, f, s))
-    return {**entry, "steepest": walk.slope, "refined": verify(tailed, walk.z, walk.slope, refine=refine, iters=iters)._asdict(),
+    return {**entry, "steepest": walk.slope, "refined": verify(tailed, walk.z, walk.slope, refine=refine, iters=iters,
+                                                                  save=os.path.join(folder, "refined.npz"),
+                                                                  source=source)._asdict(),
             "solves": [dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in walk.solves],
             **describe(tailed, walk.z, walk.slope)}
 

@@ -1,0 +1,107 @@
+"""The plan-tracking law (jaxbrach.PlanTracking) and its gains (tuning._track): the law against a
+NumPy evaluation of its formula, its checks, its parameter file, and the Riccati gains against
+the batch least-squares solution of the same LQR problem."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxbrach as jb
+from tuning import _track
+
+S, K, R, M, N = 2, 5, 7, 2, 3  # strides, torque knots, samples, motors, coordinates
+
+
+@pytest.fixture(scope="module")
+def law():
+    rng = np.random.default_rng(0)
+    return jb.PlanTracking(duration=jnp.asarray([1.2, 1.7]), torque=jnp.asarray(rng.normal(size=(S, K, M))),
+                           reference=jnp.asarray(rng.normal(size=(S, R, 2 * N))),
+                           gain=jnp.asarray(rng.normal(size=(S, R, M, 2 * N))))
+
+
+def _expected(law, q, dq, stride, clock):
+    """The law's formula in NumPy: knots and samples interpolated by np.interp, angles wrapped."""
+    k = min(stride, S - 1)
+    frac = min(max(clock / float(law.duration[k]), 0.0), 1.0)
+    ff = [np.interp(frac, np.linspace(0, 1, K), np.asarray(law.torque)[k, :, j]) for j in range(M)]
+    grid = np.linspace(0, 1, R)
+    ref = np.array([np.interp(frac, grid, np.asarray(law.reference)[k, :, i]) for i in range(2 * N)])
+    gain = np.array([[np.interp(frac, grid, np.asarray(law.gain)[k, :, j, i]) for i in range(2 * N)] for j in range(M)])
+    err = np.concatenate([(np.asarray(q) - ref[:N] + np.pi) % (2 * np.pi) - np.pi, np.asarray(dq) - ref[N:]])
+    return np.asarray(ff) - gain @ err
+
+
+@pytest.mark.parametrize("stride,clock", [(0, 0.0), (0, 0.37), (1, 1.1), (1, 2.5), (4, 0.8)])
+def test_plan_law_is_its_formula(law, stride, clock):
+    """Feed-forward plus gain times the wrapped state error, at knots' and samples' interpolation,
+    the last sample held past the planned duration, the last stride's entries beyond it."""
+    rng = np.random.default_rng(stride)
+    q, dq = rng.normal(size=N), rng.normal(size=N)
+    got = law.motor_torques(jnp.asarray(q), jnp.asarray(dq), jnp.int32(stride), jnp.asarray(clock))
+    np.testing.assert_allclose(got, _expected(law, q, dq, stride, clock), rtol=1e-12, atol=1e-12)
+    # on the plan, the feed-forward alone; a whole turn of an angle changes nothing
+    k = min(stride, S - 1)
+    frac = min(clock / float(law.duration[k]), 1.0)
+    on = jax.vmap(lambda col: jnp.interp(frac, jnp.linspace(0, 1, R), col), in_axes=1)(law.reference[k])
+    turned = on[:N].at[2].add(2 * np.pi)
+    np.testing.assert_allclose(law.motor_torques(turned, on[N:], stride, clock),
+                               jb.knot_torque(law.torque[k], frac), atol=1e-12)
+
+
+def test_plan_law_checks_its_shapes_and_the_robot(law):
+    tailed = jb.paper_robot(tail=jb.Link(1.0, 0.0025, 0.5, 0.5))
+    sc = jb.scenario("climb-tail-fl").replace(controller=law, tail_controller=None, robot=tailed)
+    with pytest.raises(jb.InputError, match="must share S"):
+        dataclasses.replace(law, duration=jnp.ones(3)).validate("controller")
+    with pytest.raises(jb.InputError, match=r"gain of shape \(S, 7, 2, 6\)"):
+        dataclasses.replace(law, gain=law.gain[:, :, :1]).validate("controller")
+    with pytest.raises(jb.InputError, match="controller.duration"):
+        jb.simulate(sc.config, sc.replace(controller=dataclasses.replace(law, duration=-law.duration)).params(),
+                    jnp.zeros(3))
+    with pytest.raises(jb.InputError, match="this robot has 1 motor"):  # a tailed plan on the two-link robot
+        jb.simulate(sc.config, sc.replace(robot=jb.paper_robot()).params(), jnp.zeros(2))
+    with pytest.raises(jb.InputError, match="drives the tail motor itself"):
+        jb.simulate(sc.config, sc.replace(tail_controller=jb.scenario("climb-tail-fl").tail_controller).params(),
+                    jnp.zeros(3))
+
+
+def test_plan_law_round_trips_its_parameter_file(law, tmp_path):
+    sc = jb.scenario("climb-tail-fl").replace(controller=law, tail_controller=None,
+                                               robot=jb.paper_robot(tail=jb.Link(1.0, 0.0025, 0.5, 0.5)))
+    path = str(tmp_path / "plan.json")
+    jb.save_params(path, sc)
+    back = jb.load_params(path)
+    assert jb.controller_kind(back.controller) == "plan" and back.tail_controller is None
+    for field in ("duration", "torque", "reference", "gain"):
+        np.testing.assert_array_equal(getattr(back.controller, field), getattr(law, field))
+
+
+def test_riccati_gains_are_the_batch_least_squares_optimum():
+    """``lqr_gains``'s first gain against the minimiser of the whole horizon's cost written as
+    one least-squares problem in the stacked inputs (no recursion): ``u* = -K_0 x_0``."""
+    rng = np.random.default_rng(1)
+    steps, d, m = 12, 4, 2
+    a = np.eye(d) + 0.1 * rng.normal(size=(steps, d, d))
+    b = 0.1 * rng.normal(size=(steps, d, m))
+    q = np.diag(rng.uniform(0.5, 2.0, d))
+    r = np.diag(rng.uniform(0.5, 2.0, m))
+    qf = 5.0 * q
+    gains = np.asarray(_track.lqr_gains(jnp.asarray(a), jnp.asarray(b), jnp.asarray(q), jnp.asarray(r), jnp.asarray(qf)))
+    # x_i = Phi_i x_0 + sum_j Gamma_ij u_j
+    phi = [np.eye(d)]
+    gamma = [np.zeros((d, steps * m))]
+    for i in range(steps):
+        phi.append(a[i] @ phi[-1])
+        g = a[i] @ gamma[-1]
+        g[:, i * m:(i + 1) * m] += b[i]
+        gamma.append(g)
+    weights = [q] * steps + [qf]
+    hessian = np.kron(np.eye(steps), r) + sum(gm.T @ w @ gm for gm, w in zip(gamma, weights))
+    cross = sum(gm.T @ w @ ph for gm, w, ph in zip(gamma, weights, phi))
+    batch = np.linalg.solve(hessian, cross)  # u* = -batch x_0
+    np.testing.assert_allclose(gains[0], batch[:m], rtol=1e-9, atol=1e-12)
+    assert gains.shape == (steps, m, d)

@@ -1,0 +1,177 @@
+"""A law that replays a planned climb: feed-forward torques plus time-varying LQR (TVLQR).
+
+:func:`tracker` turns a solved plan of :mod:`tuning._bound` (torque knots, durations, shooting
+starts) into a :class:`jaxbrach.PlanTracking` controller: each stride's planned path is
+integrated again at the plan's own steps, every RK4 step linearised about it
+(``A_i = dF/dy``, ``B_i = dF/du`` for a torque held over the step) and the discrete Riccati
+recursion run backwards from the stride's end,
+
+    ``K_i = (R + B_i' P B_i)^-1 B_i' P A_i``,  ``P <- Q + A_i' P (A_i - B_i K_i)``,
+
+from ``P = terminal Q`` at the planned grasp. The gains and the planned states are sampled on
+``samples`` even points per stride (the controller interpolates between them) and kept in the
+parameter file with the torque knots, so a replay needs nothing but the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxbrach as jb
+
+from . import _bound, _checkpoint
+from ._replay import command, replay
+from ._sweep import _atomic_text
+
+
+def _weights(n: int, m: int, angle: float, rate: float, torque: float):
+    """``Q = diag(angle^-2 ..., rate^-2 ...)``, ``R = torque^-2 I``: the errors (rad, rad/s) and
+    the torque (N m) of equal cost (Bryson's rule)."""
+    q = jnp.diag(jnp.concatenate([jnp.full(n, angle ** -2.0), jnp.full(n, rate ** -2.0)]))
+    return q, jnp.eye(m) / torque ** 2
+
+
+def _stride_gains(problem, k, z, q_cost, r_cost, terminal):
+    """Stride ``k``'s planned path (steps + 1, 2 n), its duration (s) and the TVLQR gains
+    (steps + 1, motors, 2 n), the last repeated at the grasp."""
+    body, n, m = _bound.body_and_size(problem)
+    v = z[_bound.stride_columns(problem, k)]
+    c, duration, path, _ = _bound.stride_path(problem, k, v)
+    u_k = v[:problem.knots * m].reshape(problem.knots, m)
+    steps = problem.steps
+    h, df = duration / steps, 1.0 / steps
+
+    def step_map(y, du, i):
+        return _bound.plan_step(body, c, u_k, y, i * df, df, h, du)
+
+    index = jnp.arange(steps, dtype=z.dtype)
+    zero = jnp.zeros(m, z.dtype)
+    a = jax.vmap(jax.jacfwd(step_map, argnums=0), in_axes=(0, None, 0))(path[:-1], zero, index)
+    b = jax.vmap(jax.jacfwd(step_map, argnums=1), in_axes=(0, None, 0))(path[:-1], zero, index)
+
+    gains = lqr_gains(a, b, q_cost, r_cost, terminal)
+    return path, duration, jnp.concatenate([gains, gains[-1:]])
+
+
+def lqr_gains(a, b, q_cost, r_cost, terminal):
+    """Finite-horizon discrete LQR of ``x_{i+1} = A_i x_i + B_i u_i`` (``a`` (N, d, d), ``b``
+    (N, d, m)) with cost ``sum x' Q x + u' R u + x_N' terminal x_N``: the gains ``K_i`` (N, m, d)
+    of ``u_i = -K_i x_i``, by the Riccati recursion backwards from ``terminal``."""
+
+    def riccati(p, ab):
+        a_i, b_i = ab
+        pb = p @ b_i
+        gain = jnp.linalg.solve(r_cost + b_i.T @ pb, pb.T @ a_i)
+        p = q_cost + a_i.T @ p @ (a_i - b_i @ gain)
+        return 0.5 * (p + p.T), gain
+
+    _, gains = jax.lax.scan(riccati, terminal, (a, b), reverse=True)
+    return gains
+
+
+def tracker(problem, z, *, samples: int = 301, angle: float = 0.05, rate: float = 0.5, torque: float = 1.0,
+            terminal: float = 1.0) -> jb.PlanTracking:
+    """The :class:`jaxbrach.PlanTracking` law of the solved plan ``z`` of ``problem``.
+
+    ``angle`` (rad), ``rate`` (rad/s), ``torque`` (N m): the errors and torque of equal cost;
+    ``terminal``: the stride end's state cost in units of the running cost. ``samples``
+    reference points per stride, ``problem.steps`` a multiple of ``samples - 1``.
+    """
+    if samples < 2 or problem.steps % (samples - 1):
+        raise jb.InputError(f"samples={samples}: samples - 1 must divide the plan's {problem.steps} steps per stride")
+    for name, value in (("angle", angle), ("rate", rate), ("torque", torque), ("terminal", terminal)):
+        if not (np.isfinite(value) and value > 0):
+            raise jb.InputError(f"{name}={value}: expected a positive finite number")
+    _, n, m = _bound.body_and_size(problem)
+    z = jnp.asarray(z)
+    q_cost, r_cost = _weights(n, m, angle, rate, torque)
+    every = problem.steps // (samples - 1)
+    rows = [_stride_gains(problem, k, z, q_cost, r_cost, terminal * q_cost) for k in range(problem.strides)]
+    plan = _bound.unpack(problem, z)
+    return jb.PlanTracking(duration=_bound.durations(plan), torque=plan.u,
+                           reference=jnp.stack([r[0][::every] for r in rows]),
+                           gain=jnp.stack([r[2][::every] for r in rows]))
+
+
+REPLAY_DTS = (5e-4, 1e-3, 2e-3)  # s: a replay that holds at one step only is not a result
+
+
+def _row(s: jb.Summary, dt: float, law: str) -> dict:
+    s = jax.tree.map(np.asarray, s)
+    k = int(s.strides)
+    return {"law": law, "dt": dt, "strides": k, "success": bool(s.success), "failure": jb.FAILURES[int(s.failure)],
+            "end_time": float(s.end_time), "stride_lengths": [round(float(v), 4) for v in s.stride_lengths[:k]],
+            "swings": [int(v) for v in s.swings[:k]], **jb.torque_fields(s)}
+
+
+def track(path: str, plan_path: str, *, out: str = "out/track", samples: int = 121, angle: float = 0.05,
+          rate: float = 0.5, torque: float = 1.0, terminal: float = 1.0) -> dict:
+    """Turn the solved plan ``plan_path`` (a bound's ``refined.npz``, :func:`tuning._bound.save_plan`)
+    of the parameter file ``path`` into a :class:`jaxbrach.PlanTracking` law (:func:`tracker`), write
+    it as the parameter file ``out/plan-tracking.json`` on the plan's slope, and replay that file
+    through ``jaxbrach run --params FILE --dt DT`` at each step of :data:`REPLAY_DTS` (float32,
+    as the CLI does), and once with the gains zeroed (the plan's torques alone) at 1 ms.
+    Writes ``out/track.json`` (the report, also returned). Needs float64 (``jax_enable_x64``)."""
+    if not jax.config.jax_enable_x64:
+        raise jb.InputError("track needs float64: jax.config.update('jax_enable_x64', True) first")
+    sc = jb.load_params(path)
+    with open(path, "rb") as fh:
+        source = hashlib.sha256(fh.read()).hexdigest()
+    try:
+        saved, _ = _checkpoint.load(plan_path, source)
+    except jb.InputError:
+        raise jb.InputError(f"{plan_path} is not a plan solved from {path} (a bound's refined.npz of that file)") from None
+    if float(saved["largest_residual"]) >= _bound.FEASIBLE:
+        raise jb.InputError(f"{plan_path}: the plan does not climb (largest residual {float(saved['largest_residual']):.3g} "
+                            f">= {_bound.FEASIBLE:g})")
+    problem = _bound.problem_of(sc, knots=int(saved["knots"]), segments=int(saved["segments"]), steps=int(saved["steps"]))
+    if saved["tail"].size and sc.robot.tail is None:  # a tail the bound hung from the file's two-link robot
+        problem = _bound.with_tail(problem, jb.Link(*(float(v) for v in saved["tail"])), float(saved["u_max"][-1]))
+    slope = float(saved["slope"])
+    law = tracker(problem, saved["z"], samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal)
+    robot = problem.robot
+    scenario = sc.replace(
+        name="plan-tracking", summary=f"a planned climb of {problem.strides} strides on a {slope:g} rad member, "
+                                      "tracked by TVLQR", seed_result="", notes="",
+        controller=law, robot=robot, q0=tuple(float(v) for v in problem.q0), world=dataclasses.replace(sc.world, slope=slope),
+        config=dataclasses.replace(sc.config, dt=1e-3), tail_controller=None,
+        tail_u_max=float(problem.u_max[-1]) if robot.tail is not None else float("inf"),
+        provenance=jb.provenance_now("python -m tuning track", params=path, plan=plan_path, samples=samples, angle=angle,
+                                     rate=rate, torque=torque, terminal=terminal, plan_steps_per_stride=problem.steps))
+    os.makedirs(out, exist_ok=True)
+    file = os.path.join(out, "plan-tracking.json")
+    jb.save_params(file, scenario)
+    rows = [_row(replay(f"{command(file)} --dt {dt:g}"), dt, "plan-tracking") for dt in REPLAY_DTS]
+    loaded = jb.load_params(file)
+    free = loaded.replace(controller=dataclasses.replace(loaded.controller, gain=jnp.zeros_like(loaded.controller.gain)))
+    rows.append(_row(jb.simulate(free.config, jb.cast(free.params(), jnp.float32), jnp.asarray(free.q0, jnp.float32)),
+                     1e-3, "plan torques alone"))
+    report = {"params": path, "plan": plan_path, "params_file": file, "replay": command(file), "slope": slope,
+              "strides": problem.strides, "robot": "two-link" if robot.tail is None else "tail",
+              "tail": None if robot.tail is None else {f.name: float(getattr(robot.tail, f.name))
+                                                       for f in dataclasses.fields(robot.tail)},
+              "u_max": [float(v) for v in problem.u_max], "planned_durations": [float(v) for v in law.duration],
+              "settings": dict(samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal),
+              "replays": rows}
+    _atomic_text(os.path.join(out, "track.json"), json.dumps(report, indent=1) + "\n")
+    return report
+
+
+def table(report: dict) -> str:
+    """The replays as Markdown."""
+    lines = [f"{report['replay']} on {report['slope']:g} rad, {report['strides']} strides planned in "
+             f"{sum(report['planned_durations']):.3f} s", "",
+             "| law | dt (ms) | strides | failure | end (s) | stride lengths (m) | peak torque (N m) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in report["replays"]:
+        peak = r["max_abs_torque"] if r.get("max_abs_tail_torque") is None else f"{r['max_abs_torque']:.2f}, {r['max_abs_tail_torque']:.2f}"
+        lines.append(f"| {r['law']} | {r['dt'] * 1e3:g} | {r['strides']} | {r['failure']} | {r['end_time']:.3f} | "
+                     f"{', '.join(f'{v:.3f}' for v in r['stride_lengths'])} | {peak} |")
+    return "\n".join(lines)
