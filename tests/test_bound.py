@@ -194,7 +194,7 @@ def test_track_replays_the_refined_plan_from_its_parameter_file(one_stride, tmp_
     path, settings, report = one_stride
     plan = f"{settings['out']}/refined.npz"
     out = str(tmp_path / "track")
-    assert tuning_main(["track", path, plan, "--out", out, "--samples", "61"]) == 0
+    assert tuning_main(["track", path, plan, "--out", out, "--samples", "61", "--quiet"]) == 0
     assert "| plan-tracking | 2 | 1 | none |" in capsys.readouterr().out
     with open(f"{out}/track.json") as fh:
         track = json.load(fh)

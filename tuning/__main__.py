@@ -168,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=0.5, help="rad/s, rate error of unit cost (default %(default)s)")
     p.add_argument("--torque", type=float, default=1.0, help="N m, feedback torque of unit cost (default %(default)s)")
     p.add_argument("--terminal", type=float, default=1.0, help="the grasp's state cost in running costs (default %(default)s)")
-    _outputs(p, "track", "(no progress lines to hide)")
+    _outputs(p, "track", "no progress lines")
     p.set_defaults(func=_track_command)
     p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")
     p.add_argument("--slope", type=float, default=0.1, help="rad (default 0.1)")
@@ -280,7 +280,7 @@ def _track_command(args) -> int:
     from . import _track  # noqa: PLC0415
 
     report = _track.track(args.params, args.plan, out=args.out, samples=args.samples, angle=args.angle, rate=args.rate,
-                          torque=args.torque, terminal=args.terminal)
+                          torque=args.torque, terminal=args.terminal, progress=not args.quiet)
     _print(report, _track.table(report), args.json)
     return 0
 

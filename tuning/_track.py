@@ -19,6 +19,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -112,13 +113,14 @@ def _row(s: jb.Summary, dt: float, law: str) -> dict:
 
 
 def track(path: str, plan_path: str, *, out: str = "out/track", samples: int = 121, angle: float = 0.05,
-          rate: float = 0.5, torque: float = 1.0, terminal: float = 1.0) -> dict:
+          rate: float = 0.5, torque: float = 1.0, terminal: float = 1.0, progress: bool = True) -> dict:
     """Turn the solved plan ``plan_path`` (a bound's ``refined.npz``, :func:`tuning._bound.save_plan`)
     of the parameter file ``path`` into a :class:`jaxbrach.PlanTracking` law (:func:`tracker`), write
     it as the parameter file ``out/plan-tracking.json`` on the plan's slope, and replay that file
     through ``jaxbrach run --params FILE --dt DT`` at each step of :data:`REPLAY_DTS` (float32,
     as the CLI does), and once with the gains zeroed (the plan's torques alone) at 1 ms.
-    Writes ``out/track.json`` (the report, also returned). Needs float64 (``jax_enable_x64``)."""
+    Writes ``out/track.json`` (the report, also returned); ``progress``: a line on stderr per
+    stage. Needs float64 (``jax_enable_x64``)."""
     if not jax.config.jax_enable_x64:
         raise jb.InputError("track needs float64: jax.config.update('jax_enable_x64', True) first")
     sc = jb.load_params(path)
@@ -135,7 +137,9 @@ def track(path: str, plan_path: str, *, out: str = "out/track", samples: int = 1
     if saved["tail"].size and sc.robot.tail is None:  # a tail the bound hung from the file's two-link robot
         problem = _bound.with_tail(problem, jb.Link(*(float(v) for v in saved["tail"])), float(saved["u_max"][-1]))
     slope = float(saved["slope"])
+    say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
     law = tracker(problem, saved["z"], samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal)
+    say(f"track: TVLQR gains of {problem.strides} strides x {problem.steps} steps, largest {float(jnp.max(jnp.abs(law.gain))):.3g}")
     robot = problem.robot
     scenario = sc.replace(
         name="plan-tracking", summary=f"a planned climb of {problem.strides} strides on a {slope:g} rad member, "
@@ -148,7 +152,10 @@ def track(path: str, plan_path: str, *, out: str = "out/track", samples: int = 1
     os.makedirs(out, exist_ok=True)
     file = os.path.join(out, "plan-tracking.json")
     jb.save_params(file, scenario)
-    rows = [_row(replay(f"{command(file)} --dt {dt:g}"), dt, "plan-tracking") for dt in REPLAY_DTS]
+    rows = []
+    for dt in REPLAY_DTS:
+        rows.append(_row(replay(f"{command(file)} --dt {dt:g}"), dt, "plan-tracking"))
+        say(f"track: {file} at {dt * 1e3:g} ms: {rows[-1]['strides']} strides ({rows[-1]['failure']})")
     loaded = jb.load_params(file)
     free = loaded.replace(controller=dataclasses.replace(loaded.controller, gain=jnp.zeros_like(loaded.controller.gain)))
     rows.append(_row(jb.simulate(free.config, jb.cast(free.params(), jnp.float32), jnp.asarray(free.q0, jnp.float32)),
