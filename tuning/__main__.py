@@ -19,6 +19,7 @@ from . import _frontier
 from ._frontier import GYRATION, frontier, parse_tails, tail_of
 from ._space import TAIL_LAW_SPACES, tail_robot
 from ._sweep import DEFAULT_ROBUST, HOLDOUT_OFFSET, sweep, table
+from ._track import ANGLE, RATE, SAMPLES, TERMINAL, TORQUE
 
 
 class _Parser(argparse.ArgumentParser):
@@ -163,11 +164,11 @@ def build_parser() -> argparse.ArgumentParser:
                                      "as a parameter file and replayed at several steps")
     p.add_argument("params", help="the parameter file the bound started from")
     p.add_argument("plan", help="the bound's re-solved plan (its refined.npz, or tail-MxL/refined.npz)")
-    p.add_argument("--samples", type=int, default=121, help="reference and gain samples per stride (default %(default)s)")
-    p.add_argument("--angle", type=float, default=0.05, help="rad, angle error of unit cost (default %(default)s)")
-    p.add_argument("--rate", type=float, default=0.5, help="rad/s, rate error of unit cost (default %(default)s)")
-    p.add_argument("--torque", type=float, default=1.0, help="N m, feedback torque of unit cost (default %(default)s)")
-    p.add_argument("--terminal", type=float, default=1.0, help="the grasp's state cost in running costs (default %(default)s)")
+    p.add_argument("--samples", type=int, default=SAMPLES, help="reference and gain samples per stride (default %(default)s)")
+    p.add_argument("--angle", type=float, default=ANGLE, help="rad, angle error of unit cost (default %(default)s)")
+    p.add_argument("--rate", type=float, default=RATE, help="rad/s, rate error of unit cost (default %(default)s)")
+    p.add_argument("--torque", type=float, default=TORQUE, help="N m, feedback torque of unit cost (default %(default)s)")
+    p.add_argument("--terminal", type=float, default=TERMINAL, help="the grasp's state cost in running costs (default %(default)s)")
     _outputs(p, "track", "no progress lines")
     p.set_defaults(func=_track_command)
     p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")

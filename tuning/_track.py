@@ -32,6 +32,12 @@ from ._replay import command, replay
 from ._sweep import _atomic_text
 
 
+# Bryson's weights: the angle (rad), rate (rad/s) and torque (N m) of equal cost, the grasp's
+# state cost in running costs, and the samples per stride; chosen on the 1 kg tail's plans at
+# 0.9375 and 0.98125 rad (Monte-Carlo seed 0; README, "Replaying the plan")
+ANGLE, RATE, TORQUE, TERMINAL, SAMPLES = 0.02, 0.2, 1.0, 1.0, 121
+
+
 def _weights(n: int, m: int, angle: float, rate: float, torque: float):
     """``Q = diag(angle^-2 ..., rate^-2 ...)``, ``R = torque^-2 I``: the errors (rad, rad/s) and
     the torque (N m) of equal cost (Bryson's rule)."""
@@ -77,8 +83,8 @@ def lqr_gains(a, b, q_cost, r_cost, terminal):
     return gains
 
 
-def tracker(problem, z, *, samples: int = 301, angle: float = 0.05, rate: float = 0.5, torque: float = 1.0,
-            terminal: float = 1.0) -> jb.PlanTracking:
+def tracker(problem, z, *, samples: int = SAMPLES, angle: float = ANGLE, rate: float = RATE, torque: float = TORQUE,
+            terminal: float = TERMINAL) -> jb.PlanTracking:
     """The :class:`jaxbrach.PlanTracking` law of the solved plan ``z`` of ``problem``.
 
     ``angle`` (rad), ``rate`` (rad/s), ``torque`` (N m): the errors and torque of equal cost;
@@ -112,8 +118,8 @@ def _row(s: jb.Summary, dt: float, law: str) -> dict:
             "swings": [int(v) for v in s.swings[:k]], **jb.torque_fields(s)}
 
 
-def track(path: str, plan_path: str, *, out: str = "out/track", samples: int = 121, angle: float = 0.05,
-          rate: float = 0.5, torque: float = 1.0, terminal: float = 1.0, progress: bool = True) -> dict:
+def track(path: str, plan_path: str, *, out: str = "out/track", samples: int = SAMPLES, angle: float = ANGLE,
+          rate: float = RATE, torque: float = TORQUE, terminal: float = TERMINAL, progress: bool = True) -> dict:
     """Turn the solved plan ``plan_path`` (a bound's ``refined.npz``, :func:`tuning._bound.save_plan`)
     of the parameter file ``path`` into a :class:`jaxbrach.PlanTracking` law (:func:`tracker`), write
     it as the parameter file ``out/plan-tracking.json`` on the plan's slope, and replay that file
