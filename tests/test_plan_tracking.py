@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import jaxbrach as jb
+from tuning import _bound as bd
 from tuning import _track
 
 S, K, R, M, N = 2, 5, 7, 2, 3  # strides, torque knots, samples, motors, coordinates
@@ -90,7 +91,8 @@ def test_riccati_gains_are_the_batch_least_squares_optimum():
     q = np.diag(rng.uniform(0.5, 2.0, d))
     r = np.diag(rng.uniform(0.5, 2.0, m))
     qf = 5.0 * q
-    gains = np.asarray(_track.lqr_gains(jnp.asarray(a), jnp.asarray(b), jnp.asarray(q), jnp.asarray(r), jnp.asarray(qf)))
+    gains, start_cost = _track.lqr_gains(jnp.asarray(a), jnp.asarray(b), jnp.asarray(q), jnp.asarray(r), jnp.asarray(qf))
+    gains = np.asarray(gains)
     # x_i = Phi_i x_0 + sum_j Gamma_ij u_j
     phi = [np.eye(d)]
     gamma = [np.zeros((d, steps * m))]
@@ -105,3 +107,60 @@ def test_riccati_gains_are_the_batch_least_squares_optimum():
     batch = np.linalg.solve(hessian, cross)  # u* = -batch x_0
     np.testing.assert_allclose(gains[0], batch[:m], rtol=1e-9, atol=1e-12)
     assert gains.shape == (steps, m, d)
+    # the cost-to-go at the start: the optimal cost x0' P0 x0 = x0' (Phi'W Phi - cross' batch) x0
+    optimal = sum(ph.T @ w @ ph for ph, w in zip(phi, weights)) - cross.T @ batch
+    np.testing.assert_allclose(start_cost, optimal, rtol=1e-9, atol=1e-9)
+
+
+def test_saltation_is_the_grasp_linearised_with_its_time():
+    """``saltation`` against finite differences of the grasp itself: from a state ``eps dx`` off
+    the planned pre-impact one, flow (at the stride's last torque) to the guard, impact, flow
+    back (at the next stride's first torque) to the planned grasp time; the difference from the
+    planned post-impact state over ``eps`` is ``Xi dx``. Tailed body, slope 0.6 rad."""
+    robot = jb.paper_robot(tail=jb.Link(1.0, 0.0025, 0.5, 0.5))
+    problem = bd.Problem(robot=robot, q0=jnp.zeros(3), u_max=jnp.asarray([5.0, 5.0]), strides=2, knots=3,
+                         segments=1, steps=4)
+    rng = np.random.default_rng(2)
+    u = rng.uniform(-3, 3, size=(2, 3, 2))
+    z = bd.pack(bd.Plan(jnp.asarray(u), jnp.zeros(2), jnp.zeros((1, 6))))
+    end = jnp.asarray([-0.7, 1.9, 0.4, 0.5, 1.5, -0.6])
+    body = jb.body_of(robot)
+    c, c_next = body.chain(robot, 0), body.chain(robot, 1)
+    _, normal = jb.Member(slope=0.6).frame()
+
+    def height(x):
+        return normal @ body.points(c, x[:3]).gripper
+
+    def flow(chain, tau, x, t):  # RK4 over t (s) in 8 steps, torque held
+        def f(y):
+            return jnp.concatenate([y[3:], body.acceleration(body.terms(chain, y[:3], y[3:]), tau)])
+
+        h = t / 8
+        for _ in range(8):
+            k1 = f(x)
+            k2 = f(x + 0.5 * h * k1)
+            k3 = f(x + 0.5 * h * k2)
+            k4 = f(x + h * k3)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+    before, after = jnp.asarray(u[0, -1]), jnp.asarray(u[1, 0])
+
+    @jax.jit
+    def grasp(x):  # the post-impact state at the planned grasp time
+        t = 0.0
+        for _ in range(6):  # Newton on the guard (its level through the planned state)
+            y = flow(c, before, x, t)
+            t = t - (height(y) - height(end)) / (jax.grad(height)(y) @ jnp.concatenate(
+                [y[3:], body.acceleration(body.terms(c, y[:3], y[3:]), before)]))
+        post = jnp.concatenate(body.impact(c, c_next, *jnp.split(flow(c, before, x, t), 2)))
+        return flow(c_next, after, post, -t)
+
+    assert float(jax.grad(height)(end) @ jnp.concatenate(
+        [end[3:], body.acceleration(body.terms(c, end[:3], end[3:]), before)])) > 0.1  # a rising gripper
+    xi = _track.saltation(problem, z, 0, 0.6, end)
+    eps = 1e-6
+    for i in range(6):
+        dx = jnp.zeros(6).at[i].set(1.0)
+        fd = (grasp(end + eps * dx) - grasp(end - eps * dx)) / (2 * eps)
+        np.testing.assert_allclose(xi @ dx, fd, rtol=1e-5, atol=1e-6)

@@ -8,7 +8,8 @@ recursion run backwards from the stride's end,
 
     ``K_i = (R + B_i' P B_i)^-1 B_i' P A_i``,  ``P <- Q + A_i' P (A_i - B_i K_i)``,
 
-from ``P = terminal Q`` at the planned grasp. The gains and the planned states are sampled on
+from ``P = terminal Q`` at the planned grasp, plus the next stride's ``P_0`` carried back
+through the grasp's saltation matrix (the impact and the change of the grasp's time, linearised). The gains and the planned states are sampled on
 ``samples`` even points per stride (the controller interpolates between them) and kept in the
 parameter file with the torque knots, so a replay needs nothing but the file.
 """
@@ -45,9 +46,10 @@ def _weights(n: int, m: int, angle: float, rate: float, torque: float):
     return q, jnp.eye(m) / torque ** 2
 
 
-def _stride_gains(problem, k, z, q_cost, r_cost, terminal):
-    """Stride ``k``'s planned path (steps + 1, 2 n), its duration (s) and the TVLQR gains
-    (steps + 1, motors, 2 n), the last repeated at the grasp."""
+def _linearised(problem, k, z):
+    """Stride ``k``'s planned path (steps + 1, 2 n) and each of its RK4 steps linearised about it:
+    ``A_i = dF/dy`` (steps, 2 n, 2 n), ``B_i = dF/du`` (steps, 2 n, motors) for a torque held
+    over the step."""
     body, n, m = _bound.body_and_size(problem)
     v = z[_bound.stride_columns(problem, k)]
     c, duration, path, _ = _bound.stride_path(problem, k, v)
@@ -62,15 +64,39 @@ def _stride_gains(problem, k, z, q_cost, r_cost, terminal):
     zero = jnp.zeros(m, z.dtype)
     a = jax.vmap(jax.jacfwd(step_map, argnums=0), in_axes=(0, None, 0))(path[:-1], zero, index)
     b = jax.vmap(jax.jacfwd(step_map, argnums=1), in_axes=(0, None, 0))(path[:-1], zero, index)
+    return path, a, b
 
-    gains = lqr_gains(a, b, q_cost, r_cost, terminal)
-    return path, duration, jnp.concatenate([gains, gains[-1:]])
+
+def saltation(problem, z, k, slope, end):
+    """The grasp that ends stride ``k`` linearised (its saltation matrix ``Xi``, (2n, 2n)): a
+    deviation ``dx`` of the state ``end`` (the planned pre-impact state) becomes ``Xi dx`` after
+    the impact, the earlier or later grasp included, ``Xi = J + (f+ - J f-) dg' / (dg . f-)``:
+    ``J`` the impact map's Jacobian, ``f-`` and ``f+`` the vector fields before and after it
+    (the two strides' planned torques), ``dg`` the gradient of the gripper's height above the
+    member (the guard)."""
+    body, n, m = _bound.body_and_size(problem)
+    c, c_next = body.chain(problem.robot, k % 2), body.chain(problem.robot, (k + 1) % 2)
+    plan = _bound.unpack(problem, z)
+    _, normal = jb.Member(slope=slope).frame()
+
+    def field(chain, knots, frac, x):
+        tau = jb.knot_torque(knots, frac)
+        return jnp.concatenate([x[n:], body.acceleration(body.terms(chain, x[:n], x[n:]), tau[0] if m == 1 else tau)])
+
+    def impact(x):
+        return jnp.concatenate(body.impact(c, c_next, x[:n], x[n:]))
+
+    jac = jax.jacfwd(impact)(end)
+    before, after = field(c, plan.u[k], 1.0, end), field(c_next, plan.u[k + 1], 0.0, impact(end))
+    dg = jax.grad(lambda x: normal @ body.points(c, x[:n]).gripper)(end)
+    return jac + jnp.outer(after - jac @ before, dg) / (dg @ before)
 
 
 def lqr_gains(a, b, q_cost, r_cost, terminal):
     """Finite-horizon discrete LQR of ``x_{i+1} = A_i x_i + B_i u_i`` (``a`` (N, d, d), ``b``
     (N, d, m)) with cost ``sum x' Q x + u' R u + x_N' terminal x_N``: the gains ``K_i`` (N, m, d)
-    of ``u_i = -K_i x_i``, by the Riccati recursion backwards from ``terminal``."""
+    of ``u_i = -K_i x_i``, by the Riccati recursion backwards from ``terminal``, and the cost-to-go
+    matrix ``P_0`` (d, d) at the start."""
 
     def riccati(p, ab):
         a_i, b_i = ab
@@ -79,17 +105,20 @@ def lqr_gains(a, b, q_cost, r_cost, terminal):
         p = q_cost + a_i.T @ p @ (a_i - b_i @ gain)
         return 0.5 * (p + p.T), gain
 
-    _, gains = jax.lax.scan(riccati, terminal, (a, b), reverse=True)
-    return gains
+    start_cost, gains = jax.lax.scan(riccati, terminal, (a, b), reverse=True)
+    return gains, start_cost
 
 
-def tracker(problem, z, *, samples: int = SAMPLES, angle: float = ANGLE, rate: float = RATE, torque: float = TORQUE,
-            terminal: float = TERMINAL) -> jb.PlanTracking:
-    """The :class:`jaxbrach.PlanTracking` law of the solved plan ``z`` of ``problem``.
+def tracker(problem, z, slope, *, samples: int = SAMPLES, angle: float = ANGLE, rate: float = RATE,
+            torque: float = TORQUE, terminal: float = TERMINAL) -> jb.PlanTracking:
+    """The :class:`jaxbrach.PlanTracking` law of the plan ``z`` of ``problem`` solved on a member
+    at ``slope`` (rad).
 
     ``angle`` (rad), ``rate`` (rad/s), ``torque`` (N m): the errors and torque of equal cost;
-    ``terminal``: the stride end's state cost in units of the running cost. ``samples``
-    reference points per stride, ``problem.steps`` a multiple of ``samples - 1``.
+    ``terminal``: the stride end's state cost in units of the running cost, to which every stride
+    but the last adds the next stride's cost-to-go carried back through the grasp
+    (:func:`saltation`), so that the gains of one stride see what its errors cost the next.
+    ``samples`` reference points per stride, ``problem.steps`` a multiple of ``samples - 1``.
     """
     if samples < 2 or problem.steps % (samples - 1):
         raise jb.InputError(f"samples={samples}: samples - 1 must divide the plan's {problem.steps} steps per stride")
@@ -100,11 +129,19 @@ def tracker(problem, z, *, samples: int = SAMPLES, angle: float = ANGLE, rate: f
     z = jnp.asarray(z)
     q_cost, r_cost = _weights(n, m, angle, rate, torque)
     every = problem.steps // (samples - 1)
-    rows = [_stride_gains(problem, k, z, q_cost, r_cost, terminal * q_cost) for k in range(problem.strides)]
+    paths, gains, start_cost = {}, {}, None
+    for k in reversed(range(problem.strides)):
+        paths[k], a, b = _linearised(problem, k, z)
+        end_cost = terminal * q_cost
+        if k + 1 < problem.strides:  # the next stride's cost-to-go, through the grasp
+            jump = saltation(problem, z, k, slope, paths[k][-1])
+            end_cost = end_cost + jump.T @ start_cost @ jump
+        g, start_cost = lqr_gains(a, b, q_cost, r_cost, end_cost)
+        gains[k] = jnp.concatenate([g, g[-1:]])  # the last repeated at the grasp
     plan = _bound.unpack(problem, z)
     return jb.PlanTracking(duration=_bound.durations(plan), torque=plan.u,
-                           reference=jnp.stack([r[0][::every] for r in rows]),
-                           gain=jnp.stack([r[2][::every] for r in rows]))
+                           reference=jnp.stack([paths[k][::every] for k in range(problem.strides)]),
+                           gain=jnp.stack([gains[k][::every] for k in range(problem.strides)]))
 
 
 REPLAY_DTS = (5e-4, 1e-3, 2e-3)  # s: a replay that holds at one step only is not a result
@@ -144,7 +181,7 @@ def track(path: str, plan_path: str, *, out: str = "out/track", samples: int = S
         problem = _bound.with_tail(problem, jb.Link(*(float(v) for v in saved["tail"])), float(saved["u_max"][-1]))
     slope = float(saved["slope"])
     say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
-    law = tracker(problem, saved["z"], samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal)
+    law = tracker(problem, saved["z"], slope, samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal)
     say(f"track: TVLQR gains of {problem.strides} strides x {problem.steps} steps, largest {float(jnp.max(jnp.abs(law.gain))):.3g}")
     robot = problem.robot
     scenario = sc.replace(
