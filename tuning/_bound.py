@@ -118,6 +118,13 @@ def durations(plan: Plan):
     return MIN_DURATION + jax.nn.softplus(plan.t_raw)
 
 
+def knot_field(body, c, u_k, frac, q, dq, extra=0.0):
+    """``(q', q'')`` at fraction ``frac`` of a stride under the torque knots ``u_k`` plus ``extra``
+    (N m, (motors,)), from the body's own terms."""
+    tau = jb.knot_torque(u_k, frac) + extra
+    return dq, body.acceleration(body.terms(c, q, dq), tau[0] if body.motors == 1 else tau)
+
+
 def plan_step(body, c, u_k, y, f0, df, h, extra=0.0):
     """One RK4 step (the simulator's, :func:`jaxbrach.rk4_stages`) of ``h`` s from ``y`` (2 n,)
     at fraction ``f0`` of a stride whose fraction advances ``df`` per step, under the torque
@@ -125,9 +132,7 @@ def plan_step(body, c, u_k, y, f0, df, h, extra=0.0):
     n = body.coordinates
 
     def field(state, stage):  # stage: fraction 0...1 of the step
-        q, dq = state
-        tau = jb.knot_torque(u_k, f0 + stage * df) + extra
-        return (dq, body.acceleration(body.terms(c, q, dq), tau[0] if body.motors == 1 else tau)), None
+        return knot_field(body, c, u_k, f0 + stage * df, *state, extra), None
 
     y0 = (y[:n], y[n:])
     ks, _ = jb.rk4_stages(field, y0, h)

@@ -62,8 +62,7 @@ def _linearised(problem, k, z):
 
     index = jnp.arange(steps, dtype=z.dtype)
     zero = jnp.zeros(m, z.dtype)
-    a = jax.vmap(jax.jacfwd(step_map, argnums=0), in_axes=(0, None, 0))(path[:-1], zero, index)
-    b = jax.vmap(jax.jacfwd(step_map, argnums=1), in_axes=(0, None, 0))(path[:-1], zero, index)
+    a, b = jax.vmap(jax.jacfwd(step_map, argnums=(0, 1)), in_axes=(0, None, 0))(path[:-1], zero, index)
     return path, a, b
 
 
@@ -74,14 +73,13 @@ def saltation(problem, z, k, slope, end):
     ``J`` the impact map's Jacobian, ``f-`` and ``f+`` the vector fields before and after it
     (the two strides' planned torques), ``dg`` the gradient of the gripper's height above the
     member (the guard)."""
-    body, n, m = _bound.body_and_size(problem)
+    body, n, _ = _bound.body_and_size(problem)
     c, c_next = body.chain(problem.robot, k % 2), body.chain(problem.robot, (k + 1) % 2)
     plan = _bound.unpack(problem, z)
     _, normal = jb.Member(slope=slope).frame()
 
     def field(chain, knots, frac, x):
-        tau = jb.knot_torque(knots, frac)
-        return jnp.concatenate([x[n:], body.acceleration(body.terms(chain, x[:n], x[n:]), tau[0] if m == 1 else tau)])
+        return jnp.concatenate(_bound.knot_field(body, chain, knots, frac, x[:n], x[n:]))
 
     def impact(x):
         return jnp.concatenate(body.impact(c, c_next, x[:n], x[n:]))
