@@ -4,10 +4,13 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 FLOORS := .venv-floors
-# `make floors`: the tests (all but the notebooks') under the oldest declared dependencies
-FLOORS_TESTS ?= tests --ignore=tests/test_notebooks.py
+# `make floors`: the fast tier under the oldest declared dependencies
+FLOORS_TESTS ?= tests -m "not slow"
+# the suite on TEST_WORKERS processes (pytest-xdist; tests/conftest.py groups the tests by module)
+TEST_WORKERS ?= 2
+PYTEST := $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
-.PHONY: demo test install clean bench notebooks floors
+.PHONY: demo test test-slow test-all lint format install clean bench notebooks floors
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -18,12 +21,26 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m jaxbrach.demo --out out
+	$(BIN)/jaxbrach demo --out out
 
-# the suite on TEST_WORKERS processes (pytest-xdist; tests/conftest.py groups the tests by module)
-TEST_WORKERS ?= 2
+# the fast tier: every module's behaviour at small sizes (a few minutes on 2 cores)
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
+	$(PYTEST) -m "not slow"
+
+# the slow tier: end-to-end tuning and plan chains, notebooks, long horizons
+test-slow: $(STAMP)
+	$(PYTEST) -m slow
+
+test-all: $(STAMP)
+	$(PYTEST)
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: $(STAMP)
+	$(BIN)/ruff check --fix .
+	$(BIN)/ruff format .
 
 notebooks: $(STAMP)
 	$(BIN)/python notebooks/execute.py

@@ -36,7 +36,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import jaxbrach as jb  # noqa: E402
-import jaxbrach._rollout as rollout_module  # noqa: E402
+import jaxbrach.sim.stages as stages_module  # noqa: E402
 
 SKIP = re.compile(r"^\s+(ROOT )?%\S+ = \S+ (constant|broadcast|parameter|bitcast|get-tuple-element)\(")
 
@@ -87,7 +87,7 @@ def main() -> None:
     parser.add_argument("--lines", action="store_true", help="attribute fused instructions to source lines")
     args = parser.parse_args()
     if args.always_reset:  # the reset unconditioned, as before it ran under where_any
-        rollout_module.where_any = lambda pred, fn, operands: fn(operands)
+        stages_module.where_any = lambda pred, fn, operands: fn(operands)
     sc = jb.scenario("climb-fl")
     config = dataclasses.replace(sc.config, duration=args.duration)
     q0 = jnp.tile(jnp.asarray(sc.q0, jnp.float32), (args.batch, 1))

@@ -5,7 +5,7 @@ same number of rollouts, on one device (no forced host devices: set ``--devices`
 over forced CPU devices instead, ``shard_map`` as bench and the runner do). Systems:
 
 ``bench``            ``jit(rollout_batch)`` with shared params, climb-fl's q0 +- 0.05 rad
-                     (``benchmarks/throughput.py``'s ``jaxbrach`` system, unsharded).
+                     (``jaxbrach.bench.throughput``'s ``jaxbrach`` system, unsharded).
 ``bench-batched``    the same with ``params_batched=True``: every rollout's own SimParams, those of
                      the Monte-Carlo draws of the ``mass`` study (a perturbed plant per rollout,
                      the controller on the nominal model), q0 from the draws.
@@ -20,12 +20,10 @@ counts fewer, while bench's masked steps after a rollout's end count. Hence also
 rollouts/s (time for the same rollouts). Each system is compiled and run once, then timed
 ``--repeats`` times in rounds (bench, bench-batched, mc-q0, mc-mass, then again), best wall and
 best CPU time (process time, all threads) each; the ratios are the runner's over bench's. CPU
-time is the steadier on a shared machine. ``--baseline FILE`` adds the runner of another
-``jaxbrach/_montecarlo.py`` (e.g. an older commit's, from ``git show REV:jaxbrach/_montecarlo.py``),
-loaded as a module beside the current one, for an A/B in the same process; counts must agree.
+time is the steadier on a shared machine. To compare two versions of the runner, run this script
+in each version's environment in one sitting.
 
-Usage: ``python benchmarks/mc_vs_bench.py [--n 8192] [--duration 3] [--repeats 3] [--lanes L ...]
-[--baseline FILE]``
+Usage: ``python benchmarks/mc_vs_bench.py [--n 8192] [--duration 3] [--repeats 3] [--lanes L ...]``
 """
 
 from __future__ import annotations
@@ -43,7 +41,6 @@ _ap.add_argument("--block", type=int, default=None, help="runner refill block (d
 _ap.add_argument("--devices", type=int, default=1)
 _ap.add_argument("--skip-bench", action="store_true")
 _ap.add_argument("--studies", default="q0,mass", help="which runner studies (and bench systems) to time: q0, mass")
-_ap.add_argument("--baseline", metavar="FILE", help="also time the runner of another _montecarlo.py (A/B in one process)")
 ARGS = _ap.parse_args()
 if ARGS.devices > 1:
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
@@ -58,7 +55,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxbrach as jb  # noqa: E402
-from jaxbrach import _montecarlo as mc  # noqa: E402
+from jaxbrach.studies import montecarlo as mc  # noqa: E402 (draws and sim_params: the runner's own inputs)
 
 SCENARIO = "climb-fl"
 
@@ -107,7 +104,7 @@ def bench_system(n, duration, batched):
     return run
 
 
-def mc_system(n, duration, axes, lanes, block, mc=mc):
+def mc_system(n, duration, axes, lanes, block):
     study = mc.Study(scenario=SCENARIO, n=n, design="random", axes=axes, controllers=("fl",), duration=duration)
     kw = {} if block is None else dict(block=block)
     if lanes is not None:
@@ -137,16 +134,6 @@ def main():
             systems["mc-q0" + tag] = mc_system(n, dur, (("q0", (0.016,)),), lanes, ARGS.block)
         if "mass" in which:
             systems["mc-mass" + tag] = mc_system(n, dur, (("q0", (0.016,)), ("mass", (0.25,))), lanes, ARGS.block)
-    if ARGS.baseline:
-        import importlib.util
-        spec = importlib.util.spec_from_file_location("jaxbrach._montecarlo_baseline", ARGS.baseline)
-        old = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = old
-        spec.loader.exec_module(old)
-        if "q0" in which:
-            systems["mc-q0 baseline"] = mc_system(n, dur, (("q0", (0.016,)),), None, ARGS.block, old)
-        if "mass" in which:
-            systems["mc-mass baseline"] = mc_system(n, dur, (("q0", (0.016,)), ("mass", (0.25,))), None, ARGS.block, old)
     best = {}
     counts = {}
     for name, run in systems.items():  # compile and warm up

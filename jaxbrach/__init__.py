@@ -1,45 +1,62 @@
 """jaxbrach: a differentiable, batched simulator of a two-link brachiating robot.
 
 Implements Nguyen & Liu, "Robust Control of a Brachiating Robot" with the conventions of
-docs/design.md: physics, the feedback-linearization, sliding-mode and target-dynamics controllers,
-hybrid grasps on a sloped member or ladder, batched RK4 rollouts in ``lax.scan``.
+docs/conventions.md: physics, the feedback-linearization, sliding-mode and target-dynamics
+controllers, hybrid grasps on a sloped member or ladder, batched RK4 rollouts in ``lax.scan``.
+
+The package is layered (docs/design.md): ``core`` → ``physics`` → ``control`` → ``sim`` → ``io``
+→ ``studies`` → ``plot`` → ``cli``; each imports only the layers before it. Everything a user
+needs is exported here.
 """
 
-from ._body import Tailed, TwoLink, bias, body_of, energy, forward_dynamics, mass_matrix
-from ._cli_run import summary_record, torque_fields
-from ._controllers import (
+# core
+from .core.errors import InputError
+
+# physics
+from .physics.robot import Chain, Link, Robot, chain, paper_robot, validate_robot, without_friction
+from .physics.dynamics import ModelTerms, acceleration, model_terms, plastic_impact, points, swap_coordinates
+from .physics.tail import TailChain, TailPoints, tail_chain, tail_points
+from .physics.body import TailObservation, Tailed, TwoLink, bias, body_of, energy, forward_dynamics, mass_matrix
+from .physics.world import WORLDS, Ladder, Member, World, ladder, register_world
+from .physics.integrate import dense_state, rk4_stages
+
+# control
+from .control.oscillator import Oscillator, oscillator
+from .control.controllers import (
     CONTROLLER_TYPES,
-    TAIL_LAWS,
     Controller,
-    EnergyPumpingTail,
     FeedbackLinearization,
-    PhaseLockedTail,
-    PlanTracking,
     SlidingMode,
-    TailObservation,
     TargetDynamics,
     controller_kind,
-    energy_tail_law,
-    knot_torque,
     limit_torque,
     register_controller,
+)
+from .control.tail_laws import (
+    TAIL_LAWS,
+    EnergyPumpingTail,
+    PhaseLockedTail,
+    energy_tail_law,
     register_tail_law,
     tail_law,
 )
-from ._disturbance import Disturbance, Pulses
-from ._dynamics import (
-    ModelTerms,
-    acceleration,
-    model_terms,
-    plastic_impact,
-    points,
-    swap_coordinates,
-)
-from ._errors import InputError
-from ._integrate import dense_state, rk4_stages
-from ._feedback import OMEGA_FLOOR, StrideFeedback, feedback_reference
-from ._montecarlo_cli import plots as study_plots
-from ._montecarlo import (
+from .control.plan import PlanTracking, knot_torque
+from .control.feedback import OMEGA_FLOOR, StrideFeedback, feedback_reference
+
+# sim
+from .sim.config import FAILURES, SimConfig, SimParams, State, Summary, Trace, cast, validate
+from .sim.disturbance import Disturbance, Pulses
+from .sim.stages import step
+from .sim.rollout import nominal_feedback, rollout, rollout_batch, simulate
+
+# io
+from .io.atomic import atomic_output, save_figure, write_json, write_text
+from .io.params_file import load_params, provenance_now, save_params
+from .io.records import summary_record, torque_fields
+from .io.scenarios import SCENARIOS, SEED_CHECKS, Scenario, scenario
+
+# studies
+from .studies.montecarlo import (
     Draw,
     Study,
     StudyResult,
@@ -50,29 +67,8 @@ from ._montecarlo import (
     study_controllers,
     wilson,
 )
-from ._oscillator import Oscillator, oscillator
-from ._params_file import load_params, provenance_now, save_params
-from ._plot import animate_rollout, link_positions, plot_configurations, plot_panels
-from ._robustness import CRITERIA, robustness
-from ._robot import Chain, Link, Robot, chain, paper_robot, validate_robot, without_friction
-from ._rollout import (
-    FAILURES,
-    SimConfig,
-    SimParams,
-    State,
-    Summary,
-    Trace,
-    cast,
-    nominal_feedback,
-    rollout,
-    rollout_batch,
-    simulate,
-    step,
-    validate,
-)
-from ._scenarios import SCENARIOS, Scenario, scenario
-from ._tail import TailChain, TailPoints, tail_chain, tail_points
-from ._sensitivity import (
+from .studies.robustness import CRITERIA, robustness
+from .studies.sensitivity import (
     Quantities,
     Sensitivity,
     get_parameters,
@@ -82,109 +78,42 @@ from ._sensitivity import (
     sensitivity_function,
     with_parameters,
 )
-from ._world import WORLDS, Ladder, Member, World, ladder, register_world
+
+# plot
+from .plot.figures import animate_rollout, link_positions, plot_configurations, plot_panels
+from .plot.studies import robustness_figure, study_plots
+
+__version__ = "0.1.0"
 
 __all__ = [
-    "CONTROLLER_TYPES",
-    "Controller",
-    "TAIL_LAWS",
-    "WORLDS",
-    "World",
-    "controller_kind",
-    "provenance_now",
-    "register_controller",
-    "register_tail_law",
-    "register_world",
-    "study_plots",
-    "summary_record",
-    "torque_fields",
-    "FAILURES",
-    "OMEGA_FLOOR",
-    "Chain",
-    "CRITERIA",
-    "Disturbance",
-    "Pulses",
-    "Draw",
-    "FeedbackLinearization",
+    # core
     "InputError",
-    "Ladder",
-    "Link",
-    "Member",
-    "ModelTerms",
-    "Oscillator",
-    "Quantities",
-    "Robot",
-    "SCENARIOS",
-    "Scenario",
-    "Sensitivity",
-    "SimConfig",
-    "SimParams",
-    "SlidingMode",
-    "State",
-    "StrideFeedback",
-    "Study",
-    "rk4_stages",
-    "robustness",
-    "StudyResult",
-    "Summary",
-    "TailChain",
-    "TailPoints",
-    "TargetDynamics",
-    "Trace",
-    "acceleration",
-    "animate_rollout",
-    "apply_draw",
-    "bias",
-    "cast",
-    "chain",
-    "dense_state",
-    "draw_batch",
-    "energy",
-    "feedback_reference",
-    "forward_dynamics",
-    "body_of",
-    "PhaseLockedTail",
-    "PlanTracking",
-    "knot_torque",
-    "EnergyPumpingTail",
-    "TailObservation",
-    "Tailed",
-    "TwoLink",
-    "tail_law",
-    "energy_tail_law",
-    "get_parameters",
-    "jacobian",
-    "ladder",
-    "limit_torque",
-    "link_positions",
-    "load_params",
-    "mass_matrix",
-    "model_terms",
-    "nominal_feedback",
-    "oscillator",
-    "paper_robot",
-    "parameter_names",
-    "parse_axes",
-    "plastic_impact",
-    "plot_configurations",
-    "plot_panels",
-    "points",
-    "quantities",
-    "rollout",
-    "rollout_batch",
-    "run_study",
-    "save_params",
-    "scenario",
-    "sensitivity_function",
-    "simulate",
-    "step",
-    "study_controllers",
-    "swap_coordinates",
-    "tail_chain",
-    "tail_points",
-    "validate",
-    "validate_robot",
-    "wilson",
-    "with_parameters",
-    "without_friction",
+    # physics
+    "Chain", "Link", "Robot", "chain", "paper_robot", "validate_robot", "without_friction",
+    "ModelTerms", "acceleration", "model_terms", "plastic_impact", "points", "swap_coordinates",
+    "TailChain", "TailPoints", "tail_chain", "tail_points",
+    "TailObservation", "Tailed", "TwoLink", "bias", "body_of", "energy", "forward_dynamics", "mass_matrix",
+    "WORLDS", "Ladder", "Member", "World", "ladder", "register_world",
+    "dense_state", "rk4_stages",
+    # control
+    "Oscillator", "oscillator",
+    "CONTROLLER_TYPES", "Controller", "FeedbackLinearization", "SlidingMode", "TargetDynamics",
+    "controller_kind", "limit_torque", "register_controller",
+    "TAIL_LAWS", "EnergyPumpingTail", "PhaseLockedTail", "energy_tail_law", "register_tail_law", "tail_law",
+    "PlanTracking", "knot_torque",
+    "OMEGA_FLOOR", "StrideFeedback", "feedback_reference",
+    # sim
+    "FAILURES", "SimConfig", "SimParams", "State", "Summary", "Trace", "cast", "validate",
+    "Disturbance", "Pulses", "step", "nominal_feedback", "rollout", "rollout_batch", "simulate",
+    # io
+    "atomic_output", "save_figure", "write_json", "write_text",
+    "load_params", "provenance_now", "save_params", "summary_record", "torque_fields",
+    "SCENARIOS", "SEED_CHECKS", "Scenario", "scenario",
+    # studies
+    "Draw", "Study", "StudyResult", "apply_draw", "draw_batch", "parse_axes", "run_study", "study_controllers",
+    "wilson", "CRITERIA", "robustness",
+    "Quantities", "Sensitivity", "get_parameters", "jacobian", "parameter_names", "quantities",
+    "sensitivity_function", "with_parameters",
+    # plot
+    "animate_rollout", "link_positions", "plot_configurations", "plot_panels", "robustness_figure", "study_plots",
 ]

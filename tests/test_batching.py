@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxbrach import _dynamics as dyn
-from jaxbrach._masked import where_any
+from jaxbrach.core import numerics as dyn  # materialise and sincos, tested for bitwise identity under vmap
+from jaxbrach.core.masked import where_any  # the step's branch-skipping update, tested alone
 
 
 def test_float32_sincos_is_accurate_and_nan_beyond_its_range():

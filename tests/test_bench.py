@@ -3,7 +3,6 @@ its NumPy peer implementation against jaxbrach's own dynamics and controller."""
 
 import importlib.util
 import json
-import os
 import subprocess
 import sys
 
@@ -13,8 +12,6 @@ import pytest
 
 import jaxbrach as jb
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SCRIPT = os.path.join(ROOT, "benchmarks", "throughput.py")
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("scipy") is None or importlib.util.find_spec("diffrax") is None,
     reason="benchmark extras (scipy, diffrax) not installed",
@@ -25,12 +22,13 @@ pytestmark = pytest.mark.skipif(
 def report():
     out = subprocess.run(
         [sys.executable, "-m", "jaxbrach", "bench", "--tiny", "--json"],
-        capture_output=True, text=True, timeout=600, cwd=ROOT,
+        capture_output=True, text=True, timeout=600,
     )
     assert out.returncode == 0, out.stderr[-2000:]
     return json.loads(out.stdout)
 
 
+@pytest.mark.slow
 def test_report_has_every_field_and_system(report):
     assert {"machine", "results", "ratios"} <= set(report)
     systems = {r["system"] for r in report["results"]}
@@ -45,13 +43,12 @@ def test_report_has_every_field_and_system(report):
 
 @pytest.fixture(scope="module")
 def throughput():
-    spec = importlib.util.spec_from_file_location("throughput", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["throughput"] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+    from jaxbrach.bench import throughput  # noqa: PLC0415 (its peers import scipy and diffrax)
+
+    return throughput
 
 
+@pytest.mark.slow
 def test_plot_is_written(report, throughput, tmp_path):
     path = tmp_path / "throughput.png"
     throughput.plot(report, str(path))

@@ -1,4 +1,4 @@
-"""The law-free bound (tuning._bound): its rules read the member as the rollout's world does, the
+"""The law-free bound (tuning.plan): its rules read the member as the rollout's world does, the
 single-swing residual, and a solve from the tailed climb's own trace that survives finer steps."""
 
 import dataclasses
@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 import jaxbrach as jb
-from tuning import _bound as bd
 from tuning.__main__ import main as tuning_main
+from tuning.plan import law_free as bd  # the bound's stages (walk, tilt, tails), tested one by one
+from tuning.plan import problem as pb  # the plan's residuals and their Jacobian, tested alone
 
 SLOPE = 0.6
 
@@ -28,6 +29,7 @@ def tail_climb():
     return params, trace, problem
 
 
+@pytest.mark.slow
 def test_rules_read_the_member_as_the_world_does(tail_climb):
     """Over every stride of the traced climb, the bound's handhold-relative guard and heights
     equal the rollout's Member world evaluated at the trace's global handhold."""
@@ -56,13 +58,13 @@ def test_single_swing_residual():
 
     def second(rates):
         n = len(rates)
-        r = bd.StrideRules(guard=jnp.full(n, -1.0).at[-1].set(0.0), guard_rate=jnp.ones(n),
+        r = pb.StrideRules(guard=jnp.full(n, -1.0).at[-1].set(0.0), guard_rate=jnp.ones(n),
                            along=jnp.full(n, 0.5), gripper_height=jnp.full(n, -1.0),
                            striker_heights=jnp.full((1, n), -1.0), theta_rate=jnp.asarray(rates))
-        return float(jnp.max(bd.stride_residuals(problem, r, 2.0)))
+        return float(jnp.max(pb.stride_residuals(problem, r, 2.0)))
 
     assert second([-1.0, -0.5, 0.5, 1.0, 1.0]) == 0.0
-    assert second([0.5, -0.5, 0.5, 1.0, 1.0]) == pytest.approx(0.5 - bd.SWING_RATE + bd.RATE_MARGIN)
+    assert second([0.5, -0.5, 0.5, 1.0, 1.0]) == pytest.approx(0.5 - pb.SWING_RATE + pb.RATE_MARGIN)
 
 
 @pytest.fixture(scope="module")
@@ -76,6 +78,7 @@ def one_stride(tmp_path_factory):
     return path, settings, bd.bound(path, **settings)
 
 
+@pytest.mark.slow
 def test_bound_solves_the_climb_survives_finer_steps_and_resumes(one_stride):
     """``bound`` on the tailed climb's first stride: the torque history fitted to the climb
     solves at the file's 0.6 rad (largest residual below FEASIBLE) within 5 N m, solves again at
@@ -89,7 +92,7 @@ def test_bound_solves_the_climb_survives_finer_steps_and_resumes(one_stride):
     refined = report["refined"]
     assert refined["residual_after"] < bd.FEASIBLE and refined["torque_change"] < 0.5
     assert all(max(row["peak_torque"]) <= 5.0 + 1e-6 for row in report["per_stride"])
-    assert all(row["stride"] >= 0.1 and row["clearance"] >= bd.MARGIN - 1e-9 for row in report["per_stride"])
+    assert all(row["stride"] >= 0.1 and row["clearance"] >= pb.MARGIN - 1e-9 for row in report["per_stride"])
     saved = np.load(f"{out}/plan.npz")
     assert saved["a:u"].shape == (1, 40, 2) and float(saved["a:slope"]) == report["steepest"]
     again = bd.bound(path, **settings)
@@ -117,6 +120,7 @@ def test_bound_refuses_what_it_cannot_read(tmp_path):
         bd.bound(good, steps=301, out=str(tmp_path / "c"), progress=False)
 
 
+@pytest.mark.slow
 def test_block_jacobian_is_the_full_one():
     """The stride-by-stride Jacobian equals forward mode over every entry of the plan (tailed
     robot, three strides, so the first, a middle and the last stride's columns are all read)."""
@@ -125,9 +129,9 @@ def test_block_jacobian_is_the_full_one():
                          u_max=jnp.asarray([5.0, 5.0]), strides=3, knots=2, segments=2, steps=4)
     size = 3 * 2 * 2 + 3 + (3 * 2 - 1) * 6
     z = jnp.asarray(np.random.default_rng(0).normal(size=size))
-    r, j = bd.linearise(z, jnp.asarray(SLOPE), problem)
-    np.testing.assert_array_equal(r, bd.residual(z, jnp.asarray(SLOPE), problem))
-    np.testing.assert_allclose(j, jax.jacfwd(bd.residual)(z, jnp.asarray(SLOPE), problem), rtol=1e-12, atol=1e-12)
+    r, j = pb.linearise(z, jnp.asarray(SLOPE), problem)
+    np.testing.assert_array_equal(r, pb.residual(z, jnp.asarray(SLOPE), problem))
+    np.testing.assert_allclose(j, jax.jacfwd(pb.residual)(z, jnp.asarray(SLOPE), problem), rtol=1e-12, atol=1e-12)
     # a tilt turns theta1 of every later stride's starts by the whole angle, the first stride's by its share
     x = bd.unpack(problem, jnp.asarray(bd.tilt(problem, z, 0.1))).x - bd.unpack(problem, z).x
     np.testing.assert_allclose(x[:, 0], [0.05, 0.1, 0.1, 0.1, 0.1], atol=1e-15)
@@ -147,6 +151,7 @@ def test_bound_command_reports_bad_input_in_one_line(tmp_path, capsys):
     assert err.startswith("tuning: error: step=0.0 must be > 0") and err.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
     """``bound(..., tails=...)`` on a two-link climb's stride: the tail hung from the two-link
     plan hangs straight down below the elbow at every segment start, is carried to its mass at
@@ -169,7 +174,7 @@ def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
     solved = [g for g in tail["growth"] if g["largest_residual"] < bd.FEASIBLE]
     assert [g["mass"] for g in solved][-1] == 0.04 and all(a["mass"] < b["mass"] for a, b in zip(solved, solved[1:]))
     assert tail["steepest"] in (slope, slope + 0.05) and tail["refined"]["residual_after"] < bd.FEASIBLE
-    assert all(row["clearance"] >= bd.MARGIN - 1e-9 and max(row["peak_torque"]) <= 5.0 + 1e-6
+    assert all(row["clearance"] >= pb.MARGIN - 1e-9 and max(row["peak_torque"]) <= 5.0 + 1e-6
                for row in tail["per_stride"])
     # the hung start: the tail vertical below the elbow wherever a segment starts
     two = bd.problem_of(jb.load_params(path))
@@ -185,6 +190,7 @@ def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
     assert "| tail 0.04 kg x 0.5 m | 0.04 |" in bd.table(again)
 
 
+@pytest.mark.slow
 def test_track_replays_the_refined_plan_from_its_parameter_file(one_stride, tmp_path, capsys):
     """``python -m tuning track`` on the bound's re-solved plan: the parameter file it writes
     climbs the planned stride through ``jaxbrach run --params`` at 0.5, 1 and 2 ms, grasping

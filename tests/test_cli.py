@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxbrach import _cli_run, cli
+from jaxbrach import cli
 
 SEED_NAMES = ("swing-up-fl", "swing-up-fl-limited", "swing-up-fl-fast", "swing-up-smc",
               "climb-fl", "climb-smc", "swing-up-td", "climb-tail-fl")
@@ -80,7 +80,7 @@ def test_torque_override_and_human_report():
 
 
 def _spec(*argv):
-    return _cli_run.build_run(cli.build_parser().parse_args(["run", *argv]))
+    return cli.run_scenario(argv)
 
 
 def test_schedule_and_other_overrides_are_applied():

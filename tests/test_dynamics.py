@@ -14,11 +14,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import rk4_energy_run
 from hypothesis import given
 
 import jaxbrach as jb
-from jaxbrach import _dynamics as dyn
-from conftest import rk4_energy_run
+from jaxbrach.control.oscillator import Stride
+from jaxbrach.core import numerics as dyn  # sincos and wrap_angle: numerical helpers, tested against NumPy
 
 G = 9.81
 
@@ -564,7 +565,7 @@ def test_sliding_mode_torque_is_eq13():
 
 def test_target_dynamics_starts_the_oscillator_from_the_robot():
     ctrl = jb.TargetDynamics(5.0, 5.0)
-    setting = ctrl.stride_start(jb._oscillator.Stride(0.1, 0.2, 3.0), jnp.array([-0.5, 0.4]),
+    setting = ctrl.stride_start(Stride(0.1, 0.2, 3.0), jnp.array([-0.5, 0.4]),
                                 jnp.array([1.0, -0.6]))
     assert float(setting.alpha0) == pytest.approx(-0.5 + 0.2)
     assert float(setting.nu0) == pytest.approx(1.0 - 0.3)

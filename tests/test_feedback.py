@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxbrach as jb
-import jaxbrach._rollout as rollout_module
+import jaxbrach.sim.rollout as rollout_module  # its compile cache: validation must not compile
 
 CLIMB = jb.scenario("climb-fl")
 S = 3  # schedule entries: stride 0, stride 1, stride 2 and beyond
@@ -50,6 +50,7 @@ def assert_identical(a, b, tol=0.0):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=tol, atol=tol, err_msg=name)
 
 
+@pytest.mark.slow
 def test_zero_gain_is_the_open_loop_rollout_bit_for_bit():
     """climb-fl's six strides: a zero gain (with any reference) changes nothing, and recording
     the stride starts changes nothing but the recorded field."""
@@ -73,7 +74,7 @@ def test_feedback_reference_rows():
     """Row j is stride j's start; rows beyond the strides made repeat the last one reached."""
     starts = np.arange(12.0).reshape(3, 4)
     starts[2] = np.nan  # a stride not made
-    summary = rollout_module.Summary(*([None] * 13), stride_starts=starts)._replace(strides=np.int32(1))
+    summary = jb.Summary(*([None] * 13), stride_starts=starts)._replace(strides=np.int32(1))
     ref = np.asarray(jb.feedback_reference(summary, 4))
     np.testing.assert_array_equal(ref, starts[[0, 1, 1, 1]])
     # batched summaries: per rollout
@@ -84,6 +85,7 @@ def test_feedback_reference_rows():
     np.testing.assert_array_equal(ref[1], full[[0, 1, 2, 2]])
 
 
+@pytest.mark.slow
 def test_nominal_reference_gives_the_open_loop_rollout_for_any_gain():
     """From the nominal start the deviation of every stride from the nominal rollout's own start
     states is zero, whatever the gain; from a perturbed start the same feedback acts."""
@@ -221,7 +223,7 @@ def test_bad_feedback_is_named_before_compiling():
     with pytest.raises(jb.InputError, match="record_starts"):
         jb.SimConfig(record_starts=1).validate()
     assert len(rollout_module._CACHE) == cached  # nothing was compiled
-    summary = rollout_module.Summary(*([None] * 13))._replace(strides=np.int32(0))
+    summary = jb.Summary(*([None] * 13))._replace(strides=np.int32(0))
     with pytest.raises(jb.InputError, match="record_starts=True"):
         jb.feedback_reference(summary, S)
     with pytest.raises(jb.InputError, match="stages=0"):

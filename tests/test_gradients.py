@@ -2,7 +2,7 @@
 
 The expected derivatives are central differences of the simulator's forward output, obtained by
 running ``jaxbrach run NAME --x64 --json`` with the parameter moved up and down (that path
-applies overrides with its own code, not with ``jaxbrach._sensitivity``). Float64 throughout
+applies overrides with its own code, not with ``jaxbrach.jacobian``). Float64 throughout
 (tests/conftest.py). Step sizes: the smoothed Coulomb friction (scale 0.01 rad/s) makes the
 outputs smooth but sharply curved in the parameters, so central differences need a relative
 step near 1e-6 (at 1e-5 the truncation error on d/domega of climb-fl reaches 3e-3); each
@@ -14,7 +14,6 @@ import dataclasses
 import io
 import json
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -116,6 +115,7 @@ def test_step_end_reset_misses_the_event_time_term(checked):
     assert err[WRT.index("alpha0")] > 0.1, err
 
 
+@pytest.mark.slow
 def test_gradients_finite_for_random_initial_configurations(checked):
     """Reverse mode (jax.jacrev over checkpointed chunks) for 64 starting configurations: every
     derivative is finite, those of slots not reached are zero (their values nan) and the first

@@ -15,11 +15,12 @@ import sys
 import jax
 import numpy as np
 import pytest
+from conftest import two_device_process
 
 import jaxbrach as jb
-from conftest import two_device_process
-from jaxbrach import _montecarlo as mc
 from jaxbrach.cli import main
+from jaxbrach.studies import montecarlo as mc  # the study's draw stream, tested stage by stage
+from jaxbrach.studies.montecarlo import runner, scores  # the runner's compile cache and the tally's fixed point
 
 STUDY = mc.Study(
     scenario="climb-fl",
@@ -35,7 +36,7 @@ CHUNK, LANES = 40, 32  # 64 rollouts: two calls, the last one padded; lanes refi
 _TWO_DEVICES = f"""
 import json, jax
 jax.config.update("jax_enable_x64", True)
-from jaxbrach._montecarlo import Study, run_study
+from jaxbrach import Study, run_study
 assert len(jax.devices()) == 2, jax.devices()
 r = run_study({STUDY!r}, chunk=64, lanes=16, progress=False)
 print(json.dumps({{"devices": r.run["devices"], "results": r.results()}}))
@@ -155,6 +156,7 @@ def test_runner_matches_core_rollouts(result):
     assert sum(t.n - t.successes for t in result.tallies["fl"]) > 0  # the perturbations matter
 
 
+@pytest.mark.slow
 def test_rollouts_at_a_fixed_point_end_early_with_the_horizons_record():
     # target dynamics from rest never leaves rest (the robot hangs at q = 0 whatever its masses):
     # the runner ends those rollouts at their first block, with the record the horizon gives
@@ -168,7 +170,7 @@ def test_rollouts_at_a_fixed_point_end_early_with_the_horizons_record():
         np.testing.assert_array_equal(tally.failures, np.bincount(np.asarray(s.failure)[sel], minlength=len(jb.FAILURES)))
         assert tally.successes == 0 and tally.failures[jb.FAILURES.index("timeout")] == 8
         torque = np.asarray(s.max_abs_torque)[sel]
-        assert tally.sums["peak_torque"] == int(np.sum(np.rint(torque.astype(np.float64) * mc._FIXED)))
+        assert tally.sums["peak_torque"] == int(np.sum(np.rint(torque.astype(np.float64) * scores._FIXED)))
     info = r.run["per_controller"]["td"]
     assert info["settled"] == study.total
     assert info["rollout_steps"] == 50 * study.total  # one block each, not the 3000-step horizon
@@ -199,7 +201,7 @@ def test_bad_studies_fail_before_compiling(monkeypatch):
     def no_compile(*args, **kwargs):
         raise AssertionError("compiled before validating")
 
-    monkeypatch.setattr(mc, "_runner", no_compile)
+    monkeypatch.setattr(runner, "_runner", no_compile)
     bad = [
         dict(n=-5),
         dict(n=0),
@@ -253,6 +255,7 @@ def test_cli_json_shape(result, tmp_path):
     assert doc["results"] == json.loads(json.dumps(result.results()))  # same seed, same numbers
 
 
+@pytest.mark.slow
 def test_studies_differing_only_in_numbers_share_one_compile():
     # with share_compile the runner takes the scenario's numbers as arguments: a second study of
     # another file of the same shape (another slope, gain and schedule) reuses the compile, with
@@ -263,9 +266,9 @@ def test_studies_differing_only_in_numbers_share_one_compile():
                          oscillator=jb.oscillator(-1.7, 1.4, 3.6))
     studies = [mc.Study(scenario=sc, n=24, seed=5, design="random", axes=(("mass", (0.2,)), ("q0", (0.05,))))
                for sc in (base, other)]
-    before = len(mc._RUNNERS)
+    before = len(runner._RUNNERS)
     results = [mc.run_study(st, progress=False, share_compile=True) for st in studies]
-    assert len(mc._RUNNERS) == before + 1
+    assert len(runner._RUNNERS) == before + 1
     for st, r in zip(studies, results):
         d = mc.draws(st, np.arange(st.total))
         params = jax.vmap(lambda dd: mc.sim_params(st, "fl", dd))(d)

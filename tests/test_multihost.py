@@ -71,6 +71,7 @@ def hosts():
             p.wait()
 
 
+@pytest.mark.slow
 def test_two_processes_give_the_counts_of_one(hosts):
     one = jb.run_study(STUDY, chunk=5, lanes=3, progress=False)  # while the two processes work
     expected = json.loads(json.dumps(one.results()))

@@ -12,6 +12,7 @@ execute_notebooks = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(execute_notebooks)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", execute_notebooks.NOTEBOOKS)
 def test_notebook_runs_in_quick_mode(name, tmp_path, monkeypatch):
     monkeypatch.setenv("JAXBRACH_QUICK", "1")

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 import jaxbrach as jb
-from jaxbrach import _montecarlo as mc
 from jaxbrach import cli
+from jaxbrach.studies import montecarlo as mc  # the study's draw stream and runner cache, tested stage by stage
 
 NAME = "swing-up-fl-fast"  # grasps at about 1.5 s: a 2 s horizon makes a stride
 SHORT = ("--duration", "2")
@@ -65,6 +65,7 @@ def saved(tmp_path_factory):
 # ----------------------------------------------------------------------------- round trips
 
 
+@pytest.mark.slow
 def test_every_builtin_round_trips_to_the_same_rollout(saved):
     loaded = {name: jb.load_params(path) for name, path in saved.items()}
     for name, sc in loaded.items():
@@ -75,7 +76,7 @@ def test_every_builtin_round_trips_to_the_same_rollout(saved):
     config = jb.SimConfig(duration=2.0)  # one compile per controller type (and body)
     grasps = 0
     for kind, tailed in [(k, t) for k in ("fl", "smc", "td") for t in (False, True)]:
-        names = [n for n in loaded if type(loaded[n].controller) is jb._controllers.CONTROLLER_TYPES[kind]
+        names = [n for n in loaded if type(loaded[n].controller) is jb.CONTROLLER_TYPES[kind]
                  and (loaded[n].robot.tail is not None) == tailed]
         if not names:
             continue

@@ -1,4 +1,4 @@
-"""The plan-tracking law (jaxbrach.PlanTracking) and its gains (tuning._track): the law against a
+"""The plan-tracking law (jaxbrach.PlanTracking) and its gains (tuning.plan.track): the law against a
 NumPy evaluation of its formula, its checks, its parameter file, and the Riccati gains against
 the batch least-squares solution of the same LQR problem."""
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import jaxbrach as jb
-from tuning import _bound as bd
-from tuning import _track
+from tuning.plan import law_free as bd  # the plan's problem and its steps, to linearise by hand
+from tuning.plan import tvlqr as _track  # the Riccati recursion and saltation matrix, tested alone
 
 S, K, R, M, N = 2, 5, 7, 2, 3  # strides, torque knots, samples, motors, coordinates
 
@@ -112,6 +112,7 @@ def test_riccati_gains_are_the_batch_least_squares_optimum():
     np.testing.assert_allclose(start_cost, optimal, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_saltation_is_the_grasp_linearised_with_its_time():
     """``saltation`` against finite differences of the grasp itself: from a state ``eps dx`` off
     the planned pre-impact one, flow (at the stride's last torque) to the guard, impact, flow

@@ -13,12 +13,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import two_device_process
 
 import jaxbrach as jb
-from conftest import two_device_process
-from jaxbrach import _montecarlo as mc
-from jaxbrach import _robustness as rb
 from jaxbrach.cli import main
+from jaxbrach.studies import montecarlo as mc  # the study's draw stream and runner cache, tested stage by stage
+from jaxbrach.studies.montecarlo import runner  # its compile step, replaced by a sentinel
+from jaxbrach.studies import robustness as rb  # its level grid and scoring, tested alone
 
 SIZES = dict(seed=3, repeats=2, perturbation_runs=3, levels=2, duration=3.0, target_strides=1)
 
@@ -42,6 +43,7 @@ def doc(two_devices):  # start the subprocess first, so it runs alongside
     return jb.robustness("climb-fl", controllers=("fl", "td"), **SIZES)
 
 
+@pytest.mark.slow
 def test_json_shape_and_scores_follow_the_level_counts(doc):
     json.dumps(doc)  # JSON-ready
     assert set(doc["scores"]) == {"fl", "td"}
@@ -72,6 +74,7 @@ def test_json_shape_and_scores_follow_the_level_counts(doc):
         assert card["total"] == pytest.approx(np.mean([c["score"] for c in crit.values()]))
 
 
+@pytest.mark.slow
 def test_td_scores_below_fl_on_model_error(doc):
     # TD's target dynamics are reverse-time symmetric: from rest it never swings up, whatever
     # the plant, while FL climbs the nominal robot (whose levels are in the sweep)
@@ -79,6 +82,7 @@ def test_td_scores_below_fl_on_model_error(doc):
     assert td < fl
 
 
+@pytest.mark.slow
 def test_one_and_two_devices_give_the_same_scores(doc, two_devices):
     out, err = two_devices.communicate(timeout=600)
     assert two_devices.returncode == 0, err[-2000:]
@@ -87,12 +91,13 @@ def test_one_and_two_devices_give_the_same_scores(doc, two_devices):
     assert other["scores"]["fl"] == doc["scores"]["fl"]
 
 
+@pytest.mark.slow
 def test_leaderboard_and_figure(doc, tmp_path):
     table = rb.leaderboard(doc).splitlines()
     assert table[0].startswith("| controller | model |") and table[0].endswith("| total |")
     assert [row.split("|")[1].strip() for row in table[2:]] == sorted(
         doc["scores"], key=lambda k: -doc["scores"][k]["total"])
-    path = rb.figure(doc, str(tmp_path / "card.png"))
+    path = jb.robustness_figure(doc, str(tmp_path / "card.png"))
     assert os.path.getsize(path) > 1000
 
 
@@ -145,7 +150,7 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
     def no_compile(*args, **kwargs):
         raise AssertionError("compiled before validating")
 
-    monkeypatch.setattr(mc, "_runner", no_compile)
+    monkeypatch.setattr(runner, "_runner", no_compile)
     for change, text in ((dict(criteria=("model", "wind")), "wind"), (dict(repeats=0), "repeats=0"),
                          (dict(perturbation_runs=-1), "perturbation_runs=-1"), (dict(levels=1), "levels=1"),
                          (dict(duration=2.0), "horizon of at least")):

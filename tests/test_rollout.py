@@ -18,7 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import jaxbrach as jb
-import jaxbrach._rollout as rollout_module
+import jaxbrach.sim.rollout as rollout_module  # the compiled rollout, to inspect its program
+from jaxbrach.sim.config import SWING_RATE  # the swing counter's hysteresis, checked against an independent count
 
 SWING = jb.scenario("swing-up-fl")  # grasps the horizontal member at ~2.05 s
 CLIMB = jb.scenario("climb-fl")  # six strides up a 0.1 rad member
@@ -482,6 +483,7 @@ def test_target_dynamics_swings_to_the_mirror_point_and_never_grasps():
     assert member_height(0.0, gripper).max() < -0.01
 
 
+@pytest.mark.slow
 def test_sensing_delay_of_the_buffers_full_length_acts():
     """A delay of exactly ``max_delay_steps`` must read the oldest sample, not the newest."""
     sc = jb.scenario("swing-up-fl")
@@ -530,10 +532,11 @@ def _stride_rates(summary, trace, i):
 
 def _offline_swings(summary, trace):
     """Forward swings of each stride made, counted offline (see ``_stride_rates``)."""
-    return [_forward_swings(_stride_rates(summary, trace, i)[1], rollout_module.SWING_RATE)[0]
+    return [_forward_swings(_stride_rates(summary, trace, i)[1], SWING_RATE)[0]
             for i in range(int(summary.strides))]
 
 
+@pytest.mark.slow
 def test_swings_counted_per_stride_and_limited():
     """Each stride's forward swings, counted offline from a step-by-step trace of climb-fl, match
     ``Summary.swings``; with ``max_swings=1`` climb-fl's two-swing swing-up fails as
@@ -549,13 +552,13 @@ def test_swings_counted_per_stride_and_limited():
     limited = jb.simulate(dataclasses.replace(config, max_swings=1), CLIMB.params(), jnp.asarray(CLIMB.q0))[0]
     assert int(limited.strides) == 0 and jb.FAILURES[int(limited.failure)] == "multi_swing"
     t, rate = _stride_rates(summary, trace, 0)
-    second = _forward_swings(rate, rollout_module.SWING_RATE)[1][1]
+    second = _forward_swings(rate, SWING_RATE)[1][1]
     assert float(limited.end_time) == pytest.approx(float(t[second]), abs=1e-9)
     with pytest.raises(jb.InputError, match="max_swings"):
         jb.SimConfig(max_swings=0).validate()
 
 
-# issue #12 item 7: a tuned climb-fl command reported "swings": [1, 1, 1, 2, 1] with success
+# a tuned climb-fl command once reported "swings": [1, 1, 1, 2, 1] with success
 # under --max-swings=1. Its fourth stride grasps at the turn-around of a back-swing, so the
 # gripper's rate at the grasp is within a few hundredths of a rad/s of SWING_RATE.
 TUNED = ["climb-fl", "--slope=0.4", "--umax=5", "--strides=5", "--duration=10", "--dt=0.004", "--q0=0,0",
@@ -566,13 +569,14 @@ TUNED = ["climb-fl", "--slope=0.4", "--umax=5", "--strides=5", "--duration=10", 
 
 
 def _tuned():
-    from jaxbrach import _cli_run, cli
+    from jaxbrach import cli
 
-    return _cli_run.build_run(cli.build_parser().parse_args(["run", *TUNED]))
+    return cli.run_scenario(TUNED)
 
 
+@pytest.mark.slow
 def test_swing_count_and_single_swing_rule_agree_at_a_grasp():
-    """The issue's command, as the CLI runs it (float32): the recorded counts obey the limit."""
+    """A tuned command, as the CLI runs it (float32): the recorded counts obey the limit."""
     sc = _tuned()
     s = jb.simulate(sc.config, jb.cast(sc.params(), jnp.float32), jnp.asarray(sc.q0, jnp.float32))
     k = int(s.strides)
@@ -582,6 +586,7 @@ def test_swing_count_and_single_swing_rule_agree_at_a_grasp():
     assert bool(s.success) and np.asarray(s.swings).tolist() == [1, 1, 1, 1, 1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dt", [4e-3, 2e-3, 1e-3, 1.18e-3])
 def test_swing_rule_at_a_grasp_across_step_sizes(dt):
     """The tuned command at several step sizes (float64), traced step by step: the counts match an
@@ -608,7 +613,7 @@ def test_swing_rule_at_a_grasp_across_step_sizes(dt):
     # forward swing begin exactly at the limited one's end time (a step end or the grasp)
     np.testing.assert_array_equal(summary.grasp_times[:k], free.grasp_times[:k])
     t, rate = _stride_rates(free, free_trace, k)
-    count, starts = _forward_swings(rate, rollout_module.SWING_RATE)
+    count, starts = _forward_swings(rate, SWING_RATE)
     assert count >= 2
     assert float(summary.end_time) == pytest.approx(float(t[starts[1]]), abs=1e-12)
     vetoed = int(free.strides) > k and float(free.grasp_times[k]) == float(summary.end_time)
@@ -619,7 +624,7 @@ def test_swing_rule_at_a_grasp_across_step_sizes(dt):
 @given(st.lists(st.floats(-2.0, 2.0, allow_subnormal=False), min_size=4, max_size=4))
 def test_hermite_peak_is_the_interpolants_maximum(coeffs):
     """The closed-form interior maximum equals the maximum of the cubic sampled densely."""
-    from jaxbrach._integrate import hermite, hermite_peak
+    from jaxbrach.physics.integrate import hermite, hermite_peak
 
     g0, g1, d0, d1 = coeffs
     theta, value = (float(x) for x in hermite_peak(*map(jnp.float64, coeffs)))
@@ -636,7 +641,7 @@ def test_double_crossing_inside_a_step_is_located_at_the_first_root():
     """A guard negative at both ends of the step but crossed twice inside it (here the quadratic
     -(t - 0.3)(t - 0.7), which the cubic Hermite reproduces exactly): the crossing found is the
     first root, in the peak's bracket; gradients follow the implicit function theorem."""
-    from jaxbrach._integrate import hermite_peak, locate_crossing
+    from jaxbrach.physics.integrate import hermite_peak, locate_crossing
 
     def root(shift):
         g0 = g1 = -0.21 - shift  # g(t) = -(t - 0.3)(t - 0.7) - shift

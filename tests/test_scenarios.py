@@ -1,7 +1,7 @@
 """The seed's experiments, run from the named scenarios, against the results the seed reports,
 and the sensitivity of the climbs to what the seed leaves open (omega, the impact model).
 
-Windows (issue 2): swing-up-fl at 2.2 s +- 15 % with peak torque 7.7 N m +- 20 % and the grasp
+Windows: swing-up-fl at 2.2 s +- 15 % with peak torque 7.7 N m +- 20 % and the grasp
 0.6 m (+- 0.1 m) from the handhold; -limited in the same window with |tau| <= 4 N m; -fast and
 -smc at 1.6 s +- 15 %; climb-fl >= 6 strides with |tau| <= 5 N m and no bar strike; climb-smc
 >= 8 strides. Variants of one scenario are batched with vmap, one compile per variant family.
@@ -148,7 +148,7 @@ def strides_by_omega(batch):
 
 
 def test_climb_fl_depends_on_omega(climbs):
-    """Measured (README): with the plastic impact, climb-fl makes its six strides only for
+    """Measured (docs/conventions.md): with the plastic impact, climb-fl makes its six strides only for
     omega in {3.5, 3.75} of the omegas tried; at 3.25 rad/s and below the first swing is too slow
     and the gripper strikes the bar short of the minimum stride; at 4.0 it stalls after 4."""
     plastic = climbs[("climb-fl", "plastic")]

@@ -1,6 +1,6 @@
 """The rollout step's stages, each alone (float64): integrate, detect, account, record.
 
-``jaxbrach._rollout.step`` is ``record(account(reset(detect(integrate(...)))))``; here each stage
+``jaxbrach.step`` is ``record(account(reset(detect(integrate(...)))))``; here each stage
 is fed hand-made inputs and checked against what it must do, independently of the others.
 """
 
@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxbrach as jb
-from jaxbrach import _rollout as ro
+from jaxbrach.control.oscillator import stride_setting
+from jaxbrach.sim import stages as ro  # unit tests of single stages: each stage is internal to the step
 
 SC = jb.scenario("climb-fl")
 CONFIG = dataclasses.replace(SC.config, max_swings=1)
@@ -73,7 +74,7 @@ def _detected(**changes):
 
 def _reset_values(rate_hit=0.0):
     return ro.Reset(frac=jnp.asarray(0.5), t_hit=jnp.asarray(0.0105), grip_hit=jnp.array([0.8, 0.0]),
-                    q_post=jnp.array([1.0, -1.0]), dq_post=jnp.array([0.5, -0.5]), setting_post=jb._oscillator.stride_setting(PARAMS.oscillator, 1), guard_post=jnp.array([-0.2, 0.0]),
+                    q_post=jnp.array([1.0, -1.0]), dq_post=jnp.array([0.5, -0.5]), setting_post=stride_setting(PARAMS.oscillator, 1), guard_post=jnp.array([-0.2, 0.0]),
                     rate_hit=jnp.asarray(rate_hit))
 
 

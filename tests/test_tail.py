@@ -12,11 +12,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import rk4_energy_run
 
 import jaxbrach as jb
-
-from conftest import rk4_energy_run
-from jaxbrach._tail import plastic_impact as tail_impact
+from jaxbrach.physics.tail import plastic_impact as tail_impact  # the tailed impact map, checked against momentum
 
 TAILS = (jb.Link(mass=0.6, inertia=0.012, length=0.5, com=0.35), jb.Link(mass=1.0, inertia=0.03, length=0.3, com=0.3))
 

@@ -127,6 +127,7 @@ def test_tailed_inputs_validated_before_compiling():
         jb.simulate(sc.config, dataclasses.replace(params, disturbance=jb.Disturbance(key=jax.random.PRNGKey(0))), np.zeros(3))
 
 
+@pytest.mark.slow
 def test_gradient_through_the_tail_law_matches_finite_differences():
     # the first grasp time as a function of the tail's amplitude: reverse mode against central FD
     sc = jb.scenario("climb-fl")  # first grasp at about 2.5 s
@@ -146,6 +147,7 @@ def test_gradient_through_the_tail_law_matches_finite_differences():
     assert abs(float(grad)) > 1e-3
 
 
+@pytest.mark.slow
 def test_tail_law_parameters_in_the_sensitivity_api():
     sc = jb.scenario("climb-fl")
     config = dataclasses.replace(sc.config, duration=3.0)
@@ -173,6 +175,7 @@ def test_energy_pumping_torque_follows_the_energy_error():
             np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_energy_law_without_pumping_is_the_phase_locked_law_at_zero_amplitude():
     # with pump = 0 both laws are the same PD on the tail's absolute angle: same rollout
     sc = jb.scenario("climb-fl")  # first grasp at about 2.5 s
@@ -185,6 +188,7 @@ def test_energy_law_without_pumping_is_the_phase_locked_law_at_zero_amplitude():
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_gradient_through_the_energy_law_matches_finite_differences():
     # the first grasp time against the pump gain and the energy target: forward mode against central FD
     sc = jb.scenario("climb-fl")

@@ -19,7 +19,8 @@ import pytest
 import jaxbrach as jb
 import tuning
 from jaxbrach import cli
-from tuning.__main__ import main as tuning_main, parse_slopes
+from tuning.__main__ import main as tuning_main
+from tuning.__main__ import parse_slopes
 from tuning._curriculum import Beam, curriculum
 from tuning._optimize import per_row
 
@@ -61,6 +62,7 @@ def test_space_bounds_and_inverse():
     np.testing.assert_allclose(back["alpha0"], [-1.8, -1.8], rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_gradient_finite_nonzero_on_failing_stride():
     """On 0.4 rad the seed's parameters fail the first stride (J = w exp(margin / scale) < 1):
     dJ/dz is finite and non-zero, and a small step along it raises J (an ascent direction).
@@ -77,6 +79,7 @@ def test_gradient_finite_nonzero_on_failing_stride():
     assert j[0] > j[1]
 
 
+@pytest.mark.slow
 def test_resume_gives_the_uninterrupted_result(tmp_path):
     settings = tuning.Settings(iterations=4, lr=0.1, checkpoint_every=1)
     slopes = np.array([0.1, 0.4], np.float32)
@@ -95,6 +98,7 @@ def test_resume_gives_the_uninterrupted_result(tmp_path):
         tuning.gradient_tune(TASK, slopes, z0, settings, checkpoint=path, fingerprint="other", progress=False)
 
 
+@pytest.mark.slow
 def test_tiny_global_sweep_end_to_end_and_replay(tmp_path):
     out = str(tmp_path / "sweep")
     argv = ["sweep", "--search", "global", "--robust", "none", "--no-compare", "--holdout", "0", "--slopes", "0.1",
@@ -158,6 +162,7 @@ def _sweep_json(argv):
     return json.loads(buf.getvalue())
 
 
+@pytest.mark.slow
 def test_tiny_curriculum_sweep_end_to_end_and_resume(tmp_path):
     """The default search, robust with stride feedback: a per-stride schedule tuned stride by
     stride (single-swing strides) on a training batch, written as parameter files at the file's
@@ -209,6 +214,7 @@ def test_tiny_curriculum_sweep_end_to_end_and_resume(tmp_path):
     np.testing.assert_array_equal(resumed["beam_value"], whole["beam_value"])
 
 
+@pytest.mark.slow
 def test_polish_keeps_the_best_and_resumes_bit_for_bit(tmp_path):
     """The robust polish never returns worse than its start, and an interrupted one resumes to
     the uninterrupted result."""
@@ -231,6 +237,7 @@ def test_polish_keeps_the_best_and_resumes_bit_for_bit(tmp_path):
     np.testing.assert_array_equal(resumed["elite_value"], whole["elite_value"])
 
 
+@pytest.mark.slow
 def test_robust_objective_is_the_batch_mean_of_independent_rollouts():
     """The robust J equals the mean (and the CVaR the worst mean) of J + (K + 1) success over
     the Monte-Carlo draws, each rolled out on its own with the drawn plant, start and the

@@ -128,6 +128,7 @@ def test_tail_cli_errors(capsys):
         tuning.space("fl", 2, tail_law="energy-pumping")
 
 
+@pytest.mark.slow
 def test_energy_budget_balances_power_and_friction_only_dissipates(tmp_path):
     # climb-tail-fl's first two strides; without friction the motors' work is the energy gain
     sc = jb.scenario("climb-tail-fl")

@@ -2,7 +2,7 @@
 that names the bad value, before anything is compiled.
 
 "Before compiling" is checked without timing: the function that builds the compiled rollout
-(``jaxbrach._rollout._compiled``) and ``jax.jit`` are replaced by a sentinel that fails if it is
+(``jaxbrach.sim.rollout._compiled``) and ``jax.jit`` are replaced by a sentinel that fails if it is
 reached; a valid input does reach it (the control case), a bad one must not.
 """
 
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxbrach as jb
-import jaxbrach._rollout as rollout_module
+import jaxbrach.sim.rollout as rollout_module  # its compile entry, replaced by a sentinel
 
 BASE = jb.scenario("swing-up-fl")
 

@@ -18,10 +18,7 @@
   Markdown tables; :func:`energy_budget`: where a parameter file's energy goes, stride by stride.
 """
 
-from ._bound import bound
-from ._bound import table as bound_table
-from ._frontier import frontier, tail_of
-from ._frontier import energy_budget, energy_totals
+from ._frontier import energy_budget, energy_totals, frontier, tail_of
 from ._frontier import energy_table as frontier_energy_table
 from ._frontier import table as frontier_table
 from ._objective import MARGIN_SCALE, STRIDE_SCALE, Task, candidate_params, evaluate, perturbations, progress, score
@@ -31,7 +28,9 @@ from ._replay import command, record, replay, rounded
 from ._space import BOUNDS, CONTROLLERS, Space, seed_values, space
 from ._stride import stride_control
 from ._sweep import sweep
+from ._sweep import figure as sweep_figure
 from ._sweep import table as sweep_table
+from .plan import bound, bound_table, track, track_table
 
 __all__ = [
     "BOUNDS",
@@ -44,6 +43,8 @@ __all__ = [
     "Task",
     "bound",
     "bound_table",
+    "track",
+    "track_table",
     "candidate_params",
     "command",
     "evaluate",
@@ -67,6 +68,7 @@ __all__ = [
     "stride_control",
     "tail_of",
     "sweep",
+    "sweep_figure",
     "sweep_table",
     "values",
 ]

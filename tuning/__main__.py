@@ -14,12 +14,12 @@ import jaxbrach as jb
 from jaxbrach import InputError
 from jaxbrach.cli import dispatch
 
-from ._stride import stride_control, stride_table
 from . import _frontier
 from ._frontier import GYRATION, frontier, parse_tails, tail_of
 from ._space import TAIL_LAW_SPACES, tail_robot
+from ._stride import stride_control, stride_table
 from ._sweep import DEFAULT_ROBUST, HOLDOUT_OFFSET, sweep, table
-from ._track import ANGLE, RATE, SAMPLES, TERMINAL, TORQUE
+from .plan.tvlqr import ANGLE, RATE, SAMPLES, TERMINAL, TORQUE
 
 
 class _Parser(argparse.ArgumentParser):
@@ -264,13 +264,13 @@ def _bound_command(args) -> int:
     import jax  # noqa: PLC0415 (after argument checks)
 
     jax.config.update("jax_enable_x64", True)
-    from . import _bound  # noqa: PLC0415
+    from . import plan  # noqa: PLC0415
 
-    report = _bound.bound(args.params, step=args.step, min_step=args.min_step, stop=args.stop, iters=args.iters,
+    report = plan.bound(args.params, step=args.step, min_step=args.min_step, stop=args.stop, iters=args.iters,
                           knots=args.knots, segments=args.segments, steps=args.steps, refine=args.refine,
                           tails=tails, tail_u_max=args.tail_umax,
                           out=args.out, progress=not args.quiet)
-    _print(report, _bound.table(report), args.json)
+    _print(report, plan.bound_table(report), args.json)
     return 0
 
 
@@ -278,11 +278,11 @@ def _track_command(args) -> int:
     import jax  # noqa: PLC0415 (after argument checks)
 
     jax.config.update("jax_enable_x64", True)
-    from . import _track  # noqa: PLC0415
+    from . import plan  # noqa: PLC0415
 
-    report = _track.track(args.params, args.plan, out=args.out, samples=args.samples, angle=args.angle, rate=args.rate,
+    report = plan.track(args.params, args.plan, out=args.out, samples=args.samples, angle=args.angle, rate=args.rate,
                           torque=args.torque, terminal=args.terminal, progress=not args.quiet)
-    _print(report, _track.table(report), args.json)
+    _print(report, plan.track_table(report), args.json)
     return 0
 
 

@@ -23,7 +23,7 @@ import numpy as np
 import jaxbrach as jb
 from jaxbrach import InputError
 
-from ._sweep import _atomic_figure, _atomic_text, sweep
+from ._sweep import sweep
 
 GYRATION = 0.05  # m, a tail's radius of gyration about its centre of mass (a compact tip mass)
 
@@ -169,7 +169,7 @@ def table(report: dict) -> str:
     """Markdown: strides made per robot and slope, and each robot's frontier."""
     slopes = report["slopes"]
     k = report["strides"]
-    lines = [f"| robot | " + " | ".join(f"{s:g} rad" for s in slopes) + " | steepest with "
+    lines = ["| robot | " + " | ".join(f"{s:g} rad" for s in slopes) + " | steepest with "
              f"{k} strides |", "|---|" + "---|" * (len(slopes) + 1)]
     for r in report["robots"]:
         cells = [f"{x['strides']}" + ("" if x["success"] else f" ({x['failure'].replace('_', ' ')})")
@@ -224,8 +224,8 @@ def write(report: dict, out: str) -> None:
     """``frontier.json``, ``frontier.md``, ``frontier.png`` and (with energies) ``energy.png`` in
     ``out`` (atomic writes)."""
     os.makedirs(out, exist_ok=True)
-    _atomic_text(os.path.join(out, "frontier.json"), json.dumps(report, indent=1) + "\n")
-    _atomic_text(os.path.join(out, "frontier.md"), table(report) + "\n" + energy_table(report))
+    jb.write_text(os.path.join(out, "frontier.json"), json.dumps(report, indent=1) + "\n")
+    jb.write_text(os.path.join(out, "frontier.md"), table(report) + "\n" + energy_table(report))
     figure(report, os.path.join(out, "frontier.png"))
     if any("energy" in x for r in report["robots"] for x in r["results"]):
         energy_figure(report, os.path.join(out, "energy.png"))
@@ -257,7 +257,7 @@ def energy_figure(report: dict, path: str) -> None:
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.25, axis="x")
     fig.tight_layout()
-    _atomic_figure(fig, path)
+    jb.save_figure(fig, path)
 
 
 def figure(report: dict, path: str) -> None:
@@ -297,4 +297,4 @@ def figure(report: dict, path: str) -> None:
     ax.legend(fontsize=7, loc="best")
     ax.grid(alpha=0.25)
     fig.tight_layout()
-    _atomic_figure(fig, path)
+    jb.save_figure(fig, path)

@@ -27,7 +27,7 @@ objective stays deterministic and its gradient runs through the whole batch. The
 keeps the nominal model. The success bonus makes one more successful draw outweigh any partial
 progress on another (a failed draw's ``J`` is below ``K``): with the plain mean, a schedule that
 makes 4 of 5 strides on every draw outscored one that makes all 5 on a third of them (measured
-at 0.5 rad in the sixth session), and the goal is the success rate.
+at 0.5 rad, docs/tuning.md), and the goal is the success rate.
 
 With stride feedback (``Task.feedback``) each candidate's reference start states are those of
 its own nominal rollout (with the feedback off), so the nominal rollout is the open-loop one and

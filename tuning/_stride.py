@@ -28,7 +28,6 @@ from ._objective import Task, evaluate
 from ._progress import Progress
 from ._replay import plain, record, rounded
 from ._space import seed_values, space
-from ._sweep import _atomic_text
 
 _COMPILED: dict = {}
 MAX_STEP = 0.5  # largest Newton step in z
@@ -123,7 +122,7 @@ def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max
         "wall_s": wall,
     })
     if out is not None:
-        _atomic_text(os.path.join(out, "stride.json"), json.dumps(rec, indent=1) + "\n")
+        jb.write_text(os.path.join(out, "stride.json"), json.dumps(rec, indent=1) + "\n")
     return rec
 
 

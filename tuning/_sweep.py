@@ -52,23 +52,6 @@ FIELDS = ("slope", "strides", "success", "mean_stride", "climb_rate", "max_abs_t
           "gradient_objective", "random_objective", "seed_objective", "success_rate", "params_file")
 
 
-def _atomic_text(path: str, text: str) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-
-
-def _atomic_figure(fig, path: str, dpi: int = 110) -> None:
-    """Save ``fig`` as the PNG ``path`` atomically, then close it."""
-    import matplotlib.pyplot as plt  # noqa: PLC0415 (figures only)
-
-    tmp = f"{path}.tmp{os.getpid()}.png"
-    fig.savefig(tmp, dpi=dpi)
-    plt.close(fig)
-    os.replace(tmp, path)
-
-
 def _cached_random(path, key, run):
     """Run ``run()`` unless ``path`` holds its result for the same ``key`` (resume)."""
     if os.path.exists(path):
@@ -122,7 +105,7 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     ``"none"``/``()``: nominal tuning) perturbs ``samples`` training rollouts per evaluation,
     scored by their mean ``J`` (``cvar`` < 1: the mean of that worst fraction); ``feedback``
     makes the main arm the one that tunes a stride feedback too (curriculum only; by default it
-    is the robust arm without, which held out better in the fifth session's run). With the curriculum, the robust arms start
+    is the robust arm without, which held out better in the default sweep, docs/tuning.md). With the curriculum, the robust arms start
     from the nominal curriculum's final beams (one search shared by every arm) and polish them
     on the robust objective for ``generations`` of ``population`` children per slope
     (:mod:`._polish`); the global search scores every evaluation on the robust objective. The
@@ -423,7 +406,7 @@ def table(report: dict) -> str:
 
 def write(report: dict, out: str) -> None:
     """``sweep.json``, ``sweep.csv``, ``sweep.md`` and ``sweep.png`` in ``out`` (atomic writes)."""
-    _atomic_text(os.path.join(out, "sweep.json"), json.dumps(report, indent=1) + "\n")
+    jb.write_text(os.path.join(out, "sweep.json"), json.dumps(report, indent=1) + "\n")
     buf = io.StringIO()
     names = list(FIELDS) + [f"param_{k}" for k in report["results"][0]["params"] if k != "gain"] + ["replay"]
     w = csv.writer(buf)
@@ -432,8 +415,8 @@ def write(report: dict, out: str) -> None:
         row = [r.get(f, "") for f in FIELDS]
         row += [";".join(map(str, v)) if isinstance(v, list) else v for k, v in r["params"].items() if k != "gain"]
         w.writerow(row + [r["replay"]])
-    _atomic_text(os.path.join(out, "sweep.csv"), buf.getvalue())
-    _atomic_text(os.path.join(out, "sweep.md"), table(report))
+    jb.write_text(os.path.join(out, "sweep.csv"), buf.getvalue())
+    jb.write_text(os.path.join(out, "sweep.md"), table(report))
     figure(report, os.path.join(out, "sweep.png"))
 
 
@@ -475,4 +458,4 @@ def figure(report: dict, path: str) -> None:
     b.set_ylim(-0.2, report["task"]["strides"] + 0.2)
     b.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-    _atomic_figure(fig, path)
+    jb.save_figure(fig, path)

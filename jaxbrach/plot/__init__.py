@@ -1,0 +1,1 @@
+"""Layer 6: figures and animations of rollouts and studies (matplotlib, written atomically)."""

@@ -1,0 +1,125 @@
+"""Disturbances for robustness studies: sensing noise and delay, torque noise, one impulse,
+a first-order actuator and Gaussian torque pulses on the elbow.
+
+With a :class:`Disturbance` in :class:`~jaxbrach.SimParams` the controller becomes a sampled-data
+controller: once per step it reads a (noisy, delayed) measurement, computes the torque, adds
+torque noise, passes it through the actuator (``response``) and holds the result across the
+RK4 stages (zero-order hold at ``1/dt``); torque pulses act on the plant beside it. Without
+one, the controller is continuous-time and shares the plant's model evaluation at every stage.
+Noise is drawn from ``jax.random.fold_in(key, step)``, so a rollout is reproducible whatever the
+batch, chunk or device layout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from ..core.errors import InputError, check_finite, check_interval, check_nonnegative, check_positive, is_concrete
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Pulses:
+    """Gaussian torque pulses on the elbow, external to the motor (all leaves shape (P,)).
+
+    Pulse ``j`` is ``amplitude[j] exp(-((t - start[j] - 3 width[j]) / width[j])**2 / 2)`` on
+    ``start[j] <= t <= start[j] + 6 width[j]`` and 0 elsewhere: it begins at ``start`` and is a
+    Gaussian of standard deviation ``width`` truncated at 3 widths each side.
+
+    Attributes:
+        start: s, when each pulse begins.
+        width: s, > 0, the Gaussian's standard deviation.
+        amplitude: N m, signed peak torque.
+    """
+
+    start: jax.Array
+    width: jax.Array
+    amplitude: jax.Array
+
+
+def pulse_torque(p: Pulses, t):
+    """N m, the pulses' elbow torque at time ``t`` (s), evaluated once per step and held."""
+    x = (t - p.start) / p.width - 3.0
+    return jnp.sum(jnp.where(jnp.abs(x) <= 3.0, p.amplitude * jnp.exp(-0.5 * x * x), 0.0))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Disturbance:
+    """Per-rollout disturbance parameters (all leaves may be batched).
+
+    Attributes:
+        key: PRNG key (``jax.random.key`` or legacy uint32[2]) for this rollout's noise.
+        q_std: rad, standard deviation of the measurement noise on ``q`` (each joint).
+        dq_std: rad/s, the same on ``dq``.
+        tau_std: N m, standard deviation of additive torque noise (before the motor limit).
+        delay_steps: int, sensing delay in steps (``<= SimConfig.max_delay_steps``).
+        impulse_time: s, when a joint-velocity impulse hits (``inf``: never).
+        impulse_dq: rad/s, shape (2,), the velocity jump added to ``dq`` then.
+        response: first-order actuator gain k in (0, 2], per step: the applied torque becomes
+            ``(1 - k) tau_previous + k tau_commanded`` before the motor limit (``tau_previous``
+            the last step's applied torque, 0 at the start); ``None`` (or 1, the same torque
+            bit for bit): the ideal actuator.
+        pulses: :class:`Pulses` added to the elbow torque in the plant (the controller does
+            not see them, the motor limit does not apply); ``None``: none.
+    """
+
+    key: jax.Array
+    q_std: jax.Array | float = 0.0
+    dq_std: jax.Array | float = 0.0
+    tau_std: jax.Array | float = 0.0
+    delay_steps: jax.Array | int = 0
+    impulse_time: jax.Array | float = float("inf")
+    impulse_dq: jax.Array = dataclasses.field(default_factory=lambda: jnp.zeros(2))
+    response: jax.Array | float | None = None
+    pulses: Pulses | None = None
+
+
+def actuate(d: Disturbance, previous, commanded):
+    """N m, the actuator's torque this step from its ``previous`` one and the ``commanded`` one."""
+    if d.response is None:
+        return commanded
+    return (1.0 - d.response) * previous + d.response * commanded
+
+
+def measure(d: Disturbance, step, q, dq):
+    """Noisy measurement of ``(q, dq)`` and the torque-noise sample for grid step ``step``."""
+    key = jax.random.fold_in(d.key, step)
+    noise = jax.random.normal(key, (5,), q.dtype)
+    return q + d.q_std * noise[0:2], dq + d.dq_std * noise[2:4], d.tau_std * noise[4]
+
+
+def impulse(d: Disturbance, step, dt, dq):
+    """``dq`` after the impulse, applied at the end of the step that contains ``impulse_time``."""
+    t0 = step.astype(dq.dtype) * dt
+    hit = (t0 < d.impulse_time) & (d.impulse_time <= t0 + dt)
+    return jnp.where(hit, dq + d.impulse_dq, dq)
+
+
+def validate_disturbance(d: Disturbance | None, max_delay_steps: int, name: str = "disturbance"):
+    if d is None:
+        return d
+    leaves = [d.q_std, d.dq_std, d.tau_std, d.delay_steps, d.impulse_time, d.impulse_dq]
+    if not all(is_concrete(x) for x in leaves):
+        return d
+    for field in ("q_std", "dq_std", "tau_std", "delay_steps"):
+        check_nonnegative(f"{name}.{field}", getattr(d, field))
+    if jnp.any(jnp.asarray(d.delay_steps) > max_delay_steps):
+        raise InputError(
+            f"{name}.delay_steps={int(jnp.max(jnp.asarray(d.delay_steps)))} exceeds "
+            f"SimConfig.max_delay_steps={max_delay_steps}; raise max_delay_steps"
+        )
+    check_finite(f"{name}.impulse_dq", d.impulse_dq)
+    if d.response is not None and is_concrete(d.response):
+        check_interval(f"{name}.response", d.response, 0.0, 2.0, closed_high=True,
+                       text="in (0, 2] (1: the ideal actuator; beyond 2 the actuator is unstable)")
+    if d.pulses is not None and all(is_concrete(x) for x in jax.tree.leaves(d.pulses)):
+        for field in ("start", "amplitude"):
+            check_finite(f"{name}.pulses.{field}", getattr(d.pulses, field))
+        check_positive(f"{name}.pulses.width", d.pulses.width)
+    if jnp.any(jnp.isnan(jnp.asarray(d.impulse_time))):
+        raise InputError(f"{name}.impulse_time must be a time in s or inf, not NaN")
+    return d

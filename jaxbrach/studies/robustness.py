@@ -1,0 +1,200 @@
+"""A brachiation robustness scorecard after the RealAIGym ``double_pendulum`` robustness_v2 protocol.
+
+Six criteria (:data:`CRITERIA`), each a set of levels; a rollout succeeds when it makes the
+scenario's strides within its horizon without a strike (see docs/robustness.md for where this
+differs from the acrobot protocol):
+
+    ``model``            one plant parameter at a time, the controller keeping the nominal model:
+                         each link's mass, inertia and COM, the wrist and elbow viscous and
+                         Coulomb friction, at factors ``1 +- 25 %`` (:data:`LEVELS` levels), and
+                         0 (no friction) for the friction coefficients; one rollout per level.
+    ``velocity_noise``   Gaussian noise on the measured joint velocities, std 0 .. 0.5 rad/s.
+    ``torque_noise``     Gaussian noise on the applied torque, std 0 .. 1.1 N m.
+    ``torque_response``  first-order actuator, gain k 0.1 .. 2.0 per control step.
+    ``delay``            measurement delay 0 .. 0.04 s.
+    ``perturbation``     ``perturbation_runs`` rollouts, each with three Gaussian elbow-torque
+                         pulses (amplitude 0.5 .. 5 N m, random sign, width 0.05 .. 0.1 s).
+
+Noise levels run ``repeats`` rollouts each and count when more than half succeed. A criterion's
+score is its fraction of successful levels (``perturbation``: of successful runs); ``total`` is
+the mean over the criteria. Every rollout uses the sampled-data controller (1 kHz, torque held).
+
+All levels of all criteria are the points of one grid :class:`~jaxbrach.Study` (its ``counts``:
+one rollout per level, ``repeats`` per noise level), so each controller compiles once and the
+Monte-Carlo runner shards and chunks it; rollout ``i`` draws from ``fold_in(PRNGKey(seed), i)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..core.errors import InputError, check_integer
+from .montecarlo import FRICTION_AXES, LINK_AXES, Study, run_study, validate_study, wilson
+from ..io.scenarios import Scenario, scenario as named
+
+CRITERIA = ("model", "velocity_noise", "torque_noise", "torque_response", "delay", "perturbation")
+LEVELS = 21
+MODEL_ERROR = 0.25  # relative, largest model error
+PULSE_AMPLITUDE = 5.0  # N m, largest pulse amplitude (the smallest is a tenth of it)
+# criterion -> (study axis, (first, last) level, unit); the model criterion has one axis per parameter
+_SWEEPS = {
+    "velocity_noise": ("dq_noise", (0.0, 0.5), "rad/s"),
+    "torque_noise": ("torque_noise", (0.0, 1.1), "N m"),
+    "torque_response": ("response", (0.1, 2.0), "actuator gain k"),
+    "delay": ("delay", (0.0, 0.04), "s"),
+}
+_NOISE = ("velocity_noise", "torque_noise")
+UNITS = {"model": "factor on the nominal value", "perturbation": "N m, largest pulse amplitude",
+         **{c: unit for c, (_, _, unit) in _SWEEPS.items()}}
+
+
+@dataclasses.dataclass(frozen=True)
+class _Level:
+    criterion: str
+    axis: str
+    size: float  # the study axis' size
+    value: float  # the level as reported (factor, std, gain, delay, amplitude)
+    runs: int
+    parameter: str | None = None
+
+
+def _levels(robot, criteria, levels: int, repeats: int, runs: int) -> list[_Level]:
+    """Every level of the chosen criteria, in the study's point order (``robot``: the nominal plant)."""
+    out = []
+    for criterion in criteria:
+        if criterion == "model":
+            for axis in LINK_AXES + FRICTION_AXES:
+                top = MODEL_ERROR
+                if axis.startswith("com"):  # the COM stays on its link: the sweep ends at the link's end
+                    link = robot.links[int(axis[-1])]
+                    top = min(top, float(link.length) / float(link.com) - 1)
+                extra = (-1.0,) if axis in FRICTION_AXES else ()  # factor 0: no friction
+                errors = (*np.linspace(-MODEL_ERROR, top, levels), *extra)
+                out += [_Level(criterion, axis, float(e), float(1 + e), 1, axis) for e in errors]
+        elif criterion == "perturbation":
+            out.append(_Level(criterion, "pulses", PULSE_AMPLITUDE, PULSE_AMPLITUDE, runs))
+        else:
+            axis, (first, last), _ = _SWEEPS[criterion]
+            n = repeats if criterion in _NOISE else 1
+            for v in np.linspace(first, last, levels):
+                out.append(_Level(criterion, axis, float(v - 1 if axis == "response" else v), float(v), n))
+    return out
+
+
+def robustness_study(scenario: str | Scenario = "climb-fl", *, controllers=None, seed: int = 0, repeats: int = 10,
+                     perturbation_runs: int = 50, criteria=CRITERIA, levels: int = LEVELS, duration=None,
+                     target_strides=None) -> tuple[Study, list]:
+    """The scorecard's :class:`~jaxbrach.Study` and its levels (validated, nothing compiled).
+
+    ``levels`` (>= 2) sets the levels per swept criterion (21 in the protocol; fewer for quick
+    checks); ``duration`` (s) and ``target_strides`` override the scenario's horizon and strides.
+    Raises :class:`~jaxbrach.InputError` naming the first bad value.
+    """
+    if isinstance(criteria, str) or not all(isinstance(c, str) for c in criteria):
+        raise InputError(f"criteria={criteria!r} must be a sequence of names from: {', '.join(CRITERIA)}")
+    criteria = tuple(criteria)
+    bad = [c for c in criteria if c not in CRITERIA]
+    if bad or not criteria or len(set(criteria)) != len(criteria):
+        raise InputError(f"criteria={','.join(criteria) or '(none)'}: give distinct names from: {', '.join(CRITERIA)}")
+    check_integer("repeats", repeats, 1)
+    check_integer("perturbation_runs", perturbation_runs, 1)
+    check_integer("levels", levels, 2)
+    if controllers is not None:
+        controllers = tuple(controllers)
+    robot = (scenario if isinstance(scenario, Scenario) else named(scenario)).robot  # an unknown name raises
+    chosen = _levels(robot, criteria, levels, repeats, perturbation_runs)
+    # every disturbance axis is in the study whatever the criteria, so every rollout runs the same
+    # sampled-data controller (and actuator, delay buffer, pulses) and a level's result does not
+    # depend on which other criteria run; points of criteria not chosen get no rollouts
+    every = _levels(robot, CRITERIA, levels, 1, 1)
+    sizes: dict = {}
+    for lv in every:
+        sizes.setdefault(lv.axis, [])
+        if lv.size not in sizes[lv.axis]:
+            sizes[lv.axis].append(lv.size)
+    axes = tuple((a, tuple(v)) for a, v in sizes.items())
+    index = {(lv.axis, lv.size): lv for lv in chosen}
+    points = [(a, s) for a, v in axes for s in v]
+    counts = (0,) + tuple(index[p].runs if p in index else 0 for p in points)  # point 0, the nominal study: none
+    study = Study(scenario=scenario, n=1, seed=seed, design="grid", axes=axes, controllers=controllers, counts=counts,
+                  duration=duration, target_strides=target_strides)
+    validate_study(study)
+    return study, [index.get(p) for p in points]
+
+
+def scores(result, levels: list) -> dict:
+    """``{controller: {"total", "criteria": {name: {"score", "ci_low", "ci_high", "levels"}}}}``.
+
+    ``levels``: :func:`robustness_study`'s list, one per grid point after the nominal one
+    (``None`` where the criterion is not run).
+    """
+    out = {}
+    for kind, tallies in result.tallies.items():
+        by_criterion: dict = {}
+        for lv, tally in zip(levels, tallies[1:]):
+            if lv is None:
+                continue
+            entry = {"value": lv.value, "successes": tally.successes, "runs": tally.n}
+            if lv.parameter is not None:
+                entry["parameter"] = lv.parameter
+            by_criterion.setdefault(lv.criterion, []).append(entry)
+        criteria = {}
+        for name, entries in by_criterion.items():
+            wins = sum(e["successes"] for e in entries)
+            runs = sum(e["runs"] for e in entries)
+            if name == "perturbation":  # the runs are the levels
+                good, count = wins, runs
+            else:  # a level counts when more than half its runs succeed (one run: when it does)
+                good, count = sum(2 * e["successes"] > e["runs"] for e in entries), len(entries)
+            low, high = wilson(wins, runs) if name in _NOISE else wilson(good, count)
+            criteria[name] = {"score": good / count, "ci_low": low, "ci_high": high, "unit": UNITS[name],
+                              "levels": entries}
+        out[kind] = {"total": float(np.mean([c["score"] for c in criteria.values()])), "criteria": criteria}
+    return out
+
+
+def robustness(scenario: str | Scenario = "climb-fl", *, controllers=None, seed: int = 0, repeats: int = 10,
+               perturbation_runs: int = 50, criteria=CRITERIA, levels: int = LEVELS, duration=None,
+               target_strides=None, devices=None, chunk: int = 4096, lanes: int = 256, progress=False) -> dict:
+    """Run the scorecard; return its JSON-ready document ``{"scores": ..., "run": ...}``.
+
+    Args:
+        scenario: a scenario name (``controllers`` default ``fl, smc, td``) or a
+            :class:`~jaxbrach.Scenario` (e.g. :func:`~jaxbrach.load_params`), whose own
+            controller is then scored.
+        repeats: rollouts per noise level (>= 1); perturbation_runs: rollouts of the
+            ``perturbation`` criterion (>= 1); criteria: a subset of :data:`CRITERIA`;
+            levels: levels per swept criterion (default 21); duration (s), target_strides:
+            the horizon and strides of a success (default the scenario's).
+        devices, chunk, lanes, progress: as :func:`~jaxbrach.run_study` (chunk is capped at the
+            study's size).
+
+    Everything is validated before anything compiles (:class:`~jaxbrach.InputError`).
+    """
+    study, lv = robustness_study(scenario, controllers=controllers, seed=seed, repeats=repeats,
+                                 perturbation_runs=perturbation_runs, criteria=criteria, levels=levels,
+                                 duration=duration, target_strides=target_strides)
+    check_integer("chunk", chunk, 1)
+    result = run_study(study, chunk=min(chunk, study.total), lanes=lanes, devices=devices, progress=progress)
+    doc = {"scores": scores(result, lv)}
+    doc["run"] = dict(result.run, scenario=study.base.name, controllers=list(study.controllers), seed=seed,
+                      repeats=repeats, perturbation_runs=perturbation_runs, levels=levels, criteria=list(criteria),
+                      rollouts=study.total, duration_s=study.config.duration, dt_s=study.config.dt,
+                      target_strides=study.config.target_strides)
+    return doc
+
+
+def leaderboard(doc: dict) -> str:
+    """A Markdown table: controllers (best total first) x criteria, and the total."""
+    kinds = sorted(doc["scores"], key=lambda k: -doc["scores"][k]["total"])
+    names = [c for c in CRITERIA if c in doc["scores"][kinds[0]]["criteria"]]
+    lines = ["| controller | " + " | ".join(names) + " | total |", "|---" * (len(names) + 2) + "|"]
+    for k in kinds:
+        crit = doc["scores"][k]["criteria"]
+        lines.append(f"| {k} | " + " | ".join(f"{crit[n]['score']:.3f}" for n in names)
+                     + f" | {doc['scores'][k]['total']:.3f} |")
+    return "\n".join(lines)
+
+

@@ -1,0 +1,440 @@
+"""A law-free bound: is there *any* torque history that climbs ``strides`` single-swing strides?
+
+The tuner asks how steep a feedback law climbs; this asks the physics. Each stride's motor
+torques are free: piecewise linear through ``knots`` values per motor over the stride's free
+duration ``T`` (s). Multiple shooting: stride ``k`` starts from a free state ``X_k`` (``X_0`` is
+the rest state ``q0``) integrated by RK4 in ``steps`` steps of the body's own equations
+(``body.terms``/``body.acceleration``), and ``X_{k+1}`` must equal the plastic impact
+(``body.impact``) of stride ``k``'s end. The rollout's rules become residuals (zero when met):
+
+* the stride ends on the grasp: the guard is zero at ``T``, rising at ``>= RISE`` m/s, the
+  gripper ``>= min_stride + ALONG_MARGIN`` m ahead along the member, theta rising (a forward swing);
+* before ``T - GUARD_WINDOW`` no earlier grasp: the guard is ``<= -MARGIN`` wherever the gripper is
+  far enough ahead to grasp;
+* no strike: the elbow and the body's other strikers (the tail tip) stay ``MARGIN`` below the
+  member, and the gripper wherever it is ahead of the handhold;
+* single swing: once theta's rate has passed ``SWING_RATE``, it stays above ``-SWING_RATE +
+  RATE_MARGIN`` (no second forward swing can begin);
+* ``|tau| <= u_max`` per motor (at the knots, which bound a piecewise linear history), the
+  strides' total time within ``duration``.
+
+Each stride is split into ``segments`` shooting segments (their starts are variables too), so
+no integration runs long enough for the swing's instability to blow up. Levenberg-Marquardt
+drives the residuals to zero with a forward-mode Jacobian taken stride by stride (each stride
+reads only its own entries); a plan whose largest residual is below ``FEASIBLE`` is a torque
+history that climbs. :func:`steepest` walks the slope upwards from a solved start, each solve
+warm-started from the last plan turned with the member (:func:`tilt`), and halves its step where
+a solve fails. What it finds is a *lower* bound on what the physics allows (a local method may
+miss a solution, and its result depends on the start), and :func:`verify` solves the plan
+again at several times the steps to show it is not an artefact of the step size.
+
+The same question with a tail, from the same start (``bound(..., tails=...)``): a tail is hung
+from the two-link plan, held straight down by its motor (:func:`hang_tail`), at a small share of
+its mass, inertia and joint friction (:func:`tail_scaled`: the share keeps the tail joint's
+stiffness to RK4, ``coulomb / (coulomb_scale * inertia)``, the whole tail's), grown to the whole
+tail at the start slope (:func:`grow_tail`) and walked up the slope as the two-link robot was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxbrach as jb
+
+from .. import _checkpoint
+from .._frontier import tail_of
+from .problem import (
+    FEASIBLE,
+    HANG_SHARE,
+    MIN_DURATION,
+    Plan,
+    Problem,
+    body_and_size,
+    durations,
+    pack,
+    rules,
+    stride_columns,
+    stride_path,
+    unpack,
+)
+from .solve import compiled_residual, levenberg_marquardt
+from .tails import Grown, grow_tail, hang_tail, tail_scaled, with_tail
+
+
+def _fit_knots(knots, frac, values):
+    """The piecewise linear history through ``knots`` evenly spaced values closest (least squares)
+    to ``values`` (samples, motors) at ``frac`` (samples,) of the stride."""
+    hat = np.maximum(0.0, 1.0 - np.abs(frac[:, None] * (knots - 1) - np.arange(knots)[None]))
+    return np.linalg.lstsq(hat, values, rcond=None)[0]
+
+
+def from_trace(problem: Problem, trace) -> np.ndarray:
+    """An initial plan from a simulated rollout's trace (``output="trace"``, ``decimate=1``) that
+    makes ``problem.strides`` strides: each stride's torque sampled at the knots, its duration,
+    and the post-impact states it starts from."""
+    _, n, m = body_and_size(problem)
+    t = np.asarray(trace.t)
+    stride = np.asarray(trace.stride)
+    tau = np.asarray(trace.tau).reshape(len(t), -1)[:, :m]
+    y = np.concatenate([np.asarray(trace.q), np.asarray(trace.dq)], axis=1)
+    u, t_raw, x = [], [], []
+    for k in range(problem.strides):
+        idx = np.flatnonzero(stride == k)
+        if idx.size < 2:
+            raise ValueError(f"the trace makes {int(stride.max())} strides; {problem.strides} are needed")
+        t0, t1 = t[idx[0]] if k == 0 else t[idx[0] - 1], t[idx[-1]]
+        u.append(_fit_knots(problem.knots, (t[idx] - t0) / (t1 - t0), tau[idx]))
+        duration = max(t1 - t0, MIN_DURATION + 1e-3)
+        t_raw.append(np.log(np.expm1(duration - MIN_DURATION)))
+        for j in range(problem.segments):
+            if k > 0 or j > 0:
+                at = t0 + (t1 - t0) * j / problem.segments
+                x.append(y[idx[0]] if j == 0 else np.array([np.interp(at, t[idx], col) for col in y[idx].T]))
+    return np.asarray(pack(Plan(np.clip(np.asarray(u), -problem.u_max, problem.u_max), np.asarray(t_raw),
+                                np.asarray(x).reshape(-1, 2 * n))))
+
+
+def tilt(problem: Problem, z, delta) -> np.ndarray:
+    """Plan ``z`` turned with a member ``delta`` rad steeper, as a warm start: every segment start
+    rotated about the handhold (``theta1 + delta``), the first stride's by the share of the
+    stride it starts at (that stride starts from rest)."""
+    _, n, _ = body_and_size(problem)
+    plan = unpack(problem, jnp.asarray(z))
+    g = problem.segments
+    share = np.array([min(1.0, r / g) for r in range(1, problem.strides * g)])
+    return np.asarray(pack(plan._replace(x=plan.x.at[:, 0].add(delta * share))))
+
+
+class Frontier(NamedTuple):
+    """The slope walk: the steepest slope (rad) solved, its plan, and every solve as
+    ``(slope, largest residual, iterations, seconds)``."""
+
+    slope: float
+    z: np.ndarray
+    solves: list
+
+
+def steepest(problem: Problem, z, slope, *, step=0.025, min_step=0.00625, stop=1.5, iters=800,
+             solves=(), progress=None, checkpoint=None) -> Frontier:
+    """Walk the slope up from ``slope`` (rad), where plan ``z`` solves: try ``slope + step``
+    warm-started from the last solution tilted by ``step`` (:func:`tilt`), halve ``step`` where a solve fails, stop when ``step``
+    falls below ``min_step`` or the next slope is past ``stop``. ``solves`` continues an earlier
+    walk's log; ``progress(slope, solve, ok)`` and ``checkpoint(frontier, step)`` are called after
+    each solve (the latter to resume from: :func:`bound` passes ``step`` back in)."""
+    solves = list(solves)
+    best_slope, best = float(slope), np.asarray(z)
+    while step >= min_step - 1e-12 and best_slope + step <= stop + 1e-12:
+        trial = round(best_slope + step, 6)
+        s = levenberg_marquardt(problem, tilt(problem, best, trial - best_slope), trial, iters=iters)
+        ok = s.worst < FEASIBLE
+        solves.append((trial, s.worst, s.iterations, s.seconds))
+        if ok:
+            best_slope, best = trial, s.z
+        else:
+            step /= 2.0
+        if progress is not None:
+            progress(trial, s, ok)
+        if checkpoint is not None:
+            checkpoint(Frontier(best_slope, best, solves), step)
+    return Frontier(best_slope, best, solves)
+
+
+class Refined(NamedTuple):
+    """A plan solved again at ``refine`` times the steps: the largest residual of the original plan
+    there, after the re-solve, its iterations and how far its torque knots moved (N m)."""
+
+    refine: int
+    residual_before: float
+    residual_after: float
+    iterations: int
+    torque_change: float
+
+
+def verify(problem: Problem, z, slope, refine=4, iters=800, save: str | None = None, source: str = "") -> Refined:
+    """Integrate plan ``z`` at ``slope`` with ``refine`` times the steps and solve it again from
+    there: a solution that is not an artefact of the step size solves again in a few iterations
+    with its torques nearly unchanged. ``save``: write the re-solved plan there
+    (:func:`save_plan`, ``source`` the sha256 of the parameter file it came from)."""
+    finer = dataclasses.replace(problem, steps=problem.steps * refine)
+    z = jnp.asarray(z)
+    before = float(jnp.max(jnp.abs(compiled_residual(z, jnp.asarray(slope, z.dtype), finer))))
+    s = levenberg_marquardt(finer, z, slope, iters=iters)
+    change = float(jnp.max(jnp.abs(unpack(problem, jnp.asarray(s.z)).u - unpack(problem, z).u)))
+    if save:
+        save_plan(save, finer, s.z, slope, s.worst, source)
+    return Refined(refine, before, s.worst, s.iterations, change)
+
+
+def save_plan(path: str, problem: Problem, z, slope, worst, source: str) -> None:
+    """A solved plan as ``.npz`` (atomic; what ``python -m tuning track`` replays): ``z``, the
+    slope (rad), its largest residual, the problem's knots, segments and steps, its tail
+    (mass, inertia, length, com; empty without) and motor limits, and ``source``, the sha256 of
+    the parameter file whose robot, start and rules the problem took."""
+    tail = problem.robot.tail
+    _checkpoint.save(path, source, dict(
+        z=z, slope=slope, largest_residual=worst, knots=problem.knots, segments=problem.segments, steps=problem.steps,
+        tail=[] if tail is None else [float(getattr(tail, f.name)) for f in dataclasses.fields(tail)],
+        u_max=problem.u_max))
+
+
+def problem_of(sc: jb.Scenario, *, knots=40, segments=4, steps=300) -> Problem:
+    """The bound's problem for a scenario's robot, start, motors, member and time budget."""
+    if getattr(sc.world, "kind", None) != "member":
+        raise jb.InputError(f"the bound reads a sloped member's frame; this file's world is a {sc.world.kind}")
+    if steps % segments or knots < 2 or segments < 1:
+        raise jb.InputError(f"--steps={steps} must be a multiple of --segments={segments}, --knots={knots} >= 2")
+    robot = jb.cast(sc.robot, jnp.float64)
+    limits = [sc.u_max] + ([] if robot.tail is None else [sc.tail_u_max])
+    if not np.all(np.isfinite(limits)):
+        raise jb.InputError(f"the bound needs finite motor limits; this file has {limits} N m")
+    return Problem(robot=robot, q0=jnp.asarray(sc.q0, jnp.float64), u_max=jnp.asarray(limits, jnp.float64),
+                   capture_tol=float(sc.world.capture_tol), min_stride=float(sc.world.min_stride),
+                   duration=float(sc.config.duration), strides=int(sc.config.target_strides), knots=knots,
+                   segments=segments, steps=steps)
+
+
+def describe(problem: Problem, z, slope) -> dict:
+    """What a plan does: per stride its duration (s), stride length along the member (m), peak
+    torque per motor (N m), the share of knots at the motor limit, and the least clearance of
+    the elbow and other strikers below the member (m)."""
+    body, n, m = body_and_size(problem)
+    z = jnp.asarray(z)
+    plan = unpack(problem, z)
+    rows = []
+    for k in range(problem.strides):
+        c, duration, path, _ = stride_path(problem, k, z[stride_columns(problem, k)])
+        r = rules(problem, body, c, path, jnp.asarray(slope), k)
+        u = np.abs(np.asarray(plan.u[k]))
+        rows.append({"duration": round(float(duration), 4), "stride": round(float(r.along[-1]), 4),
+                     "peak_torque": [round(float(v), 3) for v in u.max(axis=0)],
+                     "at_limit": [round(float(v), 3) for v in np.mean(u >= 0.99 * np.asarray(problem.u_max), axis=0)],
+                     "clearance": round(float(-np.max(np.asarray(r.striker_heights))), 4)})
+    return {"per_stride": rows}
+
+
+def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots=40, segments=4, steps=300,
+          refine=4, tails=(), tail_u_max=None, out=os.path.join("out", "bound"), progress=True) -> dict:
+    """The law-free bound from a parameter file whose rollout climbs (see the module's text).
+
+    Replays the file at 1 ms in float64 with every step traced, fits the free torques to that
+    climb, solves at the file's slope, then walks the slope up (:func:`steepest`). Writes
+    ``out/bound.json`` (the report, also returned) and ``out/plan.npz`` (the steepest plan: torque
+    knots ``u`` (N m), ``durations`` (s), segment starts ``x``, ``slope``; also the checkpoint a
+    rerun of the same command resumes from) and ``out/refined.npz`` (the steepest plan re-solved
+    at ``refine`` times the steps, :func:`save_plan`: what ``python -m tuning track`` replays).
+    Needs float64 (``jax_enable_x64``).
+
+    ``tails``: ``[(mass, length)]`` (kg, m, tip-mass tails as the frontier's), for a two-link
+    file: the steepest two-link plan is turned back to the file's slope and solved there, each
+    tail is hung from it (:func:`hang_tail`, at
+    ``HANG_SHARE`` of its mass), grown to its mass there (:func:`grow_tail`) and walked up the slope as the
+    two-link robot was, its motor limited to ``tail_u_max`` (N m, default the elbow's): the bound
+    against tail mass from one start. Each writes ``out/tail-MxL/plan.npz`` (its checkpoint) and
+    ``out/tail-MxL/refined.npz``."""
+    if not jax.config.jax_enable_x64:
+        raise jb.InputError("the bound needs float64: jax.config.update('jax_enable_x64', True) first")
+    for name, value, low in (("step", step, 0.0), ("min_step", min_step, 0.0), ("iters", iters, 0), ("refine", refine, 0)):
+        if not value > low:
+            raise jb.InputError(f"{name}={value} must be > {low}")
+    sc = jb.load_params(path)
+    problem = problem_of(sc, knots=knots, segments=segments, steps=steps)
+    tail_u_max = float(sc.u_max if tail_u_max is None else tail_u_max)
+    if tails and sc.robot.tail is not None:
+        raise jb.InputError(f"--tails are hung from a two-link plan; {path} has a tail already")
+    if tails and not (np.isfinite(tail_u_max) and tail_u_max > 0):
+        raise jb.InputError(f"tail_u_max={tail_u_max} N m must be finite and > 0")
+    slope = float(sc.world.slope)
+    settings = dict(step=step, min_step=min_step, stop=stop, iters=iters, knots=knots, segments=segments, steps=steps,
+                    refine=refine)
+    with open(path, "rb") as fh:
+        source = hashlib.sha256(fh.read()).hexdigest()
+    fingerprint = json.dumps({"file": source, **settings}, sort_keys=True)
+    os.makedirs(out, exist_ok=True)
+    plan_path = os.path.join(out, "plan.npz")
+    say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
+
+    def save(frontier: Frontier, next_step: float, start_worst: float):
+        plan = unpack(problem, jnp.asarray(frontier.z))
+        _checkpoint.save(plan_path, fingerprint, dict(
+            z=frontier.z, slope=frontier.slope, step=next_step, start_worst=start_worst,
+            solves=np.asarray(frontier.solves, float).reshape(-1, 4), u=plan.u, durations=durations(plan), x=plan.x))
+
+    if os.path.exists(plan_path):
+        saved, _ = _checkpoint.load(plan_path, fingerprint)
+        frontier = Frontier(float(saved["slope"]), saved["z"], [tuple(row) for row in saved["solves"]])
+        next_step, start_worst = float(saved["step"]), float(saved["start_worst"])
+        say(f"bound: resuming at {frontier.slope:g} rad (step {next_step:g})")
+    else:
+        config = dataclasses.replace(sc.config, output="trace", decimate=1, dt=1e-3)
+        params = jb.cast(sc.params(), jnp.float64)
+        summary, trace = jb.simulate(config, params, jnp.asarray(sc.q0, jnp.float64))
+        if int(summary.strides) < problem.strides:
+            raise jb.InputError(f"{path}: its rollout makes {int(summary.strides)} of {problem.strides} strides at "
+                                "1 ms; the bound starts from a climb")
+        first = levenberg_marquardt(problem, from_trace(problem, trace), slope, iters=iters)
+        say(f"bound: {slope:g} rad (the file's climb): largest residual {first.worst:.2e}, {first.iterations} "
+            f"iterations, {first.seconds:.0f} s")
+        if first.worst >= FEASIBLE:
+            raise jb.InputError(f"{path}: no plan fitted to its climb solves at {slope:g} rad (largest residual "
+                                f"{first.worst:.3g}); try more --iters or --knots")
+        frontier, next_step, start_worst = Frontier(slope, first.z, [(slope, first.worst, first.iterations,
+                                                                      first.seconds)]), step, first.worst
+        save(frontier, next_step, start_worst)
+
+    def report_solve(at, s, ok):
+        say(f"bound: {at:g} rad: {'solved' if ok else 'no plan'} (largest residual {s.worst:.2e}, "
+            f"{s.iterations} iterations, {s.seconds:.0f} s)")
+
+    frontier = steepest(problem, frontier.z, frontier.slope, step=next_step, min_step=min_step, stop=stop,
+                        iters=iters, solves=frontier.solves, progress=report_solve,
+                        checkpoint=lambda f, s: save(f, s, start_worst))
+    report = {
+        "params": path,
+        "robot": "two-link" if problem.robot.tail is None else "tail",
+        "tail": None if sc.robot.tail is None else {f.name: float(getattr(sc.robot.tail, f.name))
+                                                    for f in dataclasses.fields(sc.robot.tail)},
+        "friction": bool(float(sc.robot.elbow_viscous) > 0 or float(sc.robot.elbow_coulomb) > 0),
+        "u_max": [float(v) for v in problem.u_max],
+        "strides": problem.strides,
+        "start_slope": slope,
+        "steepest": frontier.slope,
+        "refined": verify(problem, frontier.z, frontier.slope, refine=refine, iters=iters,
+                          save=os.path.join(out, "refined.npz"), source=source)._asdict(),
+        "solves": [dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1))
+                   for a, b, c, d in frontier.solves],
+        "settings": settings,
+        **describe(problem, frontier.z, frontier.slope),
+    }
+    if tails:
+        report["tails"] = [_tail_bound(problem, frontier, slope, tail_of(*tail), tail_u_max, fingerprint, source, out, say,
+                                       step=step, min_step=min_step, stop=stop, iters=iters, refine=refine)
+                           for tail in tails]
+    jb.write_text(os.path.join(out, "bound.json"), json.dumps(report, indent=1) + "\n")
+    if tails:
+        tail_figure(report, os.path.join(out, "tails.png"))
+    return report
+
+
+def _tail_bound(two: Problem, walked: Frontier, slope, tail, u_max, fingerprint, source, out, say, *, step, min_step, stop,
+                iters, refine) -> dict:
+    """One tail of :func:`bound`'s ``tails`` (``(mass, inertia, length, com)``): hung from the
+    two-link ``walked.z`` turned back to ``slope`` and solved there, grown to its mass, walked
+    up; its report entry."""
+    mass, inertia, length, com = tail
+    tailed = with_tail(two, jb.Link(mass=mass, inertia=inertia, length=length, com=com), u_max)
+    label = f"tail {mass:g} kg x {length:g} m"
+    folder = os.path.join(out, f"tail-{mass:g}x{length:g}")
+    os.makedirs(folder, exist_ok=True)
+    plan_path = os.path.join(folder, "plan.npz")
+    fingerprint = json.dumps({"two_link": fingerprint, "tail": list(tail), "u_max": u_max})
+
+    def save(grown: Grown, walk: Frontier | None, next_step: float):
+        walked = walk or Frontier(float("nan"), grown.z, [])
+        _checkpoint.save(plan_path, fingerprint, dict(
+            share=grown.share, grown_z=grown.z, growth=np.asarray(grown.solves, float).reshape(-1, 4), factor=grown.factor,
+            walked=walk is not None, slope=walked.slope, z=walked.z, solves=np.asarray(walked.solves, float).reshape(-1, 4),
+            step=next_step))
+
+    if os.path.exists(plan_path):
+        saved, _ = _checkpoint.load(plan_path, fingerprint)
+        grown = Grown(float(saved["share"]), saved["grown_z"], [tuple(r) for r in saved["growth"]], float(saved["factor"]))
+        walk = Frontier(float(saved["slope"]), saved["z"], [tuple(r) for r in saved["solves"]]) if saved["walked"] else None
+        next_step = float(saved["step"])
+        say(f"bound: {label}: resuming ({'walking' if walk else 'growing'})")
+    else:
+        back = levenberg_marquardt(two, tilt(two, walked.z, slope - walked.slope), slope, iters=iters)
+        say(f"bound: {label}: the two-link plan turned back to {slope:g} rad: largest residual {back.worst:.2e}")
+        light = tail_scaled(tailed, HANG_SHARE)
+        s = levenberg_marquardt(light, hang_tail(two, back.z, light), slope, iters=iters)
+        hung = s.worst < FEASIBLE
+        say(f"bound: {label}: hung at {HANG_SHARE * mass:.3g} kg, {slope:g} rad: {'solved' if hung else 'no plan'} "
+            f"(largest residual {s.worst:.2e}, {s.iterations} iterations, {s.seconds:.0f} s)")
+        grown = Grown(HANG_SHARE if hung else 0.0, s.z, [(HANG_SHARE, s.worst, s.iterations, s.seconds)],
+                      2.0 if hung else 0.0)
+        walk, next_step = None, step
+        save(grown, walk, next_step)
+    if walk is None and grown.share > 0:
+        grown = grow_tail(tailed, grown.z, slope, grown.share, factor=grown.factor, iters=iters, solves=grown.solves,
+                          progress=lambda m, s, ok: say(
+                              f"bound: {label}: {m * mass:.3g} kg at {slope:g} rad: {'solved' if ok else 'no plan'} "
+                              f"(largest residual {s.worst:.2e}, {s.iterations} iterations, {s.seconds:.0f} s)"),
+                          checkpoint=lambda g: save(g, None, step))
+        if grown.share >= 1.0:
+            walk = Frontier(slope, grown.z, [(slope, *grown.solves[-1][1:])])
+            save(grown, walk, next_step)
+    entry = {"tail": dict(mass=mass, inertia=inertia, length=length, com=com), "u_max": [float(v) for v in tailed.u_max],
+             "mass_reached": grown.share * mass,
+             "growth": [dict(mass=a * mass, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in grown.solves]}
+    if walk is None:
+        say(f"bound: {label}: the tail could not be carried to {mass:g} kg at {slope:g} rad (reached {grown.share * mass:.3g} kg)")
+        return {**entry, "steepest": None}
+    walk = steepest(tailed, walk.z, walk.slope, step=next_step, min_step=min_step, stop=stop, iters=iters,
+                    solves=walk.solves, progress=lambda a, s, ok: say(
+                        f"bound: {label}: {a:g} rad: {'solved' if ok else 'no plan'} (largest residual {s.worst:.2e}, "
+                        f"{s.iterations} iterations, {s.seconds:.0f} s)"),
+                    checkpoint=lambda f, s: save(grown, f, s))
+    return {**entry, "steepest": walk.slope, "refined": verify(tailed, walk.z, walk.slope, refine=refine, iters=iters,
+                                                                  save=os.path.join(folder, "refined.npz"),
+                                                                  source=source)._asdict(),
+            "solves": [dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in walk.solves],
+            **describe(tailed, walk.z, walk.slope)}
+
+
+def table(report: dict) -> str:
+    """The report as Markdown: the steepest slope, and the plan's strides there."""
+    lines = [f"steepest slope with {report['strides']} single-swing strides from rest, any torque history within "
+             f"{report['u_max']} N m: **{report['steepest']:g} rad** (from {report['start_slope']:g} rad)",
+             "at {refine}x the steps: largest residual {residual_before:.1e}, solved again to {residual_after:.1e} in "
+             "{iterations} iterations, torques moved by {torque_change:.2g} N m".format(**report["refined"]), "",
+             "| stride | duration (s) | length (m) | peak torque (N m) | knots at the limit | clearance (m) |",
+             "|---|---|---|---|---|---|"]
+    for k, row in enumerate(report["per_stride"]):
+        lines.append(f"| {k + 1} | {row['duration']:.3f} | {row['stride']:.3f} | {row['peak_torque']} | "
+                     f"{row['at_limit']} | {row['clearance']:.4f} |")
+    if report.get("tails"):
+        def refined(r):
+            return f"{r['residual_before']:.1e} -> {r['residual_after']:.1e}"
+
+        lines += ["", f"against tail mass, every tail hung from the two-link plan at {report['start_slope']:g} rad:", "",
+                  "| robot | carried to (kg) | steepest (rad) | at the finer steps: residual -> re-solved |",
+                  "|---|---|---|---|", f"| two-link | - | {report['steepest']:g} | {refined(report['refined'])} |"]
+        for t in report["tails"]:
+            walk = (f"{t['steepest']:g} | {refined(t['refined'])}" if t["steepest"] is not None
+                    else "not carried to its mass | -")
+            lines.append(f"| tail {t['tail']['mass']:g} kg x {t['tail']['length']:g} m | {t['mass_reached']:g} | {walk} |")
+    return "\n".join(lines)
+
+
+def tail_figure(report: dict, path: str) -> None:
+    """The steepest slope solved against tail mass (the two-link robot at 0 kg), one line per
+    tail length; a tail not carried to its mass is drawn hollow at the start slope."""
+    import matplotlib  # noqa: PLC0415 (figures only)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for length in sorted({t["tail"]["length"] for t in report["tails"]}):
+        rows = sorted((t for t in report["tails"] if t["tail"]["length"] == length), key=lambda t: t["tail"]["mass"])
+        walked = [(0.0, report["steepest"])] + [(t["tail"]["mass"], t["steepest"]) for t in rows if t["steepest"] is not None]
+        line, = ax.plot(*zip(*walked), "o-", label=f"tail {length:g} m")
+        stuck = [t["tail"]["mass"] for t in rows if t["steepest"] is None]
+        if stuck:
+            ax.plot(stuck, [report["start_slope"]] * len(stuck), "o", mfc="none", color=line.get_color())
+    ax.axhline(report["start_slope"], color="0.6", lw=0.8, ls=":", label="start slope")
+    ax.set_xlabel("tail mass (kg)")
+    ax.set_ylabel("steepest slope solved (rad)")
+    ax.set_title(f"law-free bound, {report['strides']} single-swing strides, |tau| <= {report['u_max'][0]:g} N m",
+                 fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    jb.save_figure(fig, path, dpi=120)
