@@ -25,6 +25,8 @@ task = Task(space=sp, strides=1, duration=2.0, dt=4e-3).validate()
 f = jax.jit(jax.vmap(lambda z: evaluate(task, z, slope)))
 z = (1.6 * np.random.default_rng(0).standard_normal((4096, sp.dim))).astype(np.float32)
 _, s = f(z)
-print(f"tail {sys.argv[1:3]}, slope {slope}: {sp.dim} coordinates, first stride made by "
-      f"{float(np.mean(s.success)):.3%} of 4096 draws;",
-      dict(collections.Counter(jb.FAILURES[int(k)] for k in s.failure)))
+print(
+    f"tail {sys.argv[1:3]}, slope {slope}: {sp.dim} coordinates, first stride made by "
+    f"{float(np.mean(s.success)):.3%} of 4096 draws;",
+    dict(collections.Counter(jb.FAILURES[int(k)] for k in s.failure)),
+)

@@ -98,8 +98,12 @@ def cost(args) -> dict:
     for batch in args.batch:
         q0 = jnp.asarray(random_q0(batch), dtype)
         cases = {}
-        for name, config in (("rollout", base), ("jacfwd", base), ("grad", base),
-                             ("grad_checkpoint", dataclasses.replace(base, checkpoint=True))):
+        for name, config in (
+            ("rollout", base),
+            ("jacfwd", base),
+            ("grad", base),
+            ("grad_checkpoint", dataclasses.replace(base, checkpoint=True)),
+        ):
             q, zero = shifted(jb, config, params, dtype)
             fn = {
                 "rollout": lambda q0, q=q, zero=zero: jax.vmap(lambda x: q(zero, x))(q0),
@@ -112,9 +116,16 @@ def cost(args) -> dict:
             compiled = jax.jit(fn).lower(q0).compile()
             compile_s = time.perf_counter() - t0
             peak = memory_bytes(compiled)
-            rec = {"case": name, "batch": batch, "duration_s": args.duration, "steps": config.n_steps,
-                   "checkpoint": config.checkpoint, "decimate": config.decimate,
-                   "compile_s": round(compile_s, 2), "peak_memory_mb": round(peak / 2**20, 2)}
+            rec = {
+                "case": name,
+                "batch": batch,
+                "duration_s": args.duration,
+                "steps": config.n_steps,
+                "checkpoint": config.checkpoint,
+                "decimate": config.decimate,
+                "compile_s": round(compile_s, 2),
+                "peak_memory_mb": round(peak / 2**20, 2),
+            }
             if peak > args.max_gb * 2**30:
                 rec["time_s"] = rec["cpu_s"] = None
                 rec["note"] = f"not run: compiled peak {peak / 2**30:.1f} GB > --max-gb {args.max_gb}"
@@ -128,11 +139,22 @@ def cost(args) -> dict:
             log(json.dumps(rec))
         if cases["rollout"]["time_s"] and cases["jacfwd"]["time_s"]:
             ratio = {k: round(cases["jacfwd"][k] / cases["rollout"][k], 2) for k in ("time_s", "cpu_s")}
-            records.append({"case": "jacfwd_over_rollout", "batch": batch, "ratio_wall": ratio["time_s"],
-                            "ratio_cpu": ratio["cpu_s"]})
+            records.append(
+                {
+                    "case": "jacfwd_over_rollout",
+                    "batch": batch,
+                    "ratio_wall": ratio["time_s"],
+                    "ratio_cpu": ratio["cpu_s"],
+                }
+            )
             log(f"batch {batch}: forward-mode Jacobian over {len(WRT)} parameters = {ratio} x the rollout")
-    return {"study": "cost", "scenario": "climb-fl", "dtype": "float32", "device": str(jax.devices()[0]),
-            "records": records}
+    return {
+        "study": "cost",
+        "scenario": "climb-fl",
+        "dtype": "float32",
+        "device": str(jax.devices()[0]),
+        "records": records,
+    }
 
 
 def finiteness(out, name: str) -> dict:
@@ -160,18 +182,23 @@ def event(args) -> dict:
     wall = {ev: float("inf") for ev in compiled}
     cpu = dict(wall)
     for _ in range(args.repeats):  # interleaved, so both see the same machine load
-        for ev, (config, fn) in compiled.items():
+        for ev, (_config, fn) in compiled.items():
             t0, c0 = time.perf_counter(), time.process_time()
             jax.block_until_ready(fn(q0))
             wall[ev] = min(wall[ev], time.perf_counter() - t0)
             cpu[ev] = min(cpu[ev], time.process_time() - c0)
     steps = compiled["locate"][0].n_steps * args.batch[0]
-    rec = {"study": "event", "scenario": "climb-fl", "batch": args.batch[0], "duration_s": args.duration,
-           "device": str(jax.devices()[0]),
-           "wall_ns_per_rollout_step": {ev: round(1e9 * t / steps, 2) for ev, t in wall.items()},
-           "cpu_ns_per_rollout_step": {ev: round(1e9 * t / steps, 2) for ev, t in cpu.items()},
-           "ratio_wall": round(wall["locate"] / wall["step_end"], 3),
-           "ratio_cpu": round(cpu["locate"] / cpu["step_end"], 3)}
+    rec = {
+        "study": "event",
+        "scenario": "climb-fl",
+        "batch": args.batch[0],
+        "duration_s": args.duration,
+        "device": str(jax.devices()[0]),
+        "wall_ns_per_rollout_step": {ev: round(1e9 * t / steps, 2) for ev, t in wall.items()},
+        "cpu_ns_per_rollout_step": {ev: round(1e9 * t / steps, 2) for ev, t in cpu.items()},
+        "ratio_wall": round(wall["locate"] / wall["step_end"], 3),
+        "ratio_cpu": round(cpu["locate"] / cpu["step_end"], 3),
+    }
     log(json.dumps(rec))
     return rec
 
@@ -186,7 +213,9 @@ def nonsmooth(args) -> dict:
         """AD derivative of pick(Quantities) w.r.t. ``name`` and central differences."""
         p0 = float(np.ravel(jb.get_parameters(params, [name])[name])[0])
         f = jax.jit(lambda v: pick(jb.quantities(config, jb.with_parameters(params, {name: v}), q0)))
-        ad = float(jax.jit(jax.jacfwd(lambda v: pick(jb.quantities(config, jb.with_parameters(params, {name: v}), q0))))(p0))
+        ad = float(
+            jax.jit(jax.jacfwd(lambda v: pick(jb.quantities(config, jb.with_parameters(params, {name: v}), q0))))(p0)
+        )
         fd = {}
         for rel in steps:
             h = rel * max(abs(p0), 1.0)

@@ -29,8 +29,11 @@ import sys
 import time
 
 if "--devices" in sys.argv[:-1] and "jax" not in sys.modules:  # before JAX is imported
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count="
-                               + sys.argv[sys.argv.index("--devices") + 1]).strip()
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "")
+        + " --xla_force_host_platform_device_count="
+        + sys.argv[sys.argv.index("--devices") + 1]
+    ).strip()
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -62,10 +65,14 @@ def source_lines(text: str):
     """Map an HLO ``stack_frame_id`` to its chain of (file, line), innermost first."""
     files = dict(re.findall(r'^(\d+) "([^"]+)"', text.split("FunctionNames")[0], re.M))
     section = text.split("FileLocations")[1].split("StackFrames")[0]
-    locations = {m[0]: (files.get(m[1], "?").rsplit("/", 1)[-1], int(m[2]))
-                 for m in re.findall(r"^(\d+) \{file_name_id=(\d+) function_name_id=\d+ line=(\d+)", section, re.M)}
+    locations = {
+        m[0]: (files.get(m[1], "?").rsplit("/", 1)[-1], int(m[2]))
+        for m in re.findall(r"^(\d+) \{file_name_id=(\d+) function_name_id=\d+ line=(\d+)", section, re.M)
+    }
     section = text.split("StackFrames")[1].split("\n\n")[0]
-    frames = {m[0]: (m[1], m[2]) for m in re.findall(r"^(\d+) \{file_location_id=(\d+) parent_frame_id=(\d+)", section, re.M)}
+    frames = {
+        m[0]: (m[1], m[2]) for m in re.findall(r"^(\d+) \{file_location_id=(\d+) parent_frame_id=(\d+)", section, re.M)
+    }
 
     def chain(frame):
         seen, out = set(), []
@@ -109,7 +116,9 @@ def main() -> None:
     lines = [ln for f in fused for ln in instructions(comps, f)]
     # nested loops inside the step (the event location's Newton iterations) count once
     for inner in re.findall(r"body=%([\w.\-]+)", comps[body]):
-        lines += [ln for f in re.findall(r"fusion\(.*?calls=%([\w.\-]+)", comps[inner]) for ln in instructions(comps, f)]
+        lines += [
+            ln for f in re.findall(r"fusion\(.*?calls=%([\w.\-]+)", comps[inner]) for ln in instructions(comps, f)
+        ]
     ops = collections.Counter(m.group(1) for ln in lines if (m := re.search(r"= \S+ ([a-z\-]+)\(", ln)))
     heavy = {k: ops[k] for k in ("sine", "cosine", "tanh", "divide", "remainder") if ops[k]}
     best_cpu = best_wall = float("inf")
@@ -118,9 +127,11 @@ def main() -> None:
         jax.block_until_ready(compiled(q0))
         best_cpu, best_wall = min(best_cpu, time.process_time() - c0), min(best_wall, time.perf_counter() - w0)
     n = args.batch * config.n_steps
-    print(f"batch {args.batch}: {len(fused)} fusions, {len(lines)} fused instructions per step {heavy}; "
-          f"compile {compile_s:.1f} s; {best_cpu / n * 1e9:.0f} ns CPU and {best_wall / n * 1e9:.0f} ns wall "
-          f"per rollout-step ({n / best_wall:.3g} rollout-steps/s)")
+    print(
+        f"batch {args.batch}: {len(fused)} fusions, {len(lines)} fused instructions per step {heavy}; "
+        f"compile {compile_s:.1f} s; {best_cpu / n * 1e9:.0f} ns CPU and {best_wall / n * 1e9:.0f} ns wall "
+        f"per rollout-step ({n / best_wall:.3g} rollout-steps/s)"
+    )
     if args.lines:
         chain = source_lines(text)
         counts = collections.Counter()
@@ -128,7 +139,7 @@ def main() -> None:
             m = re.search(r"stack_frame_id=(\d+)", ln)
             if m:
                 counts[next((c for c in chain(m.group(1)) if c and c[0] != "hlo_profile.py"), None)] += 1
-        for (where, count) in counts.most_common(15):
+        for where, count in counts.most_common(15):
             print(f"  {count:5d}  {where[0]}:{where[1]}" if where else f"  {count:5d}  ?")
 
 

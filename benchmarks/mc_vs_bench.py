@@ -43,8 +43,9 @@ _ap.add_argument("--skip-bench", action="store_true")
 _ap.add_argument("--studies", default="q0,mass", help="which runner studies (and bench systems) to time: q0, mass")
 ARGS = _ap.parse_args()
 if ARGS.devices > 1:
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + f" --xla_force_host_platform_device_count={ARGS.devices}").strip()
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={ARGS.devices}"
+    ).strip()
 
 import dataclasses  # noqa: E402
 import inspect  # noqa: E402
@@ -75,8 +76,14 @@ def bench_system(n, duration, batched):
     config = dataclasses.replace(sc.config, duration=duration, output="summary")
     steps = config.n_steps
     if batched:
-        study = mc.Study(scenario=SCENARIO, n=n, design="random", axes=(("q0", (0.016,)), ("mass", (0.25,))),
-                         controllers=("fl",), duration=duration)
+        study = mc.Study(
+            scenario=SCENARIO,
+            n=n,
+            design="random",
+            axes=(("q0", (0.016,)), ("mass", (0.25,))),
+            controllers=("fl",),
+            duration=duration,
+        )
         d = mc.draws(study, np.arange(n))
         params = jax.vmap(lambda dd: mc.sim_params(study, "fl", dd))(d)
         params = jb.cast(params, jnp.float32)
@@ -150,9 +157,13 @@ def main():
             b = best.setdefault(name, [steps, wall, cpu])
             b[1], b[2] = min(b[1], wall), min(b[2], cpu)
             log(f"round {rep} {name:22s} {steps / wall:10.3g} rollout-steps/s wall, {steps / cpu:10.3g} per CPU s")
-    print(f"\nclimb-fl, float32, {n} rollouts, {dur:g} s horizon, {len(jax.devices())} device(s), "
-          f"runner lanes default {default_lanes}, best of {ARGS.repeats}")
-    print(f"{'system':24s} {'rollout-steps':>14s} {'wall s':>8s} {'CPU s':>8s} {'steps/s wall':>13s} {'steps/CPU s':>12s}")
+    print(
+        f"\nclimb-fl, float32, {n} rollouts, {dur:g} s horizon, {len(jax.devices())} device(s), "
+        f"runner lanes default {default_lanes}, best of {ARGS.repeats}"
+    )
+    print(
+        f"{'system':24s} {'rollout-steps':>14s} {'wall s':>8s} {'CPU s':>8s} {'steps/s wall':>13s} {'steps/CPU s':>12s}"
+    )
     for name, (steps, wall, cpu) in best.items():
         print(f"{name:24s} {steps:14d} {wall:8.2f} {cpu:8.2f} {steps / wall:13.3g} {steps / cpu:12.3g}")
     ref = {"mc-q0": "bench", "mc-mass": "bench-batched"}
@@ -160,8 +171,10 @@ def main():
         base = ref.get(name.split(" ")[0])
         if base in best:
             bs, bw, bc = best[base]
-            print(f"ratio {name} / {base}: rollout-steps/s wall {steps / wall / (bs / bw):.2f}, CPU "
-                  f"{steps / cpu / (bs / bc):.2f}; rollouts/s (same {n} rollouts) wall {bw / wall:.2f}, CPU {bc / cpu:.2f}")
+            print(
+                f"ratio {name} / {base}: rollout-steps/s wall {steps / wall / (bs / bw):.2f}, CPU "
+                f"{steps / cpu / (bs / bc):.2f}; rollouts/s (same {n} rollouts) wall {bw / wall:.2f}, CPU {bc / cpu:.2f}"
+            )
     for name, c in counts.items():
         print(f"counts {name}: successes {c[0]}, failures {dict(c[1])}")
 

@@ -10,18 +10,6 @@ needs is exported here.
 """
 
 # core
-from .core.errors import InputError
-
-# physics
-from .physics.robot import Chain, Link, Robot, chain, paper_robot, validate_robot, without_friction
-from .physics.dynamics import ModelTerms, acceleration, model_terms, plastic_impact, points, swap_coordinates
-from .physics.tail import TailChain, TailPoints, tail_chain, tail_points
-from .physics.body import TailObservation, Tailed, TwoLink, bias, body_of, energy, forward_dynamics, mass_matrix
-from .physics.world import WORLDS, Ladder, Member, World, ladder, register_world
-from .physics.integrate import dense_state, rk4_stages
-
-# control
-from .control.oscillator import Oscillator, oscillator
 from .control.controllers import (
     CONTROLLER_TYPES,
     Controller,
@@ -32,6 +20,11 @@ from .control.controllers import (
     limit_torque,
     register_controller,
 )
+from .control.feedback import OMEGA_FLOOR, StrideFeedback, feedback_reference
+
+# control
+from .control.oscillator import Oscillator, oscillator
+from .control.plan import PlanTracking, knot_torque
 from .control.tail_laws import (
     TAIL_LAWS,
     EnergyPumpingTail,
@@ -40,20 +33,31 @@ from .control.tail_laws import (
     register_tail_law,
     tail_law,
 )
-from .control.plan import PlanTracking, knot_torque
-from .control.feedback import OMEGA_FLOOR, StrideFeedback, feedback_reference
-
-# sim
-from .sim.config import FAILURES, SimConfig, SimParams, State, Summary, Trace, cast, validate
-from .sim.disturbance import Disturbance, Pulses
-from .sim.stages import step
-from .sim.rollout import nominal_feedback, rollout, rollout_batch, simulate
+from .core.errors import InputError
 
 # io
 from .io.atomic import atomic_output, save_figure, write_json, write_text
 from .io.params_file import load_params, provenance_now, save_params
 from .io.records import summary_record, torque_fields
 from .io.scenarios import SCENARIOS, SEED_CHECKS, Scenario, scenario
+from .physics.body import Tailed, TailObservation, TwoLink, bias, body_of, energy, forward_dynamics, mass_matrix
+from .physics.dynamics import ModelTerms, acceleration, model_terms, plastic_impact, points, swap_coordinates
+from .physics.integrate import dense_state, rk4_stages
+
+# physics
+from .physics.robot import Chain, Link, Robot, chain, paper_robot, validate_robot, without_friction
+from .physics.tail import TailChain, TailPoints, tail_chain, tail_points
+from .physics.world import WORLDS, Ladder, Member, World, ladder, register_world
+
+# plot
+from .plot.figures import animate_rollout, link_positions, plot_configurations, plot_panels
+from .plot.studies import robustness_figure, study_plots
+
+# sim
+from .sim.config import FAILURES, SimConfig, SimParams, State, Summary, Trace, cast, validate
+from .sim.disturbance import Disturbance, Pulses
+from .sim.rollout import nominal_feedback, rollout, rollout_batch, simulate
+from .sim.stages import step
 
 # studies
 from .studies.montecarlo import (
@@ -79,41 +83,122 @@ from .studies.sensitivity import (
     with_parameters,
 )
 
-# plot
-from .plot.figures import animate_rollout, link_positions, plot_configurations, plot_panels
-from .plot.studies import robustness_figure, study_plots
-
 __version__ = "0.1.0"
 
 __all__ = [
     # core
     "InputError",
     # physics
-    "Chain", "Link", "Robot", "chain", "paper_robot", "validate_robot", "without_friction",
-    "ModelTerms", "acceleration", "model_terms", "plastic_impact", "points", "swap_coordinates",
-    "TailChain", "TailPoints", "tail_chain", "tail_points",
-    "TailObservation", "Tailed", "TwoLink", "bias", "body_of", "energy", "forward_dynamics", "mass_matrix",
-    "WORLDS", "Ladder", "Member", "World", "ladder", "register_world",
-    "dense_state", "rk4_stages",
+    "Chain",
+    "Link",
+    "Robot",
+    "chain",
+    "paper_robot",
+    "validate_robot",
+    "without_friction",
+    "ModelTerms",
+    "acceleration",
+    "model_terms",
+    "plastic_impact",
+    "points",
+    "swap_coordinates",
+    "TailChain",
+    "TailPoints",
+    "tail_chain",
+    "tail_points",
+    "TailObservation",
+    "Tailed",
+    "TwoLink",
+    "bias",
+    "body_of",
+    "energy",
+    "forward_dynamics",
+    "mass_matrix",
+    "WORLDS",
+    "Ladder",
+    "Member",
+    "World",
+    "ladder",
+    "register_world",
+    "dense_state",
+    "rk4_stages",
     # control
-    "Oscillator", "oscillator",
-    "CONTROLLER_TYPES", "Controller", "FeedbackLinearization", "SlidingMode", "TargetDynamics",
-    "controller_kind", "limit_torque", "register_controller",
-    "TAIL_LAWS", "EnergyPumpingTail", "PhaseLockedTail", "energy_tail_law", "register_tail_law", "tail_law",
-    "PlanTracking", "knot_torque",
-    "OMEGA_FLOOR", "StrideFeedback", "feedback_reference",
+    "Oscillator",
+    "oscillator",
+    "CONTROLLER_TYPES",
+    "Controller",
+    "FeedbackLinearization",
+    "SlidingMode",
+    "TargetDynamics",
+    "controller_kind",
+    "limit_torque",
+    "register_controller",
+    "TAIL_LAWS",
+    "EnergyPumpingTail",
+    "PhaseLockedTail",
+    "energy_tail_law",
+    "register_tail_law",
+    "tail_law",
+    "PlanTracking",
+    "knot_torque",
+    "OMEGA_FLOOR",
+    "StrideFeedback",
+    "feedback_reference",
     # sim
-    "FAILURES", "SimConfig", "SimParams", "State", "Summary", "Trace", "cast", "validate",
-    "Disturbance", "Pulses", "step", "nominal_feedback", "rollout", "rollout_batch", "simulate",
+    "FAILURES",
+    "SimConfig",
+    "SimParams",
+    "State",
+    "Summary",
+    "Trace",
+    "cast",
+    "validate",
+    "Disturbance",
+    "Pulses",
+    "step",
+    "nominal_feedback",
+    "rollout",
+    "rollout_batch",
+    "simulate",
     # io
-    "atomic_output", "save_figure", "write_json", "write_text",
-    "load_params", "provenance_now", "save_params", "summary_record", "torque_fields",
-    "SCENARIOS", "SEED_CHECKS", "Scenario", "scenario",
+    "atomic_output",
+    "save_figure",
+    "write_json",
+    "write_text",
+    "load_params",
+    "provenance_now",
+    "save_params",
+    "summary_record",
+    "torque_fields",
+    "SCENARIOS",
+    "SEED_CHECKS",
+    "Scenario",
+    "scenario",
     # studies
-    "Draw", "Study", "StudyResult", "apply_draw", "draw_batch", "parse_axes", "run_study", "study_controllers",
-    "wilson", "CRITERIA", "robustness",
-    "Quantities", "Sensitivity", "get_parameters", "jacobian", "parameter_names", "quantities",
-    "sensitivity_function", "with_parameters",
+    "Draw",
+    "Study",
+    "StudyResult",
+    "apply_draw",
+    "draw_batch",
+    "parse_axes",
+    "run_study",
+    "study_controllers",
+    "wilson",
+    "CRITERIA",
+    "robustness",
+    "Quantities",
+    "Sensitivity",
+    "get_parameters",
+    "jacobian",
+    "parameter_names",
+    "quantities",
+    "sensitivity_function",
+    "with_parameters",
     # plot
-    "animate_rollout", "link_positions", "plot_configurations", "plot_panels", "robustness_figure", "study_plots",
+    "animate_rollout",
+    "link_positions",
+    "plot_configurations",
+    "plot_panels",
+    "robustness_figure",
+    "study_plots",
 ]

@@ -44,8 +44,12 @@ def climb_fl_runs():
         key = (impact, swap, dtype)
         if key not in cache:
             members = [swing.params()] + [
-                dataclasses.replace(climb.params(), oscillator=dataclasses.replace(
-                    climb.oscillator, omega=jnp.full_like(climb.oscillator.omega, omega)))
+                dataclasses.replace(
+                    climb.params(),
+                    oscillator=dataclasses.replace(
+                        climb.oscillator, omega=jnp.full_like(climb.oscillator.omega, omega)
+                    ),
+                )
                 for omega in CLIMB_OMEGAS
             ]
             params = jb.cast(jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *members), dtype)
@@ -63,8 +67,9 @@ def two_device_process(script: str):
     """Start ``python -c script`` with two forced CPU devices (stdout, stderr piped, text); a
     generator for a fixture: it yields the process and kills it if it is still running at the end."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
     yield proc
     if proc.poll() is None:
         proc.kill()

@@ -133,9 +133,11 @@ def test_where_any_in_a_scan_under_every_derivative_order():
     th = jnp.array([0.3, 1.7, 0.9], jnp.float32)
     xs = jnp.linspace(0.1, 1.0, 8, dtype=jnp.float32).reshape(4, 2)
     want = jax.jacfwd(lambda t: jax.vmap(plain, (None, 0))(t, xs))(th)
-    for got in (jax.jit(jax.jacfwd(lambda t: jax.vmap(fast, (None, 0))(t, xs)))(th),
-                jax.vmap(jax.jacfwd(fast), (None, 0))(th, xs),
-                jax.jacrev(lambda t: jax.vmap(fast, (None, 0))(t, xs))(th)):
+    for got in (
+        jax.jit(jax.jacfwd(lambda t: jax.vmap(fast, (None, 0))(t, xs)))(th),
+        jax.vmap(jax.jacfwd(fast), (None, 0))(th, xs),
+        jax.jacrev(lambda t: jax.vmap(fast, (None, 0))(t, xs))(th),
+    ):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
 

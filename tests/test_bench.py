@@ -22,7 +22,9 @@ pytestmark = pytest.mark.skipif(
 def report():
     out = subprocess.run(
         [sys.executable, "-m", "jaxbrach", "bench", "--tiny", "--json"],
-        capture_output=True, text=True, timeout=600,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert out.returncode == 0, out.stderr[-2000:]
     return json.loads(out.stdout)

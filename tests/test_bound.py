@@ -58,9 +58,14 @@ def test_single_swing_residual():
 
     def second(rates):
         n = len(rates)
-        r = pb.StrideRules(guard=jnp.full(n, -1.0).at[-1].set(0.0), guard_rate=jnp.ones(n),
-                           along=jnp.full(n, 0.5), gripper_height=jnp.full(n, -1.0),
-                           striker_heights=jnp.full((1, n), -1.0), theta_rate=jnp.asarray(rates))
+        r = pb.StrideRules(
+            guard=jnp.full(n, -1.0).at[-1].set(0.0),
+            guard_rate=jnp.ones(n),
+            along=jnp.full(n, 0.5),
+            gripper_height=jnp.full(n, -1.0),
+            striker_heights=jnp.full((1, n), -1.0),
+            theta_rate=jnp.asarray(rates),
+        )
         return float(jnp.max(pb.stride_residuals(problem, r, 2.0)))
 
     assert second([-1.0, -0.5, 0.5, 1.0, 1.0]) == 0.0
@@ -125,8 +130,15 @@ def test_block_jacobian_is_the_full_one():
     """The stride-by-stride Jacobian equals forward mode over every entry of the plan (tailed
     robot, three strides, so the first, a middle and the last stride's columns are all read)."""
     tail = jb.Link(mass=0.3, inertia=0.3 * 0.05**2, length=0.5, com=0.5)
-    problem = bd.Problem(robot=jb.cast(jb.paper_robot(tail=tail), jnp.float64), q0=jnp.zeros(3),
-                         u_max=jnp.asarray([5.0, 5.0]), strides=3, knots=2, segments=2, steps=4)
+    problem = bd.Problem(
+        robot=jb.cast(jb.paper_robot(tail=tail), jnp.float64),
+        q0=jnp.zeros(3),
+        u_max=jnp.asarray([5.0, 5.0]),
+        strides=3,
+        knots=2,
+        segments=2,
+        steps=4,
+    )
     size = 3 * 2 * 2 + 3 + (3 * 2 - 1) * 6
     z = jnp.asarray(np.random.default_rng(0).normal(size=size))
     r, j = pb.linearise(z, jnp.asarray(SLOPE), problem)
@@ -162,11 +174,26 @@ def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
     # (coulomb / (coulomb_scale * inertia), 1/s) at 300 steps per stride otherwise
     robot = dataclasses.replace(sc.robot, tail=None, coulomb_scale=0.3)
     path = str(tmp_path / "two-link.json")
-    jb.save_params(path, dataclasses.replace(sc, robot=robot, tail_controller=None, q0=(0.0, 0.0),
-                                             config=dataclasses.replace(sc.config, target_strides=1)))
+    jb.save_params(
+        path,
+        dataclasses.replace(
+            sc,
+            robot=robot,
+            tail_controller=None,
+            q0=(0.0, 0.0),
+            config=dataclasses.replace(sc.config, target_strides=1),
+        ),
+    )
     slope = SLOPE
-    settings = dict(step=0.05, min_step=0.05, stop=slope + 0.05, refine=2, tails=[(0.04, 0.5)], out=str(tmp_path / "b"),
-                    progress=False)
+    settings = dict(
+        step=0.05,
+        min_step=0.05,
+        stop=slope + 0.05,
+        refine=2,
+        tails=[(0.04, 0.5)],
+        out=str(tmp_path / "b"),
+        progress=False,
+    )
     report = bd.bound(path, **settings)
     (tail,) = report["tails"]
     assert tail["tail"] == dict(mass=0.04, inertia=0.04 * 0.05**2, length=0.5, com=0.5)
@@ -174,8 +201,9 @@ def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
     solved = [g for g in tail["growth"] if g["largest_residual"] < bd.FEASIBLE]
     assert [g["mass"] for g in solved][-1] == 0.04 and all(a["mass"] < b["mass"] for a, b in zip(solved, solved[1:]))
     assert tail["steepest"] in (slope, slope + 0.05) and tail["refined"]["residual_after"] < bd.FEASIBLE
-    assert all(row["clearance"] >= pb.MARGIN - 1e-9 and max(row["peak_torque"]) <= 5.0 + 1e-6
-               for row in tail["per_stride"])
+    assert all(
+        row["clearance"] >= pb.MARGIN - 1e-9 and max(row["peak_torque"]) <= 5.0 + 1e-6 for row in tail["per_stride"]
+    )
     # the hung start: the tail vertical below the elbow wherever a segment starts
     two = bd.problem_of(jb.load_params(path))
     tailed = bd.with_tail(two, jb.Link(mass=0.01, inertia=1e-5, length=0.5, com=0.5), 5.0)
@@ -213,8 +241,10 @@ def test_track_replays_the_refined_plan_from_its_parameter_file(one_stride, tmp_
     assert jb.controller_kind(sc.controller) == "plan" and sc.controller.gain.shape == (1, 61, 2, 6)
     off = jnp.asarray(sc.q0, jnp.float32) + jnp.asarray([0.03, 0.0, 0.0], jnp.float32)
     alone = sc.replace(controller=dataclasses.replace(sc.controller, gain=jnp.zeros_like(sc.controller.gain)))
-    late = [abs(float(jb.simulate(s.config, jb.cast(s.params(), jnp.float32), off).grasp_times[0]) - duration)
-            for s in (sc, alone)]
+    late = [
+        abs(float(jb.simulate(s.config, jb.cast(s.params(), jnp.float32), off).grasp_times[0]) - duration)
+        for s in (sc, alone)
+    ]
     assert late[0] < late[1], late
     other = str(tmp_path / "other.json")
     jb.save_params(other, jb.load_params(path).replace(name="other"))

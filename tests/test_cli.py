@@ -18,10 +18,25 @@ import pytest
 
 from jaxbrach import cli
 
-SEED_NAMES = ("swing-up-fl", "swing-up-fl-limited", "swing-up-fl-fast", "swing-up-smc",
-              "climb-fl", "climb-smc", "swing-up-td", "climb-tail-fl")
-KEYS = {"scenario": str, "strides": int, "grasp_times": list, "grasp_points": list,
-        "stride_lengths": list, "max_abs_torque": float, "success": bool}
+SEED_NAMES = (
+    "swing-up-fl",
+    "swing-up-fl-limited",
+    "swing-up-fl-fast",
+    "swing-up-smc",
+    "climb-fl",
+    "climb-smc",
+    "swing-up-td",
+    "climb-tail-fl",
+)
+KEYS = {
+    "scenario": str,
+    "strides": int,
+    "grasp_times": list,
+    "grasp_points": list,
+    "stride_lengths": list,
+    "max_abs_torque": float,
+    "success": bool,
+}
 
 
 def call(*argv):
@@ -84,9 +99,28 @@ def _spec(*argv):
 
 
 def test_schedule_and_other_overrides_are_applied():
-    spec = _spec("climb-fl", "--alpha0", "1.57,-1.8", "--omega=3.5,3.25,3", "--q0", "-0.6,-1.2",
-                 "--strides", "3", "--impact", "arrest", "--swap", "relabel", "--slope", "0.05",
-                 "--lam2", "4", "--dt", "0.002", "--duration", "5")
+    spec = _spec(
+        "climb-fl",
+        "--alpha0",
+        "1.57,-1.8",
+        "--omega=3.5,3.25,3",
+        "--q0",
+        "-0.6,-1.2",
+        "--strides",
+        "3",
+        "--impact",
+        "arrest",
+        "--swap",
+        "relabel",
+        "--slope",
+        "0.05",
+        "--lam2",
+        "4",
+        "--dt",
+        "0.002",
+        "--duration",
+        "5",
+    )
     params = spec.params()
     osc = params.oscillator
     np.testing.assert_allclose(osc.alpha0, [1.57, -1.8, -1.8], rtol=1e-6)  # last entry repeats
@@ -166,8 +200,7 @@ def test_x64_runs_in_float64():
 def test_console_script_bad_input_exits_2_without_traceback():
     script = os.path.join(os.path.dirname(sys.executable), "jaxbrach")
     argv = [script] if os.path.exists(script) else [sys.executable, "-m", "jaxbrach"]
-    proc = subprocess.run([*argv, "run", "swing-up-fl", "--dt", "0"], capture_output=True, text=True,
-                          timeout=120)
+    proc = subprocess.run([*argv, "run", "swing-up-fl", "--dt", "0"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.strip() == "jaxbrach: error: --dt=0 must be a positive finite number"
     assert "Traceback" not in proc.stderr

@@ -37,9 +37,16 @@ def reference_chain(hold, swing, friction, gravity=G):
     link's COM from the elbow, i.e. its length minus its COM distance from its own gripper.
     """
     return dict(
-        m1=hold["m"], i1=hold["i"], l1=hold["l"], lc1=hold["com"],
-        m2=swing["m"], i2=swing["i"], l2=swing["l"], lc2=swing["l"] - swing["com"],
-        g=gravity, **friction,
+        m1=hold["m"],
+        i1=hold["i"],
+        l1=hold["l"],
+        lc1=hold["com"],
+        m2=swing["m"],
+        i2=swing["i"],
+        l2=swing["l"],
+        lc2=swing["l"] - swing["com"],
+        g=gravity,
+        **friction,
     )
 
 
@@ -119,20 +126,29 @@ def random_robot(seed):
         links = []
         for _ in range(2):
             length = rng.uniform(0.3, 0.8)
-            links.append(dict(m=rng.uniform(0.5, 5.0), i=rng.uniform(0.01, 0.2), l=length,
-                              com=rng.uniform(0.05, 0.95) * length))
+            links.append(
+                dict(m=rng.uniform(0.5, 5.0), i=rng.uniform(0.01, 0.2), l=length, com=rng.uniform(0.05, 0.95) * length)
+            )
         if all(_gain_numerator(reference_chain(a, b, {})) > 0 for a, b in (links, links[::-1])):
             break
-    fr = dict(b1=rng.uniform(0, 0.1), c1=rng.uniform(0, 0.1), b2=rng.uniform(0, 0.3),
-              c2=rng.uniform(0, 0.6), scale=rng.uniform(0.005, 0.1))
+    fr = dict(
+        b1=rng.uniform(0, 0.1),
+        c1=rng.uniform(0, 0.1),
+        b2=rng.uniform(0, 0.3),
+        c2=rng.uniform(0, 0.6),
+        scale=rng.uniform(0.005, 0.1),
+    )
     gravity = rng.uniform(5.0, 12.0)
     robot = jb.Robot(
         links=tuple(jb.Link(mass=k["m"], inertia=k["i"], length=k["l"], com=k["com"]) for k in links),
-        wrist_viscous=fr["b1"], wrist_coulomb=fr["c1"], elbow_viscous=fr["b2"],
-        elbow_coulomb=fr["c2"], coulomb_scale=fr["scale"], gravity=gravity,
+        wrist_viscous=fr["b1"],
+        wrist_coulomb=fr["c1"],
+        elbow_viscous=fr["b2"],
+        elbow_coulomb=fr["c2"],
+        coulomb_scale=fr["scale"],
+        gravity=gravity,
     )
-    chains = {0: reference_chain(links[0], links[1], fr, gravity),
-              1: reference_chain(links[1], links[0], fr, gravity)}
+    chains = {0: reference_chain(links[0], links[1], fr, gravity), 1: reference_chain(links[1], links[0], fr, gravity)}
     return robot, chains
 
 
@@ -241,7 +257,9 @@ _mass_matrix = jax.jit(jb.mass_matrix)
 
 
 @given(
-    th1=st.floats(-10, 10), th2=st.floats(-10, 10), support=st.sampled_from([0, 1]),
+    th1=st.floats(-10, 10),
+    th2=st.floats(-10, 10),
+    support=st.sampled_from([0, 1]),
     seed=st.integers(0, 3),
 )
 def test_mass_matrix_symmetric_positive_definite(th1, th2, support, seed):
@@ -412,9 +430,12 @@ def angular_momentum(p, q, dq, base, base_velocity, point):
     def cross(a, b):
         return a[0] * b[1] - a[1] * b[0]
 
-    return (p["m1"] * cross(base + c1 - point, base_velocity + v1)
-            + p["m2"] * cross(base + c2 - point, base_velocity + v2)
-            + p["i1"] * w1 + p["i2"] * w2)
+    return (
+        p["m1"] * cross(base + c1 - point, base_velocity + v1)
+        + p["m2"] * cross(base + c2 - point, base_velocity + v2)
+        + p["i1"] * w1
+        + p["i2"] * w2
+    )
 
 
 def new_free_gripper_velocity(p, q, dq):
@@ -454,8 +475,9 @@ _impact_batch = jax.jit(jax.vmap(_impact_quantities, in_axes=(None, None, None, 
 def test_plastic_impact(robot_kind, support):
     robot, chains = robot_and_chains(robot_kind)
     q, dq, _ = random_states(20 + support, 16)
-    r = {k: np.asarray(v) for k, v in _impact_batch(robot, chains[support], chains[1 - support],
-                                                    support, q, dq).items()}
+    r = {
+        k: np.asarray(v) for k, v in _impact_batch(robot, chains[support], chains[1 - support], support, q, dq).items()
+    }
     scale = 1 + np.abs(r["v_plus"]).max()
     # 1. the 4x4 floating-base solution M_e (v+ - v-) = J_g^T Lambda, J_g v+ = 0
     assert close(r["dq_post"], r["dq_want"], 1e-11), np.abs(r["dq_post"] - r["dq_want"]).max()
@@ -475,8 +497,9 @@ def test_plastic_impact(robot_kind, support):
 def test_plastic_impact_is_not_the_fixed_base_map():
     """A swinging robot keeps moving after the grasp (the fixed-base map would return zero)."""
     robot = jb.paper_robot()
-    _, dq_post = jb.plastic_impact(jb.chain(robot, 0), jb.chain(robot, 1),
-                                   jnp.array([0.9, -1.5]), jnp.array([2.0, 1.0]))
+    _, dq_post = jb.plastic_impact(
+        jb.chain(robot, 0), jb.chain(robot, 1), jnp.array([0.9, -1.5]), jnp.array([2.0, 1.0])
+    )
     assert float(jnp.max(jnp.abs(dq_post))) > 0.1
 
 
@@ -565,8 +588,7 @@ def test_sliding_mode_torque_is_eq13():
 
 def test_target_dynamics_starts_the_oscillator_from_the_robot():
     ctrl = jb.TargetDynamics(5.0, 5.0)
-    setting = ctrl.stride_start(Stride(0.1, 0.2, 3.0), jnp.array([-0.5, 0.4]),
-                                jnp.array([1.0, -0.6]))
+    setting = ctrl.stride_start(Stride(0.1, 0.2, 3.0), jnp.array([-0.5, 0.4]), jnp.array([1.0, -0.6]))
     assert float(setting.alpha0) == pytest.approx(-0.5 + 0.2)
     assert float(setting.nu0) == pytest.approx(1.0 - 0.3)
     assert float(setting.omega) == 3.0

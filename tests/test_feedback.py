@@ -37,8 +37,9 @@ def gain(seed, scale=0.05):
 
 
 def with_feedback(params, g, reference):
-    return dataclasses.replace(params, feedback=jb.StrideFeedback(jnp.asarray(g, jnp.float64),
-                                                                   jnp.asarray(reference, jnp.float64)))
+    return dataclasses.replace(
+        params, feedback=jb.StrideFeedback(jnp.asarray(g, jnp.float64), jnp.asarray(reference, jnp.float64))
+    )
 
 
 def assert_identical(a, b, tol=0.0):
@@ -156,7 +157,9 @@ def _move_gain(p, e):
 
 
 def _move_reference(p, e):
-    return dataclasses.replace(p, feedback=dataclasses.replace(p.feedback, reference=p.feedback.reference.at[1, 2].add(e)))
+    return dataclasses.replace(
+        p, feedback=dataclasses.replace(p.feedback, reference=p.feedback.reference.at[1, 2].add(e))
+    )
 
 
 def _move_schedule(p, e):

@@ -54,8 +54,7 @@ def finite_differences(name):
         for rel in STEPS:
             h = rel * max(abs(p0), 1.0)
             up, down = (
-                cli_json("run", name, "--x64", "--json", *OVERRIDES, f"--{param}={p0 + s * h!r}")
-                for s in (1, -1)
+                cli_json("run", name, "--x64", "--json", *OVERRIDES, f"--{param}={p0 + s * h!r}") for s in (1, -1)
             )
             assert up["strides"] == down["strides"], f"{name}: strides change with {param}"
             result[param][rel] = tuple(
@@ -153,9 +152,11 @@ def test_with_parameters_scalars_and_schedules():
 
 @pytest.mark.parametrize(
     "wrt, message",
-    [("lam1,k0", "'k0' is not a parameter of FeedbackLinearization"),
-     ("omega,omega", "omega given more than once"),
-     ("lam1,,nu0", "'' is not a parameter")],
+    [
+        ("lam1,k0", "'k0' is not a parameter of FeedbackLinearization"),
+        ("omega,omega", "omega given more than once"),
+        ("lam1,,nu0", "'' is not a parameter"),
+    ],
 )
 def test_grad_rejects_bad_wrt_before_compiling(capsys, wrt, message):
     assert cli.main(["grad", "swing-up-fl", "--wrt", wrt]) == 2

@@ -52,10 +52,27 @@ def two_devices():
 def cli_defaults():
     """``jaxbrach montecarlo`` with no --devices on a nominal study of 50 rollouts, as a user runs it."""
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXBRACH_MONTECARLO_DEVICES")}
-    argv = ["--scenario", "climb-fl", "--n", "50", "--controllers", "fl", "--duration", "3", "--strides", "1",
-            "--quiet", "--json"]
-    proc = subprocess.Popen([sys.executable, "-m", "jaxbrach", "montecarlo", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=dict(env, JAX_PLATFORMS="cpu"))
+    argv = [
+        "--scenario",
+        "climb-fl",
+        "--n",
+        "50",
+        "--controllers",
+        "fl",
+        "--duration",
+        "3",
+        "--strides",
+        "1",
+        "--quiet",
+        "--json",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jaxbrach", "montecarlo", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(env, JAX_PLATFORMS="cpu"),
+    )
     yield proc
     if proc.poll() is None:
         proc.kill()
@@ -123,15 +140,19 @@ def test_protocol_perturbs_a_tail_and_leaves_the_links_draws_alone():
     np.testing.assert_array_equal(tailed.u_max, two.u_max)
     assert two.tail_u_max is None
     nominal = jb.scenario("climb-tail-fl").robot
-    for value, base, size in ((tailed.robot.tail.mass, nominal.tail.mass, 0.05),
-                              (tailed.robot.tail.inertia, nominal.tail.inertia, 0.1),
-                              (tailed.robot.tail_viscous, nominal.tail_viscous, 0.2),
-                              (tailed.robot.tail_coulomb, nominal.tail_coulomb, 0.2)):
+    for value, base, size in (
+        (tailed.robot.tail.mass, nominal.tail.mass, 0.05),
+        (tailed.robot.tail.inertia, nominal.tail.inertia, 0.1),
+        (tailed.robot.tail_viscous, nominal.tail_viscous, 0.2),
+        (tailed.robot.tail_coulomb, nominal.tail_coulomb, 0.2),
+    ):
         ratio = np.asarray(value) / base
         assert np.all(np.abs(ratio - 1) <= size + 1e-12) and np.std(ratio) > size / 4
     np.testing.assert_array_equal(tailed.robot.tail.com, nominal.tail.com)
     tail_limit = np.asarray(tailed.tail_u_max) / 5.0
-    assert np.all((tail_limit >= 0.9) & (tail_limit <= 1.0)) and not np.array_equal(tail_limit, np.asarray(tailed.u_max) / 5.0)
+    assert np.all((tail_limit >= 0.9) & (tail_limit <= 1.0)) and not np.array_equal(
+        tail_limit, np.asarray(tailed.u_max) / 5.0
+    )
     params = mc.apply_draw(jb.scenario("climb-tail-fl").params(), jax.tree.map(lambda x: x[0], tailed))
     assert float(params.tail_u_max) == pytest.approx(float(tailed.tail_u_max[0]))
 
@@ -167,7 +188,9 @@ def test_rollouts_at_a_fixed_point_end_early_with_the_horizons_record():
     s = jb.simulate(study.config, params, d.q0, params_batched=True)
     for p, tally in enumerate(r.tallies["td"]):
         sel = slice(8 * p, 8 * p + 8)
-        np.testing.assert_array_equal(tally.failures, np.bincount(np.asarray(s.failure)[sel], minlength=len(jb.FAILURES)))
+        np.testing.assert_array_equal(
+            tally.failures, np.bincount(np.asarray(s.failure)[sel], minlength=len(jb.FAILURES))
+        )
         assert tally.successes == 0 and tally.failures[jb.FAILURES.index("timeout")] == 8
         torque = np.asarray(s.max_abs_torque)[sel]
         assert tally.sums["peak_torque"] == int(np.sum(np.rint(torque.astype(np.float64) * scores._FIXED)))
@@ -236,9 +259,32 @@ def test_cli_errors_are_one_line(capsys):
 
 def test_cli_json_shape(result, tmp_path):
     path = tmp_path / "mc.json"
-    argv = ["montecarlo", "--scenario", "climb-fl", "--n", "16", "--seed", "7", "--controllers", "fl",
-            "--grid", "mass=0.25,noise=0.01,q0=1", "--duration", "3", "--strides", "1",
-            "--chunk", str(CHUNK), "--lanes", str(LANES), "--devices", "1", "--quiet", "--json", str(path)]
+    argv = [
+        "montecarlo",
+        "--scenario",
+        "climb-fl",
+        "--n",
+        "16",
+        "--seed",
+        "7",
+        "--controllers",
+        "fl",
+        "--grid",
+        "mass=0.25,noise=0.01,q0=1",
+        "--duration",
+        "3",
+        "--strides",
+        "1",
+        "--chunk",
+        str(CHUNK),
+        "--lanes",
+        str(LANES),
+        "--devices",
+        "1",
+        "--quiet",
+        "--json",
+        str(path),
+    ]
     assert main(argv) == 0
     doc = json.loads(path.read_text())
     assert set(doc) == {"study", "results", "run"}
@@ -248,8 +294,14 @@ def test_cli_json_shape(result, tmp_path):
     for r in doc["results"]["fl"].values():
         assert {"n", "successes", "rate", "ci_low", "ci_high", "failures"} <= set(r)
         assert r["ci_low"] <= r["rate"] <= r["ci_high"]
-        assert set(r["failures"]) == {"gripper_strike", "elbow_strike", "non_finite", "timeout", "multi_swing",
-                                        "tail_strike"}
+        assert set(r["failures"]) == {
+            "gripper_strike",
+            "elbow_strike",
+            "non_finite",
+            "timeout",
+            "multi_swing",
+            "tail_strike",
+        }
     flat = json.dumps(doc["results"])
     assert "wall" not in flat and "chunk" not in flat and "devices" not in flat
     assert doc["results"] == json.loads(json.dumps(result.results()))  # same seed, same numbers
@@ -260,12 +312,18 @@ def test_studies_differing_only_in_numbers_share_one_compile():
     # with share_compile the runner takes the scenario's numbers as arguments: a second study of
     # another file of the same shape (another slope, gain and schedule) reuses the compile, with
     # its own numbers
-    base = jb.scenario("climb-fl").replace(config=dataclasses.replace(jb.scenario("climb-fl").config, duration=3.0,
-                                                                        target_strides=1))
-    other = base.replace(world=jb.Member(slope=0.2), controller=jb.FeedbackLinearization(lam1=4.0, lam2=6.0),
-                         oscillator=jb.oscillator(-1.7, 1.4, 3.6))
-    studies = [mc.Study(scenario=sc, n=24, seed=5, design="random", axes=(("mass", (0.2,)), ("q0", (0.05,))))
-               for sc in (base, other)]
+    base = jb.scenario("climb-fl").replace(
+        config=dataclasses.replace(jb.scenario("climb-fl").config, duration=3.0, target_strides=1)
+    )
+    other = base.replace(
+        world=jb.Member(slope=0.2),
+        controller=jb.FeedbackLinearization(lam1=4.0, lam2=6.0),
+        oscillator=jb.oscillator(-1.7, 1.4, 3.6),
+    )
+    studies = [
+        mc.Study(scenario=sc, n=24, seed=5, design="random", axes=(("mass", (0.2,)), ("q0", (0.05,))))
+        for sc in (base, other)
+    ]
     before = len(runner._RUNNERS)
     results = [mc.run_study(st, progress=False, share_compile=True) for st in studies]
     assert len(runner._RUNNERS) == before + 1

@@ -15,8 +15,9 @@ import pytest
 
 import jaxbrach as jb
 
-STUDY = jb.Study(scenario="climb-fl", n=8, seed=3, axes=(("mass", (0.25,)),), controllers=("fl",),
-                 duration=3.0, target_strides=1)
+STUDY = jb.Study(
+    scenario="climb-fl", n=8, seed=3, axes=(("mass", (0.25,)),), controllers=("fl",), duration=3.0, target_strides=1
+)
 TIMEOUT_S = 240  # a bound on the whole exchange; under a light load it takes about 20 s
 
 _HOST = f"""
@@ -62,8 +63,16 @@ def hosts():
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # one CPU device per process
     env["JAX_PLATFORMS"] = "cpu"
     port = str(_free_port())
-    procs = [subprocess.Popen([sys.executable, "-c", _HOST, str(i), port], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, env=env) for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _HOST, str(i), port],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for i in range(2)
+    ]
     yield procs
     for p in procs:
         if p.poll() is None:

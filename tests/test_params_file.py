@@ -47,8 +47,10 @@ def same(a, b) -> bool:
     """Equal pytrees: same structure, every leaf bitwise equal (nan == nan)."""
     if jax.tree.structure(a) != jax.tree.structure(b):
         return False
-    return all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
-               for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+    return all(
+        np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b))
+    )
 
 
 @pytest.fixture(scope="module")
@@ -70,14 +72,22 @@ def test_every_builtin_round_trips_to_the_same_rollout(saved):
     loaded = {name: jb.load_params(path) for name, path in saved.items()}
     for name, sc in loaded.items():
         orig = jb.scenario(name)
-        assert (sc.name, sc.summary, sc.seed_result, sc.notes) == (orig.name, orig.summary, orig.seed_result, orig.notes)
+        assert (sc.name, sc.summary, sc.seed_result, sc.notes) == (
+            orig.name,
+            orig.summary,
+            orig.seed_result,
+            orig.notes,
+        )
         assert sc.config == orig.config and sc.q0 == orig.q0 and sc.u_max == orig.u_max
         assert sc.world == orig.world and sc.provenance is None
     config = jb.SimConfig(duration=2.0)  # one compile per controller type (and body)
     grasps = 0
     for kind, tailed in [(k, t) for k in ("fl", "smc", "td") for t in (False, True)]:
-        names = [n for n in loaded if type(loaded[n].controller) is jb.CONTROLLER_TYPES[kind]
-                 and (loaded[n].robot.tail is not None) == tailed]
+        names = [
+            n
+            for n in loaded
+            if type(loaded[n].controller) is jb.CONTROLLER_TYPES[kind] and (loaded[n].robot.tail is not None) == tailed
+        ]
         if not names:
             continue
         members = [jb.scenario(n) for n in names] + [loaded[n] for n in names]
@@ -93,12 +103,17 @@ def test_every_builtin_round_trips_to_the_same_rollout(saved):
 
 def test_ladder_feedback_robot_and_provenance_round_trip(tmp_path):
     base = jb.scenario("swing-up-smc")
-    robot = dataclasses.replace(jb.paper_robot(), elbow_viscous=0.2,
-                                links=(jb.paper_robot().links[0], jb.Link(1.3, 0.035, 0.5, 0.17)))
+    robot = dataclasses.replace(
+        jb.paper_robot(), elbow_viscous=0.2, links=(jb.paper_robot().links[0], jb.Link(1.3, 0.035, 0.5, 0.17))
+    )
     feedback = jb.StrideFeedback(gain=jnp.arange(24.0).reshape(2, 3, 4) / 100, reference=jnp.ones((2, 4)))
-    sc = base.replace(oscillator=jb.oscillator([0.0, 0.1], [-4.7, -4.2], [3.0, 3.1]), feedback=feedback,
-                      world=jb.ladder(0.6, 0.05, rungs=4), robot=robot,
-                      config=dataclasses.replace(base.config, max_swings=2, smooth_limit=True))
+    sc = base.replace(
+        oscillator=jb.oscillator([0.0, 0.1], [-4.7, -4.2], [3.0, 3.1]),
+        feedback=feedback,
+        world=jb.ladder(0.6, 0.05, rungs=4),
+        robot=robot,
+        config=dataclasses.replace(base.config, max_swings=2, smooth_limit=True),
+    )
     path = tmp_path / "x.json"
     jb.save_params(path, sc, provenance={"command": "test", "objective": 0.25, "seed": 3})
     doc = json.loads(path.read_text())
@@ -122,17 +137,23 @@ def test_tail_round_trips_as_version_2_and_two_link_files_stay_version_1(tmp_pat
     jb.save_params(tmp_path / "tail.json", sc)
     doc = json.loads((tmp_path / "tail.json").read_text())
     assert doc["version"] == 2 and doc["robot"]["tail"] == {"mass": 0.6, "inertia": 0.0015, "length": 0.5, "com": 0.5}
-    assert doc["tail_controller"]["kind"] == "phase-locked" and doc["tail_u_max"] == 4.5 and doc["q0"] == [0.0, 0.0, 0.2]
+    assert (
+        doc["tail_controller"]["kind"] == "phase-locked" and doc["tail_u_max"] == 4.5 and doc["q0"] == [0.0, 0.0, 0.2]
+    )
     back = jb.load_params(tmp_path / "tail.json")
     assert same(back.params(), sc.params()) and back.q0 == sc.q0
     config = dataclasses.replace(base.config, duration=1.0)
-    assert same(jb.simulate(config, back.params(), np.array(back.q0)), jb.simulate(config, sc.params(), np.array(sc.q0)))
+    assert same(
+        jb.simulate(config, back.params(), np.array(back.q0)), jb.simulate(config, sc.params(), np.array(sc.q0))
+    )
     jb.save_params(tmp_path / "two.json", base)
     two = json.loads((tmp_path / "two.json").read_text())
     assert two["version"] == 1 and "tail_controller" not in two and "tail_u_max" not in two
     # a version-1 file with a tail field is refused, naming it
-    for field, edit in (("tail_u_max", lambda d: d.update(tail_u_max=5.0)),
-                        ("robot.tail", lambda d: d.update(robot=doc["robot"]))):
+    for field, edit in (
+        ("tail_u_max", lambda d: d.update(tail_u_max=5.0)),
+        ("robot.tail", lambda d: d.update(robot=doc["robot"])),
+    ):
         bad = copy.deepcopy(two)
         edit(bad)
         (tmp_path / "bad.json").write_text(json.dumps(bad))
@@ -153,12 +174,20 @@ def test_tail_round_trips_as_version_2_and_two_link_files_stay_version_1(tmp_pat
 def test_energy_pumping_tail_law_round_trips_and_names_a_missing_field(tmp_path):
     tail = jb.Link(mass=0.3, inertia=0.00075, length=0.5, com=0.5)
     law = jb.energy_tail_law([1.5, -0.5], [-20.0, -15.5], [0.1, 0.0], band=0.7, kp=15.0, kd=1.2)
-    sc = jb.scenario("climb-fl").replace(robot=jb.paper_robot(tail=tail), tail_controller=law, tail_u_max=5.0,
-                                         q0=(0.0, 0.0, 0.0))
+    sc = jb.scenario("climb-fl").replace(
+        robot=jb.paper_robot(tail=tail), tail_controller=law, tail_u_max=5.0, q0=(0.0, 0.0, 0.0)
+    )
     jb.save_params(tmp_path / "energy.json", sc)
     doc = json.loads((tmp_path / "energy.json").read_text())
-    assert doc["tail_controller"] == {"kind": "energy-pumping", "pump": [1.5, -0.5], "target": [-20.0, -15.5],
-                                      "offset": [0.1, 0.0], "band": 0.7, "kp": 15.0, "kd": 1.2}
+    assert doc["tail_controller"] == {
+        "kind": "energy-pumping",
+        "pump": [1.5, -0.5],
+        "target": [-20.0, -15.5],
+        "offset": [0.1, 0.0],
+        "band": 0.7,
+        "kp": 15.0,
+        "kd": 1.2,
+    }
     back = jb.load_params(tmp_path / "energy.json")
     assert type(back.tail_controller) is jb.EnergyPumpingTail and same(back.params(), sc.params())
     del doc["tail_controller"]["target"]
@@ -202,7 +231,7 @@ def _edit(doc, path, value):
 
 DELETE = object()
 REFUSED = [
-    ("colour", "red", 'colour: unknown field'),
+    ("colour", "red", "colour: unknown field"),
     ("oscillator.nu1", [1.0], "oscillator.nu1: unknown field (allowed: alpha0, nu0, omega)"),
     ("oscillator.nu0", "x", 'oscillator.nu0: expected a list of numbers, got "x"'),
     ("oscillator.omega", [3.5, "fast"], 'oscillator.omega[1]: expected a number, got "fast"'),
@@ -221,8 +250,16 @@ REFUSED = [
     ("q0", [0.1, 0.2, 0.3], "q0 has shape (3,); it must end in 2 (theta1, theta2)"),
     ("q0", [0.1, 0.2, 0.3, 0.4], "q0: expected two numbers (theta1, theta2), or three with a tail (theta3), got 4"),
     ("feedback", {"gain": [[[0.0] * 4] * 3], "reference": [[0.0] * 3]}, "feedback.reference has shape (1, 3)"),
-    ("robot", {"links": [{"mass": 3.5, "inertia": 0.09, "length": 0.5, "com": 0.4},
-                         {"mass": 1.2, "inertia": 0.03, "length": 0.5, "com": 0.6}]}, "robot.links[1].com=0.6"),
+    (
+        "robot",
+        {
+            "links": [
+                {"mass": 3.5, "inertia": 0.09, "length": 0.5, "com": 0.4},
+                {"mass": 1.2, "inertia": 0.03, "length": 0.5, "com": 0.6},
+            ]
+        },
+        "robot.links[1].com=0.6",
+    ),
 ]
 
 
@@ -240,8 +277,11 @@ def test_bad_files_are_refused_naming_the_field(saved, tmp_path, field, value, n
 
 def test_unreadable_files_are_refused(tmp_path):
     path = tmp_path / "params.json"
-    for text, needle in (('{"u_max": Infinity}', "Infinity is not JSON"), ("{", "not valid JSON"),
-                         ("[1]", "expected an object")):
+    for text, needle in (
+        ('{"u_max": Infinity}', "Infinity is not JSON"),
+        ("{", "not valid JSON"),
+        ("[1]", "expected an object"),
+    ):
         path.write_text(text)
         with pytest.raises(jb.InputError, match=needle):
             jb.load_params(path)
@@ -269,13 +309,16 @@ def test_run_params_equals_run_name_and_overrides_win(saved, tmp_path):
     assert run_json("--params", str(start)) == limited
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (("run", NAME, "--params", "x.json"), "not both"),
-    (("run",), "give a scenario NAME or --params"),
-    (("grad", "--wrt", "lam1"), "give a scenario NAME or --params"),
-    (("run", "--params", "missing.json"), "missing.json: cannot read"),
-    (("run", NAME, "--save-params", "out.txt"), "--save-params='out.txt' must end in .json"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (("run", NAME, "--params", "x.json"), "not both"),
+        (("run",), "give a scenario NAME or --params"),
+        (("grad", "--wrt", "lam1"), "give a scenario NAME or --params"),
+        (("run", "--params", "missing.json"), "missing.json: cannot read"),
+        (("run", NAME, "--save-params", "out.txt"), "--save-params='out.txt' must end in .json"),
+    ],
+)
 def test_cli_source_errors_are_one_line_exit_2(argv, needle):
     code, out, err = call(*argv)
     assert code == 2 and needle in err and err.count("\n") == 1, err
@@ -290,7 +333,10 @@ def studies(saved, tmp_path_factory):
     folder = tmp_path_factory.mktemp("mc")
     common = ["--n", "8", "--seed", "3", "--random", AXES, *SHORT, "--devices", "1", "--quiet"]
     docs = {}
-    for label, source in (("file", ["--params", str(saved[NAME])]), ("name", ["--scenario", NAME, "--controllers", "fl"])):
+    for label, source in (
+        ("file", ["--params", str(saved[NAME])]),
+        ("name", ["--scenario", NAME, "--controllers", "fl"]),
+    ):
         path = folder / f"{label}.json"
         code, _, err = call("montecarlo", *source, *common, "--json", str(path))
         assert code == 0, err
@@ -339,8 +385,12 @@ def test_parse_axes():
     assert jb.parse_axes(AXES) == (("mass", (0.05,)), ("inertia", (0.05,)), ("com", (0.05,)), ("q0", (0.016,)))
     assert jb.parse_axes("mass=0.1/0.25", "grid") == (("mass", (0.1, 0.25)),)
     assert jb.parse_axes("none") == ()
-    for spec, needle in (("mass", "must look like axis=size"), ("gravity=0.1", "unknown axis 'gravity'"),
-                         ("mass=x", "mass='x': sizes must be numbers"), ("", "at least one axis=size")):
+    for spec, needle in (
+        ("mass", "must look like axis=size"),
+        ("gravity=0.1", "unknown axis 'gravity'"),
+        ("mass=x", "mass='x': sizes must be numbers"),
+        ("", "at least one axis=size"),
+    ):
         with pytest.raises(jb.InputError, match=needle):
             jb.parse_axes(spec)
     with pytest.raises(jb.InputError, match="design='diag'"):

@@ -19,9 +19,12 @@ S, K, R, M, N = 2, 5, 7, 2, 3  # strides, torque knots, samples, motors, coordin
 @pytest.fixture(scope="module")
 def law():
     rng = np.random.default_rng(0)
-    return jb.PlanTracking(duration=jnp.asarray([1.2, 1.7]), torque=jnp.asarray(rng.normal(size=(S, K, M))),
-                           reference=jnp.asarray(rng.normal(size=(S, R, 2 * N))),
-                           gain=jnp.asarray(rng.normal(size=(S, R, M, 2 * N))))
+    return jb.PlanTracking(
+        duration=jnp.asarray([1.2, 1.7]),
+        torque=jnp.asarray(rng.normal(size=(S, K, M))),
+        reference=jnp.asarray(rng.normal(size=(S, R, 2 * N))),
+        gain=jnp.asarray(rng.normal(size=(S, R, M, 2 * N))),
+    )
 
 
 def _expected(law, q, dq, stride, clock):
@@ -49,8 +52,9 @@ def test_plan_law_is_its_formula(law, stride, clock):
     frac = min(clock / float(law.duration[k]), 1.0)
     on = jax.vmap(lambda col: jnp.interp(frac, jnp.linspace(0, 1, R), col), in_axes=1)(law.reference[k])
     turned = on[:N].at[2].add(2 * np.pi)
-    np.testing.assert_allclose(law.motor_torques(turned, on[N:], stride, clock),
-                               jb.knot_torque(law.torque[k], frac), atol=1e-12)
+    np.testing.assert_allclose(
+        law.motor_torques(turned, on[N:], stride, clock), jb.knot_torque(law.torque[k], frac), atol=1e-12
+    )
 
 
 def test_plan_law_checks_its_shapes_and_the_robot(law):
@@ -61,18 +65,21 @@ def test_plan_law_checks_its_shapes_and_the_robot(law):
     with pytest.raises(jb.InputError, match=r"gain of shape \(S, 7, 2, 6\)"):
         dataclasses.replace(law, gain=law.gain[:, :, :1]).validate("controller")
     with pytest.raises(jb.InputError, match="controller.duration"):
-        jb.simulate(sc.config, sc.replace(controller=dataclasses.replace(law, duration=-law.duration)).params(),
-                    jnp.zeros(3))
+        jb.simulate(
+            sc.config, sc.replace(controller=dataclasses.replace(law, duration=-law.duration)).params(), jnp.zeros(3)
+        )
     with pytest.raises(jb.InputError, match="this robot has 1 motor"):  # a tailed plan on the two-link robot
         jb.simulate(sc.config, sc.replace(robot=jb.paper_robot()).params(), jnp.zeros(2))
     with pytest.raises(jb.InputError, match="drives the tail motor itself"):
-        jb.simulate(sc.config, sc.replace(tail_controller=jb.scenario("climb-tail-fl").tail_controller).params(),
-                    jnp.zeros(3))
+        jb.simulate(
+            sc.config, sc.replace(tail_controller=jb.scenario("climb-tail-fl").tail_controller).params(), jnp.zeros(3)
+        )
 
 
 def test_plan_law_round_trips_its_parameter_file(law, tmp_path):
-    sc = jb.scenario("climb-tail-fl").replace(controller=law, tail_controller=None,
-                                               robot=jb.paper_robot(tail=jb.Link(1.0, 0.0025, 0.5, 0.5)))
+    sc = jb.scenario("climb-tail-fl").replace(
+        controller=law, tail_controller=None, robot=jb.paper_robot(tail=jb.Link(1.0, 0.0025, 0.5, 0.5))
+    )
     path = str(tmp_path / "plan.json")
     jb.save_params(path, sc)
     back = jb.load_params(path)
@@ -91,7 +98,9 @@ def test_riccati_gains_are_the_batch_least_squares_optimum():
     q = np.diag(rng.uniform(0.5, 2.0, d))
     r = np.diag(rng.uniform(0.5, 2.0, m))
     qf = 5.0 * q
-    gains, start_cost = _track.lqr_gains(jnp.asarray(a), jnp.asarray(b), jnp.asarray(q), jnp.asarray(r), jnp.asarray(qf))
+    gains, start_cost = _track.lqr_gains(
+        jnp.asarray(a), jnp.asarray(b), jnp.asarray(q), jnp.asarray(r), jnp.asarray(qf)
+    )
     gains = np.asarray(gains)
     # x_i = Phi_i x_0 + sum_j Gamma_ij u_j
     phi = [np.eye(d)]
@@ -99,7 +108,7 @@ def test_riccati_gains_are_the_batch_least_squares_optimum():
     for i in range(steps):
         phi.append(a[i] @ phi[-1])
         g = a[i] @ gamma[-1]
-        g[:, i * m:(i + 1) * m] += b[i]
+        g[:, i * m : (i + 1) * m] += b[i]
         gamma.append(g)
     weights = [q] * steps + [qf]
     hessian = np.kron(np.eye(steps), r) + sum(gm.T @ w @ gm for gm, w in zip(gamma, weights))
@@ -119,8 +128,9 @@ def test_saltation_is_the_grasp_linearised_with_its_time():
     back (at the next stride's first torque) to the planned grasp time; the difference from the
     planned post-impact state over ``eps`` is ``Xi dx``. Tailed body, slope 0.6 rad."""
     robot = jb.paper_robot(tail=jb.Link(1.0, 0.0025, 0.5, 0.5))
-    problem = bd.Problem(robot=robot, q0=jnp.zeros(3), u_max=jnp.asarray([5.0, 5.0]), strides=2, knots=3,
-                         segments=1, steps=4)
+    problem = bd.Problem(
+        robot=robot, q0=jnp.zeros(3), u_max=jnp.asarray([5.0, 5.0]), strides=2, knots=3, segments=1, steps=4
+    )
     rng = np.random.default_rng(2)
     u = rng.uniform(-3, 3, size=(2, 3, 2))
     z = bd.pack(bd.Plan(jnp.asarray(u), jnp.zeros(2), jnp.zeros((1, 6))))
@@ -152,13 +162,19 @@ def test_saltation_is_the_grasp_linearised_with_its_time():
         t = 0.0
         for _ in range(6):  # Newton on the guard (its level through the planned state)
             y = flow(c, before, x, t)
-            t = t - (height(y) - height(end)) / (jax.grad(height)(y) @ jnp.concatenate(
-                [y[3:], body.acceleration(body.terms(c, y[:3], y[3:]), before)]))
+            t = t - (height(y) - height(end)) / (
+                jax.grad(height)(y) @ jnp.concatenate([y[3:], body.acceleration(body.terms(c, y[:3], y[3:]), before)])
+            )
         post = jnp.concatenate(body.impact(c, c_next, *jnp.split(flow(c, before, x, t), 2)))
         return flow(c_next, after, post, -t)
 
-    assert float(jax.grad(height)(end) @ jnp.concatenate(
-        [end[3:], body.acceleration(body.terms(c, end[:3], end[3:]), before)])) > 0.1  # a rising gripper
+    assert (
+        float(
+            jax.grad(height)(end)
+            @ jnp.concatenate([end[3:], body.acceleration(body.terms(c, end[:3], end[3:]), before)])
+        )
+        > 0.1
+    )  # a rising gripper
     xi = _track.saltation(problem, z, 0, 0.6, end)
     eps = 1e-6
     for i in range(6):

@@ -126,9 +126,16 @@ def test_unregistered_or_malformed_kinds_are_refused_by_name():
     with pytest.raises(jb.InputError, match="missing: margin"):
         jb.register_world(dataclasses.make_dataclass("Half", [], namespace={"kind": "half", "guard": Unnamed.guard}))
     with pytest.raises(jb.InputError, match="kind 'member' is taken by Member"):
-        jb.register_world(dataclasses.make_dataclass(
-            "Other", [], namespace={"kind": "member", **{m: Unnamed.guard for m in (
-                "guard", "margin", "strike", "first_handhold", "validate", "sketch")}}))
+        jb.register_world(
+            dataclasses.make_dataclass(
+                "Other",
+                [],
+                namespace={
+                    "kind": "member",
+                    **{m: Unnamed.guard for m in ("guard", "margin", "strike", "first_handhold", "validate", "sketch")},
+                },
+            )
+        )
     with pytest.raises(jb.InputError, match="controller must be one of .*not Stranger"):
         SC.replace(controller=Stranger()).validate()
     with pytest.raises(jb.InputError, match="not Stranger"):

@@ -18,8 +18,8 @@ from conftest import two_device_process
 import jaxbrach as jb
 from jaxbrach.cli import main
 from jaxbrach.studies import montecarlo as mc  # the study's draw stream and runner cache, tested stage by stage
-from jaxbrach.studies.montecarlo import runner  # its compile step, replaced by a sentinel
 from jaxbrach.studies import robustness as rb  # its level grid and scoring, tested alone
+from jaxbrach.studies.montecarlo import runner  # its compile step, replaced by a sentinel
 
 SIZES = dict(seed=3, repeats=2, perturbation_runs=3, levels=2, duration=3.0, target_strides=1)
 
@@ -48,7 +48,7 @@ def test_json_shape_and_scores_follow_the_level_counts(doc):
     json.dumps(doc)  # JSON-ready
     assert set(doc["scores"]) == {"fl", "td"}
     assert doc["run"]["rollouts"] == 24 + 2 * 2 + 2 * 2 + 2 + 2 + 3
-    for kind, card in doc["scores"].items():
+    for card in doc["scores"].values():
         crit = card["criteria"]
         assert list(crit) == list(jb.CRITERIA)
         for name, c in crit.items():
@@ -96,7 +96,8 @@ def test_leaderboard_and_figure(doc, tmp_path):
     table = rb.leaderboard(doc).splitlines()
     assert table[0].startswith("| controller | model |") and table[0].endswith("| total |")
     assert [row.split("|")[1].strip() for row in table[2:]] == sorted(
-        doc["scores"], key=lambda k: -doc["scores"][k]["total"])
+        doc["scores"], key=lambda k: -doc["scores"][k]["total"]
+    )
     path = jb.robustness_figure(doc, str(tmp_path / "card.png"))
     assert os.path.getsize(path) > 1000
 
@@ -109,8 +110,14 @@ def _short(duration=1.0):
 def test_actuator_with_gain_one_is_the_ideal_sampled_data_actuator():
     config, sc = _short()
     key = jax.random.PRNGKey(1)
-    runs = {k: jb.simulate(config, dataclasses.replace(sc.params(), disturbance=jb.Disturbance(
-        key, dq_std=0.05, tau_std=0.1, response=k)), jnp.asarray(sc.q0)) for k in (None, 1.0, 0.5)}
+    runs = {
+        k: jb.simulate(
+            config,
+            dataclasses.replace(sc.params(), disturbance=jb.Disturbance(key, dq_std=0.05, tau_std=0.1, response=k)),
+            jnp.asarray(sc.q0),
+        )
+        for k in (None, 1.0, 0.5)
+    }
     for a, b in zip(runs[None], runs[1.0]):
         if a is not None:
             np.testing.assert_array_equal(a, b)
@@ -151,9 +158,13 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
         raise AssertionError("compiled before validating")
 
     monkeypatch.setattr(runner, "_runner", no_compile)
-    for change, text in ((dict(criteria=("model", "wind")), "wind"), (dict(repeats=0), "repeats=0"),
-                         (dict(perturbation_runs=-1), "perturbation_runs=-1"), (dict(levels=1), "levels=1"),
-                         (dict(duration=2.0), "horizon of at least")):
+    for change, text in (
+        (dict(criteria=("model", "wind")), "wind"),
+        (dict(repeats=0), "repeats=0"),
+        (dict(perturbation_runs=-1), "perturbation_runs=-1"),
+        (dict(levels=1), "levels=1"),
+        (dict(duration=2.0), "horizon of at least"),
+    ):
         with pytest.raises(jb.InputError, match=text):
             jb.robustness("climb-fl", **{**SIZES, **change})
     with pytest.raises(jb.InputError, match="response=1.5"):
@@ -162,8 +173,11 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
         mc.validate_study(mc.Study(axes=(("com0", (0.25,)),)))
     with pytest.raises(jb.InputError, match="response=2.5"):
         config, sc = _short()
-        jb.simulate(config, dataclasses.replace(sc.params(), disturbance=jb.Disturbance(
-            jax.random.PRNGKey(0), response=2.5)), jnp.asarray(sc.q0))
+        jb.simulate(
+            config,
+            dataclasses.replace(sc.params(), disturbance=jb.Disturbance(jax.random.PRNGKey(0), response=2.5)),
+            jnp.asarray(sc.q0),
+        )
     missing = str(tmp_path / "none.json")
     assert main(["robustness", "--params", missing]) == 2
     assert main(["robustness", "--repeats", "0"]) == 2

@@ -88,13 +88,15 @@ def _varied_params():
     out = []
     for k in range(8):
         p = SWING.params()
-        out.append(dataclasses.replace(
-            p,
-            world=jb.Member(slope=slopes[k]),
-            controller=jb.FeedbackLinearization(4.0 + 0.3 * k, 6.0 - 0.4 * k),
-            oscillator=jb.oscillator(math.pi / 2 - 0.05 * k, 0.1 * k, 3.0),
-            u_max=[np.inf, 4.0, 5.0, 6.0, np.inf, 8.0, 4.5, 7.0][k],
-        ))
+        out.append(
+            dataclasses.replace(
+                p,
+                world=jb.Member(slope=slopes[k]),
+                controller=jb.FeedbackLinearization(4.0 + 0.3 * k, 6.0 - 0.4 * k),
+                oscillator=jb.oscillator(math.pi / 2 - 0.05 * k, 0.1 * k, 3.0),
+                u_max=[np.inf, 4.0, 5.0, 6.0, np.inf, 8.0, 4.5, 7.0][k],
+            )
+        )
     return stack(out)
 
 
@@ -110,8 +112,9 @@ def batch_runs():
         varied=varied,
         # blocks of 3: two full blocks and a padded one
         blocked=jax.jit(lambda q, dq: jb.rollout_batch(SWING_CONFIG, params, q, dq, block=3))(Q0_BATCH, DQ0_BATCH),
-        params_blocked=jax.jit(lambda p: jb.rollout_batch(SWING_CONFIG, p, np.zeros((8, 2)), params_batched=True,
-                                                          block=3))(varied),
+        params_blocked=jax.jit(
+            lambda p: jb.rollout_batch(SWING_CONFIG, p, np.zeros((8, 2)), params_batched=True, block=3)
+        )(varied),
     )
 
 
@@ -153,8 +156,7 @@ def test_params_batch_equals_one_by_one(batch_runs):
 def swing_by_dt():
     """The swing-up's grasp at dt = 2, 1, 0.5 ms, and in step_end mode at 1 ms."""
     params = strong(SWING.params())
-    out = {dt: jb.simulate(dataclasses.replace(SWING_CONFIG, dt=dt), params, np.zeros(2))
-           for dt in (2e-3, 1e-3, 5e-4)}
+    out = {dt: jb.simulate(dataclasses.replace(SWING_CONFIG, dt=dt), params, np.zeros(2)) for dt in (2e-3, 1e-3, 5e-4)}
     out["step_end"] = jb.simulate(dataclasses.replace(SWING_CONFIG, event="step_end"), params, np.zeros(2))
     return out
 
@@ -203,8 +205,7 @@ def traces(failures):
     """The swing-up traced every 10 steps (alone) and every 50 (inside the failure batch)."""
     config = dataclasses.replace(SWING_CONFIG, output="trace", decimate=10)
     nominal = len(FAILURE_CASES) - 1
-    return {10: to_numpy(jb.simulate(config, strong(SWING.params()), np.zeros(2))),
-            50: index(failures, nominal)}
+    return {10: to_numpy(jb.simulate(config, strong(SWING.params()), np.zeros(2))), 50: index(failures, nominal)}
 
 
 def test_trace_shapes_and_times(traces):
@@ -234,8 +235,9 @@ def test_trace_decimation_samples_the_same_trajectory(traces):
     fine, coarse = traces[10][1], traces[50][1]
     # coarse sample j is at step 50 (j + 1), fine sample 5 j + 4 at step 10 (5 j + 5)
     for field in ("t", "q", "dq", "theta", "alpha", "tau", "status"):
-        np.testing.assert_allclose(getattr(coarse, field), getattr(fine, field)[4::5], rtol=1e-12,
-                                   atol=1e-12, err_msg=field)
+        np.testing.assert_allclose(
+            getattr(coarse, field), getattr(fine, field)[4::5], rtol=1e-12, atol=1e-12, err_msg=field
+        )
     assert_same(traces[10][0], traces[50][0])
 
 
@@ -298,11 +300,17 @@ FAILURE_CASES = [
 
 @pytest.fixture(scope="module")
 def failures():
-    params = stack([
-        dataclasses.replace(SWING.params(), world=world, controller=jb.FeedbackLinearization(gain, gain),
-                            oscillator=jb.oscillator(alpha0, 0.0, 3.0))
-        for _, _, world, gain, alpha0 in FAILURE_CASES
-    ])
+    params = stack(
+        [
+            dataclasses.replace(
+                SWING.params(),
+                world=world,
+                controller=jb.FeedbackLinearization(gain, gain),
+                oscillator=jb.oscillator(alpha0, 0.0, 3.0),
+            )
+            for _, _, world, gain, alpha0 in FAILURE_CASES
+        ]
+    )
     q0 = np.array([case[1] for case in FAILURE_CASES])
     config = dataclasses.replace(SWING_CONFIG, output="trace", decimate=50)
     summary, trace = jb.simulate(config, params, q0, params_batched=True)
@@ -345,9 +353,11 @@ def test_failed_rollouts_freeze(failures):
     for i in range(4):  # the four that fail before the horizon (trace leaves: batch, time, ...)
         after = trace.status[i] == 2
         assert after.any()
-        assert np.all(after[np.argmax(after):])  # once failed, always failed
+        assert np.all(after[np.argmax(after) :])  # once failed, always failed
         np.testing.assert_array_equal(trace.q[i][after], np.broadcast_to(summary.final_q[i], trace.q[i][after].shape))
-        np.testing.assert_array_equal(trace.dq[i][after], np.broadcast_to(summary.final_dq[i], trace.dq[i][after].shape))
+        np.testing.assert_array_equal(
+            trace.dq[i][after], np.broadcast_to(summary.final_dq[i], trace.dq[i][after].shape)
+        )
         np.testing.assert_allclose(trace.t[i][after], summary.end_time[i] - DT, atol=1e-12)  # last good state
     assert np.all(trace.status[4] == 0)  # the timeout runs to the horizon
 
@@ -357,8 +367,12 @@ def test_failed_rollouts_freeze(failures):
 
 def test_ladder_grasps_within_the_capture_radius_of_the_next_rung():
     spacings = (0.6, 0.65)  # the swing-up's gripper passes 0.6 m out, not 0.65 m
-    params = stack([dataclasses.replace(SWING.params(), world=jb.ladder(spacing, rungs=3, capture_radius=0.03))
-                    for spacing in spacings])
+    params = stack(
+        [
+            dataclasses.replace(SWING.params(), world=jb.ladder(spacing, rungs=3, capture_radius=0.03))
+            for spacing in spacings
+        ]
+    )
     s = to_numpy(jb.simulate(SWING_CONFIG, params, np.zeros((2, 2)), params_batched=True))
     assert s.strides.tolist() == [1, 0]
     gap = np.linalg.norm(s.grasp_points[0, 0] - np.array([0.6, 0.0]))
@@ -416,8 +430,10 @@ def test_relabel_and_physical_swaps_differ(climbs):
         assert not np.allclose(relabel.final_q, physical.final_q, atol=1e-3)
     # then keeping the start's link parameters on every swing changes the climb
     physical, relabel = climbs["f64"][3.5], climbs["relabel"][3.5]
-    assert int(relabel.strides) != int(physical.strides) or np.nanmax(
-        np.abs(relabel.grasp_times - physical.grasp_times)) > 1e-3
+    assert (
+        int(relabel.strides) != int(physical.strides)
+        or np.nanmax(np.abs(relabel.grasp_times - physical.grasp_times)) > 1e-3
+    )
 
 
 def test_arrest_impact_stops_the_robot(climbs):
@@ -490,9 +506,18 @@ def test_sensing_delay_of_the_buffers_full_length_acts():
     delays = jnp.array([3, 0], jnp.int32)
     keys = jnp.stack([jax.random.PRNGKey(0)] * 2)
     batch = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * 2), sc.params())
-    batch = dataclasses.replace(batch, disturbance=jb.Disturbance(
-        key=keys, q_std=jnp.zeros(2), dq_std=jnp.zeros(2), tau_std=jnp.zeros(2), delay_steps=delays,
-        impulse_time=jnp.full(2, jnp.inf), impulse_dq=jnp.zeros((2, 2))))
+    batch = dataclasses.replace(
+        batch,
+        disturbance=jb.Disturbance(
+            key=keys,
+            q_std=jnp.zeros(2),
+            dq_std=jnp.zeros(2),
+            tau_std=jnp.zeros(2),
+            delay_steps=delays,
+            impulse_time=jnp.full(2, jnp.inf),
+            impulse_dq=jnp.zeros((2, 2)),
+        ),
+    )
     q0 = jnp.zeros((2, 2))
     short = dataclasses.replace(sc.config, duration=0.3, max_delay_steps=3)
     roomy = dataclasses.replace(short, max_delay_steps=10)
@@ -522,7 +547,7 @@ def _stride_rates(summary, trace, i):
     pre-impact rate at the grasp time, extrapolated by the parabola through the last three step
     ends (error O(dt^3), below 1e-5 rad/s here)."""
     rate = trace.dq[:, 0] + 0.5 * trace.dq[:, 1]
-    rows = np.flatnonzero((trace.stride == i) & (trace.status == 0))[(1 if i else 0):]
+    rows = np.flatnonzero((trace.stride == i) & (trace.status == 0))[(1 if i else 0) :]
     t, r = trace.t[rows], rate[rows]
     if i < int(summary.strides):
         t_hit = float(summary.grasp_times[i])
@@ -532,8 +557,7 @@ def _stride_rates(summary, trace, i):
 
 def _offline_swings(summary, trace):
     """Forward swings of each stride made, counted offline (see ``_stride_rates``)."""
-    return [_forward_swings(_stride_rates(summary, trace, i)[1], SWING_RATE)[0]
-            for i in range(int(summary.strides))]
+    return [_forward_swings(_stride_rates(summary, trace, i)[1], SWING_RATE)[0] for i in range(int(summary.strides))]
 
 
 @pytest.mark.slow
@@ -561,11 +585,21 @@ def test_swings_counted_per_stride_and_limited():
 # a tuned climb-fl command once reported "swings": [1, 1, 1, 2, 1] with success
 # under --max-swings=1. Its fourth stride grasps at the turn-around of a back-swing, so the
 # gripper's rate at the grasp is within a few hundredths of a rad/s of SWING_RATE.
-TUNED = ["climb-fl", "--slope=0.4", "--umax=5", "--strides=5", "--duration=10", "--dt=0.004", "--q0=0,0",
-         "--max-swings=1", "--lam1=3.6928706", "--lam2=15.544486",
-         "--alpha0=-1.7492629,-2.8286219,2.6265843,-0.7701092,-0.7880502",
-         "--nu0=-3.7597494,6.68289,5.2760277,-6.1387167,-5.3079515",
-         "--omega=2.1603262,1.5555804,1.7231138,4.0236006,2.0765738"]
+TUNED = [
+    "climb-fl",
+    "--slope=0.4",
+    "--umax=5",
+    "--strides=5",
+    "--duration=10",
+    "--dt=0.004",
+    "--q0=0,0",
+    "--max-swings=1",
+    "--lam1=3.6928706",
+    "--lam2=15.544486",
+    "--alpha0=-1.7492629,-2.8286219,2.6265843,-0.7701092,-0.7880502",
+    "--nu0=-3.7597494,6.68289,5.2760277,-6.1387167,-5.3079515",
+    "--omega=2.1603262,1.5555804,1.7231138,4.0236006,2.0765738",
+]
 
 
 def _tuned():
@@ -602,7 +636,7 @@ def test_swing_rule_at_a_grasp_across_step_sizes(dt):
     summary, trace = to_numpy(jb.simulate(config, params, q0))
     free, free_trace = to_numpy(jb.simulate(dataclasses.replace(config, max_swings=None), params, q0))
     for s, tr in ((summary, trace), (free, free_trace)):
-        np.testing.assert_array_equal(s.swings[:int(s.strides)], _offline_swings(s, tr))
+        np.testing.assert_array_equal(s.swings[: int(s.strides)], _offline_swings(s, tr))
     if bool(summary.success):
         assert np.all(summary.swings <= 1)
         assert_same(summary, free)  # the limit never bit

@@ -28,8 +28,7 @@ def to_numpy(tree):
 
 
 def run_batch(config, params_list, q0_list):
-    return to_numpy(jb.simulate(config, stack(params_list), np.array(q0_list, dtype=float),
-                                params_batched=True))
+    return to_numpy(jb.simulate(config, stack(params_list), np.array(q0_list, dtype=float), params_batched=True))
 
 
 def in_window(value, centre, fraction):
@@ -94,8 +93,9 @@ def omega_variants(name, impact):  # climb-smc here; climb-fl's twin is conftest
     params = []
     for omega in OMEGAS:
         osc = sc.oscillator
-        params.append(dataclasses.replace(sc.params(), oscillator=dataclasses.replace(
-            osc, omega=jnp.full_like(osc.omega, omega))))
+        params.append(
+            dataclasses.replace(sc.params(), oscillator=dataclasses.replace(osc, omega=jnp.full_like(osc.omega, omega)))
+        )
     return run_batch(config, params, [sc.q0] * len(OMEGAS))
 
 

@@ -26,7 +26,9 @@ def test_integrate_is_one_rk4_step_of_forward_dynamics():
     # a model-free law with a negligible gain: the torque is ~0, so the step is RK4 of the passive plant
     robot = jb.paper_robot(tail=jb.Link(0.6, 0.0015, 0.5, 0.5))
     for rb, q0 in ((jb.paper_robot(), [0.3, -0.4]), (robot, [0.3, -0.4, 0.2])):
-        params = dataclasses.replace(PARAMS, robot=rb, controller=jb.SlidingMode(lam1=1.0, k0=1e-300, c2=1e-300, eps=1.0))
+        params = dataclasses.replace(
+            PARAMS, robot=rb, controller=jb.SlidingMode(lam1=1.0, k0=1e-300, c2=1e-300, eps=1.0)
+        )
         s = ro.initial_state(CONFIG, params, jnp.asarray(q0, float), jnp.asarray(np.linspace(0.5, -0.5, len(q0))))
         it = ro.integrate(CONFIG, params, s, ro._chain(rb, s.support, CONFIG))
 
@@ -46,8 +48,15 @@ def test_integrate_is_one_rk4_step_of_forward_dynamics():
 
 def _integrated(q1, dq1):
     zero = jnp.zeros(2)
-    return ro.Integrated(h=jnp.asarray(CONFIG.dt), y0=(zero, zero), ks=((zero, zero),) * 4, taus=(jnp.zeros(()),) * 4,
-                         q1=jnp.asarray(q1, float), dq1=jnp.asarray(dq1, float), history=jnp.zeros((0, 4)))
+    return ro.Integrated(
+        h=jnp.asarray(CONFIG.dt),
+        y0=(zero, zero),
+        ks=((zero, zero),) * 4,
+        taus=(jnp.zeros(()),) * 4,
+        q1=jnp.asarray(q1, float),
+        dq1=jnp.asarray(dq1, float),
+        history=jnp.zeros((0, 4)),
+    )
 
 
 def test_detect_grasps_a_gripper_arriving_from_below():
@@ -65,17 +74,35 @@ def test_detect_grasps_a_gripper_arriving_from_below():
 
 
 def _detected(**changes):
-    base = dict(g0=jnp.asarray(-0.1), g1=jnp.asarray(-0.1), dg0=jnp.asarray(0.0), dg1=jnp.asarray(0.0),
-                valid=jnp.asarray(True), strikes=(jnp.asarray(False), jnp.asarray(False), ()), margin=jnp.asarray(-0.1),
-                running=jnp.asarray(True), finite=jnp.asarray(True), peak_frac=jnp.asarray(1.0),
-                guard_peak=jnp.asarray(-jnp.inf), graze=jnp.asarray(False), grasp=jnp.asarray(False))
+    base = dict(
+        g0=jnp.asarray(-0.1),
+        g1=jnp.asarray(-0.1),
+        dg0=jnp.asarray(0.0),
+        dg1=jnp.asarray(0.0),
+        valid=jnp.asarray(True),
+        strikes=(jnp.asarray(False), jnp.asarray(False), ()),
+        margin=jnp.asarray(-0.1),
+        running=jnp.asarray(True),
+        finite=jnp.asarray(True),
+        peak_frac=jnp.asarray(1.0),
+        guard_peak=jnp.asarray(-jnp.inf),
+        graze=jnp.asarray(False),
+        grasp=jnp.asarray(False),
+    )
     return ro.Detected(**(base | changes))
 
 
 def _reset_values(rate_hit=0.0):
-    return ro.Reset(frac=jnp.asarray(0.5), t_hit=jnp.asarray(0.0105), grip_hit=jnp.array([0.8, 0.0]),
-                    q_post=jnp.array([1.0, -1.0]), dq_post=jnp.array([0.5, -0.5]), setting_post=stride_setting(PARAMS.oscillator, 1), guard_post=jnp.array([-0.2, 0.0]),
-                    rate_hit=jnp.asarray(rate_hit))
+    return ro.Reset(
+        frac=jnp.asarray(0.5),
+        t_hit=jnp.asarray(0.0105),
+        grip_hit=jnp.array([0.8, 0.0]),
+        q_post=jnp.array([1.0, -1.0]),
+        dq_post=jnp.array([0.5, -0.5]),
+        setting_post=stride_setting(PARAMS.oscillator, 1),
+        guard_post=jnp.array([-0.2, 0.0]),
+        rate_hit=jnp.asarray(rate_hit),
+    )
 
 
 def test_account_strike_severity_and_the_single_swing_rule():
@@ -83,14 +110,25 @@ def test_account_strike_severity_and_the_single_swing_rule():
     it = _integrated([0.1, 0.2], [0.0, 0.0])
     acc = ro.account(CONFIG, s, it, _detected(strikes=(jnp.asarray(True), jnp.asarray(True), ())), _reset_values())
     assert bool(acc.failed) and int(acc.failure) == ro.ELBOW_STRIKE  # the more severe of the two strikes
-    acc = ro.account(CONFIG, s, it, _detected(finite=jnp.asarray(False), strikes=(jnp.asarray(True), jnp.asarray(False), ())), _reset_values())
+    acc = ro.account(
+        CONFIG,
+        s,
+        it,
+        _detected(finite=jnp.asarray(False), strikes=(jnp.asarray(True), jnp.asarray(False), ())),
+        _reset_values(),
+    )
     assert int(acc.failure) == ro.NON_FINITE
     # a grasp reached while a second forward swing begins is refused as multi_swing
     second = s._replace(swings=jnp.asarray(1, jnp.int32), forward=jnp.asarray(False))
     acc = ro.account(CONFIG, second, it, _detected(grasp=jnp.asarray(True)), _reset_values(rate_hit=1.0))
     assert not bool(acc.grasp) and bool(acc.failed) and int(acc.failure) == ro.MULTI_SWING and int(acc.swings) == 2
-    acc = ro.account(CONFIG, s._replace(swings=jnp.asarray(1, jnp.int32), forward=jnp.asarray(True)), it,
-                     _detected(grasp=jnp.asarray(True)), _reset_values(rate_hit=1.0))
+    acc = ro.account(
+        CONFIG,
+        s._replace(swings=jnp.asarray(1, jnp.int32), forward=jnp.asarray(True)),
+        it,
+        _detected(grasp=jnp.asarray(True)),
+        _reset_values(rate_hit=1.0),
+    )
     assert bool(acc.grasp) and not bool(acc.failed)  # still the first forward swing: the grasp stands
 
 

@@ -43,6 +43,7 @@ def _bodies(robot, q, support):
 def _motion(robot, support, q, dq):
     """Masses, inertias, centre-of-mass positions and velocities and absolute angular rates of the
     three bodies (velocities by ``jax.jvp`` of the positions)."""
+
     def geometry(qq):
         b = _bodies(robot, qq, support)
         return jnp.stack([x[2] for x in b]), jnp.stack([x[3] for x in b])
@@ -63,9 +64,13 @@ def _friction(robot, dq):
     def joint(b, c, v):
         return b * v + c * jnp.tanh(v / robot.coulomb_scale)
 
-    return jnp.stack([joint(robot.wrist_viscous, robot.wrist_coulomb, dq[0]),
-                      joint(robot.elbow_viscous, robot.elbow_coulomb, dq[1]),
-                      joint(robot.tail_viscous, robot.tail_coulomb, dq[2])])
+    return jnp.stack(
+        [
+            joint(robot.wrist_viscous, robot.wrist_coulomb, dq[0]),
+            joint(robot.elbow_viscous, robot.elbow_coulomb, dq[1]),
+            joint(robot.tail_viscous, robot.tail_coulomb, dq[2]),
+        ]
+    )
 
 
 def _reference_accel(robot, support, q, dq, tau):
@@ -93,7 +98,12 @@ def test_forward_dynamics_matches_lagrangian(support, tail):
     @jax.vmap
     def both(q, dq, tau):
         want, mass = _reference_accel(robot, support, q, dq, tau)
-        return want, mass, jb.forward_dynamics(robot, q, dq, tau, support=support), jb.mass_matrix(robot, q, support=support)
+        return (
+            want,
+            mass,
+            jb.forward_dynamics(robot, q, dq, tau, support=support),
+            jb.mass_matrix(robot, q, support=support),
+        )
 
     want, mass, got, got_mass = both(*_states(50, 7 + support))
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
@@ -132,8 +142,11 @@ def test_tail_observation_against_the_bodies(support):
         c = jb.tail_chain(robot, support)
         obs = jb.Tailed.tail_observation(c, jb.Tailed.terms(c, q, dq), q, dq)
         masses, inertias, pos, vel, rate = _motion(robot, support, q, dq)
-        energy = (0.5 * jnp.sum(masses * jnp.sum(vel**2, axis=1)) + 0.5 * jnp.sum(inertias * rate**2)
-                  + robot.gravity * jnp.sum(masses * pos[:, 1]))
+        energy = (
+            0.5 * jnp.sum(masses * jnp.sum(vel**2, axis=1))
+            + 0.5 * jnp.sum(inertias * rate**2)
+            + robot.gravity * jnp.sum(masses * pos[:, 1])
+        )
         return obs, energy, _bodies(robot, q, support)[2][3], rate[2]
 
     q, dq, _ = _states(30, 11 + support)
@@ -158,10 +171,13 @@ def test_massless_tail_leaves_the_two_link_accelerations(support):
     # does not accelerate, so theta1, theta2 move as the two-link robot's (an inertia-free tail
     # would leave theta3 undetermined: M is singular there)
     two = jb.paper_robot()
-    tailed = dataclasses.replace(two, tail=jb.Link(mass=0.0, inertia=0.02, length=0.4, com=0.2),
-                                 tail_viscous=0.0, tail_coulomb=0.0)
+    tailed = dataclasses.replace(
+        two, tail=jb.Link(mass=0.0, inertia=0.02, length=0.4, com=0.2), tail_viscous=0.0, tail_coulomb=0.0
+    )
     q, dq, tau = _states(30, 11 + support)
-    got = jax.vmap(lambda a, b, t: jb.forward_dynamics(tailed, a, b, jnp.stack([t[0], 0.0]), support=support))(q, dq, tau)
+    got = jax.vmap(lambda a, b, t: jb.forward_dynamics(tailed, a, b, jnp.stack([t[0], 0.0]), support=support))(
+        q, dq, tau
+    )
     want = jax.vmap(lambda a, b, t: jb.forward_dynamics(two, a[:2], b[:2], t[0], support=support))(q, dq, tau)
     np.testing.assert_allclose(got[:, :2], want, rtol=1e-11, atol=1e-11)
     phi3 = got[:, 0] + (got[:, 1] if support == 1 else 0.0) + got[:, 2]  # the tail's absolute acceleration
@@ -208,7 +224,9 @@ def test_plastic_impact_conserves_momentum_about_the_new_handhold(support):
         before = _momentum_about(robot, support, q, dq, grip)
         after = _momentum_about(robot, 1 - support, q_new, dq_new, jnp.zeros(2))
         # the same bodies in the new labelling, seen from the new handhold
-        moved = jnp.stack([x[2] for x in _bodies(robot, q, support)])[jnp.array([1, 0, 2])] - grip  # holding <-> swinging
+        moved = (
+            jnp.stack([x[2] for x in _bodies(robot, q, support)])[jnp.array([1, 0, 2])] - grip
+        )  # holding <-> swinging
         relabelled = jnp.stack([x[2] for x in _bodies(robot, q_new, 1 - support)])
         return before, after, jnp.max(jnp.abs(moved - relabelled))
 
@@ -223,8 +241,12 @@ def test_impact_with_a_massless_tail_is_the_two_link_impact():
     tailed = dataclasses.replace(two, tail=jb.Link(mass=0.0, inertia=0.02, length=0.4, com=0.2))
     q, dq, _ = _states(20, 31)
     for support in (0, 1):
-        got_q, got_dq = jax.vmap(lambda a, b: tail_impact(jb.tail_chain(tailed, support), jb.tail_chain(tailed, 1 - support), a, b))(q, dq)
-        want_q, want_dq = jax.vmap(lambda a, b: jb.plastic_impact(jb.chain(two, support), jb.chain(two, 1 - support), a[:2], b[:2]))(q, dq)
+        got_q, got_dq = jax.vmap(
+            lambda a, b: tail_impact(jb.tail_chain(tailed, support), jb.tail_chain(tailed, 1 - support), a, b)
+        )(q, dq)
+        want_q, want_dq = jax.vmap(
+            lambda a, b: jb.plastic_impact(jb.chain(two, support), jb.chain(two, 1 - support), a[:2], b[:2])
+        )(q, dq)
         np.testing.assert_allclose(got_q[:, :2], want_q, atol=1e-12)
         np.testing.assert_allclose(got_dq[:, :2], want_dq, rtol=1e-10, atol=1e-10)
         np.testing.assert_allclose(got_q[:, 2], q[:, 2])  # theta3 is relative to physical link 0

@@ -108,13 +108,17 @@ def test_tailed_inputs_validated_before_compiling():
     with pytest.raises(jb.InputError, match="tail_controller is set but robot.tail is None"):
         jb.simulate(sc.config, dataclasses.replace(sc.params(), tail_controller=LAW), np.zeros(2))
     with pytest.raises(jb.InputError, match="tail_controller.kp=-1"):
-        jb.simulate(sc.config, dataclasses.replace(params, tail_controller=dataclasses.replace(LAW, kp=-1.0)), np.zeros(3))
+        jb.simulate(
+            sc.config, dataclasses.replace(params, tail_controller=dataclasses.replace(LAW, kp=-1.0)), np.zeros(3)
+        )
     with pytest.raises(jb.InputError, match="tail_controller.amplitude"):
         bad = dataclasses.replace(LAW, amplitude=jnp.array([np.nan, 0.1]))
         jb.simulate(sc.config, dataclasses.replace(params, tail_controller=bad), np.zeros(3))
     energy = jb.energy_tail_law(pump=[1.0, -1.0], target=-20.0)
     with pytest.raises(jb.InputError, match="tail_controller.band=-1"):
-        jb.simulate(sc.config, dataclasses.replace(params, tail_controller=dataclasses.replace(energy, band=-1.0)), np.zeros(3))
+        jb.simulate(
+            sc.config, dataclasses.replace(params, tail_controller=dataclasses.replace(energy, band=-1.0)), np.zeros(3)
+        )
     with pytest.raises(jb.InputError, match="tail_controller.target"):
         bad = dataclasses.replace(energy, target=jnp.array([-20.0, np.inf]))
         jb.simulate(sc.config, dataclasses.replace(params, tail_controller=bad), np.zeros(3))
@@ -124,7 +128,9 @@ def test_tailed_inputs_validated_before_compiling():
     with pytest.raises(jb.InputError, match="tail_u_max=0"):
         jb.simulate(sc.config, dataclasses.replace(params, tail_u_max=0.0), np.zeros(3))
     with pytest.raises(jb.InputError, match="disturbance: .* not supported for a robot with a tail"):
-        jb.simulate(sc.config, dataclasses.replace(params, disturbance=jb.Disturbance(key=jax.random.PRNGKey(0))), np.zeros(3))
+        jb.simulate(
+            sc.config, dataclasses.replace(params, disturbance=jb.Disturbance(key=jax.random.PRNGKey(0))), np.zeros(3)
+        )
 
 
 @pytest.mark.slow
@@ -194,8 +200,14 @@ def test_gradient_through_the_energy_law_matches_finite_differences():
     sc = jb.scenario("climb-fl")
     config = dataclasses.replace(sc.config, duration=3.0)
     params = _tailed(sc.params(), law=jb.energy_tail_law(1.0, -27.0, 0.0, 1.0, 20.0, 2.0))
-    assert jb.parameter_names(params)[-6:] == ("tail_pump", "tail_target", "tail_offset", "tail_band", "tail_kp",
-                                               "tail_kd")
+    assert jb.parameter_names(params)[-6:] == (
+        "tail_pump",
+        "tail_target",
+        "tail_offset",
+        "tail_band",
+        "tail_kp",
+        "tail_kd",
+    )
     sens = jb.jacobian(config, params, jnp.zeros(3), ("tail_pump", "tail_target"))
     assert np.isfinite(float(sens.values.grasp_times[0]))
     f = jax.jit(lambda theta: jb.rollout(config, jb.with_parameters(params, theta), jnp.zeros(3)).grasp_times[0])
@@ -209,7 +221,8 @@ def test_gradient_through_the_energy_law_matches_finite_differences():
 def test_climb_tail_fl_climbs_five_single_swing_strides(dt):
     # the shipped tuned tail scenario, at its own step and at half of it (float32, as the CLI runs it)
     sc = jb.scenario("climb-tail-fl")
-    s = jb.simulate(dataclasses.replace(sc.config, dt=dt), jb.cast(sc.params(), jnp.float32),
-                    jnp.asarray(sc.q0, jnp.float32))
+    s = jb.simulate(
+        dataclasses.replace(sc.config, dt=dt), jb.cast(sc.params(), jnp.float32), jnp.asarray(sc.q0, jnp.float32)
+    )
     assert bool(s.success) and int(s.strides) == 5 and np.all(np.asarray(s.swings) == 1)
     assert np.all(np.asarray(s.max_abs_torque) <= 5.0 + 1e-5) and float(s.climb) > 0.8

@@ -31,10 +31,18 @@ SEED_Z = TASK.space.inverse(tuning.seed_values("fl", 2))
 def _summary(strides, success, failure, margin, k=2):
     nan = jnp.full((k,), jnp.nan)
     return jb.Summary(
-        strides=jnp.asarray(strides), grasp_times=nan, grasp_points=jnp.full((k, 2), jnp.nan),
-        stride_lengths=nan, success=jnp.asarray(success), failure=jnp.asarray(failure),
-        end_time=jnp.asarray(3.0), climb=jnp.asarray(0.0), max_abs_torque=jnp.asarray(5.0),
-        best_margin=jnp.asarray(margin), swings=jnp.zeros((k,), jnp.int32), final_q=jnp.zeros(2),
+        strides=jnp.asarray(strides),
+        grasp_times=nan,
+        grasp_points=jnp.full((k, 2), jnp.nan),
+        stride_lengths=nan,
+        success=jnp.asarray(success),
+        failure=jnp.asarray(failure),
+        end_time=jnp.asarray(3.0),
+        climb=jnp.asarray(0.0),
+        max_abs_torque=jnp.asarray(5.0),
+        best_margin=jnp.asarray(margin),
+        swings=jnp.zeros((k,), jnp.int32),
+        final_q=jnp.zeros(2),
         final_dq=jnp.zeros(2),
     )
 
@@ -86,8 +94,9 @@ def test_resume_gives_the_uninterrupted_result(tmp_path):
     z0 = np.stack([SEED_Z, SEED_Z + 0.3])
     whole = tuning.gradient_tune(TASK, slopes, z0, settings, progress=False)
     path = str(tmp_path / "adam.npz")
-    part = tuning.gradient_tune(TASK, slopes, z0, settings, checkpoint=path, fingerprint="t", progress=False,
-                                stop_after=2)
+    part = tuning.gradient_tune(
+        TASK, slopes, z0, settings, checkpoint=path, fingerprint="t", progress=False, stop_after=2
+    )
     assert part["iterations"] == 2 and not part["done"]
     resumed = tuning.gradient_tune(TASK, slopes, z0, settings, checkpoint=path, fingerprint="t", progress=False)
     assert resumed["iterations"] == 4
@@ -101,9 +110,34 @@ def test_resume_gives_the_uninterrupted_result(tmp_path):
 @pytest.mark.slow
 def test_tiny_global_sweep_end_to_end_and_replay(tmp_path):
     out = str(tmp_path / "sweep")
-    argv = ["sweep", "--search", "global", "--robust", "none", "--no-compare", "--holdout", "0", "--slopes", "0.1",
-            "--strides", "2", "--restarts", "2", "--iterations", "3", "--dt", "0.004", "--duration", "3.2",
-            "--file-dt", "0.004", "--out", out, "--json", "--quiet"]
+    argv = [
+        "sweep",
+        "--search",
+        "global",
+        "--robust",
+        "none",
+        "--no-compare",
+        "--holdout",
+        "0",
+        "--slopes",
+        "0.1",
+        "--strides",
+        "2",
+        "--restarts",
+        "2",
+        "--iterations",
+        "3",
+        "--dt",
+        "0.004",
+        "--duration",
+        "3.2",
+        "--file-dt",
+        "0.004",
+        "--out",
+        out,
+        "--json",
+        "--quiet",
+    ]
     buf = io.StringIO()
     with redirect_stdout(buf):
         assert tuning_main(argv) == 0
@@ -111,7 +145,16 @@ def test_tiny_global_sweep_end_to_end_and_replay(tmp_path):
     for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png", os.path.join("nominal", "adam.npz")):
         assert os.path.getsize(os.path.join(out, name)) > 0
     (res,) = report["results"]
-    assert {"slope", "params", "strides", "mean_stride", "climb_rate", "max_abs_torque", "replay", "params_file"} <= set(res)
+    assert {
+        "slope",
+        "params",
+        "strides",
+        "mean_stride",
+        "climb_rate",
+        "max_abs_torque",
+        "replay",
+        "params_file",
+    } <= set(res)
     assert res["replay"] == f"jaxbrach run --params {res['params_file']}"
     assert report["budget"]["rollouts_per_slope"] == 2 * 2 * 3
     # the tuner never returns worse than the seed's parameters, which it starts from
@@ -147,7 +190,9 @@ def test_continuation_centres_come_from_the_best_result_just_below():
     seed = SEED_Z
     a = {**tuning.seed_values("fl", 2), "lam1": 2.0}
     b = {**tuning.seed_values("fl", 2), "lam1": 9.0}
-    previous = {"results": [{"slope": 0.1, "objective": 6.5, "params": a}, {"slope": 0.3, "objective": 3.0, "params": b}]}
+    previous = {
+        "results": [{"slope": 0.1, "objective": 6.5, "params": a}, {"slope": 0.3, "objective": 3.0, "params": b}]
+    }
     out = centers(sp, [0.05, 0.15, 0.3, 0.35, 0.5], previous, seed)
     lam1 = [float(sp.values(jnp.asarray(z))["lam1"]) for z in out]
     # 0.05: nothing below -> seed; 0.15: 0.1 within reach; 0.3 and 0.35: 0.1 is out of reach,
@@ -169,14 +214,54 @@ def test_tiny_curriculum_sweep_end_to_end_and_resume(tmp_path):
     step, replayed through ``jaxbrach run --params``, held out through the Monte-Carlo runner;
     and an interrupted curriculum resumed."""
     out = str(tmp_path / "sweep")
-    argv = ["sweep", "--slopes", "0.1", "--strides", "2", "--beam", "2", "--fan", "4", "--restarts", "1",
-            "--iterations", "2", "--samples", "2", "--generations", "2", "--population", "3", "--feedback", "--no-compare",
-            "--holdout", "6", "--dt", "0.004",
-            "--duration", "3.2", "--file-dt", "0.002", "--out", out, "--json", "--quiet"]
+    argv = [
+        "sweep",
+        "--slopes",
+        "0.1",
+        "--strides",
+        "2",
+        "--beam",
+        "2",
+        "--fan",
+        "4",
+        "--restarts",
+        "1",
+        "--iterations",
+        "2",
+        "--samples",
+        "2",
+        "--generations",
+        "2",
+        "--population",
+        "3",
+        "--feedback",
+        "--no-compare",
+        "--holdout",
+        "6",
+        "--dt",
+        "0.004",
+        "--duration",
+        "3.2",
+        "--file-dt",
+        "0.002",
+        "--out",
+        out,
+        "--json",
+        "--quiet",
+    ]
     report = _sweep_json(argv)
-    for name in ("sweep.json", "sweep.csv", "sweep.md", "sweep.png", "curriculum/gradient.npz", "curriculum/random.npz",
-                 "curriculum/adam-1.npz", "feedback/polish-gradient.npz", "feedback/polish-random.npz",
-                 "params/feedback-slope-0.10.json"):
+    for name in (
+        "sweep.json",
+        "sweep.csv",
+        "sweep.md",
+        "sweep.png",
+        "curriculum/gradient.npz",
+        "curriculum/random.npz",
+        "curriculum/adam-1.npz",
+        "feedback/polish-gradient.npz",
+        "feedback/polish-random.npz",
+        "params/feedback-slope-0.10.json",
+    ):
         assert os.path.getsize(os.path.join(out, name)) > 0
     task = report["task"]
     assert task["max_swings"] == 1 and task["search"] == "curriculum" and task["main_arm"] == "feedback"
@@ -206,8 +291,9 @@ def test_tiny_curriculum_sweep_end_to_end_and_resume(tmp_path):
     whole = curriculum(task, slopes, center, sizes, settings, progress=False)
     folder = str(tmp_path / "cur")
     os.makedirs(folder)
-    part = curriculum(task, slopes, center, sizes, settings, folder=folder, fingerprint="f", progress=False,
-                      stop_after=1)
+    part = curriculum(
+        task, slopes, center, sizes, settings, folder=folder, fingerprint="f", progress=False, stop_after=1
+    )
     assert part["levels"] == 1
     resumed = curriculum(task, slopes, center, sizes, settings, folder=folder, fingerprint="f", progress=False)
     np.testing.assert_array_equal(resumed["beam_z"], whole["beam_z"])
@@ -219,8 +305,9 @@ def test_polish_keeps_the_best_and_resumes_bit_for_bit(tmp_path):
     """The robust polish never returns worse than its start, and an interrupted one resumes to
     the uninterrupted result."""
     axes = jb.parse_axes("mass=0.05,q0=0.016")
-    task = tuning.Task(space=tuning.space("fl", 1), strides=1, duration=1.6, u_max=5.0, dt=0.004, robust=axes,
-                       samples=3)
+    task = tuning.Task(
+        space=tuning.space("fl", 1), strides=1, duration=1.6, u_max=5.0, dt=0.004, robust=axes, samples=3
+    )
     slopes = np.array([0.1], np.float32)
     pert = tuning.perturbations(task, slopes, seed=0)
     start = np.random.default_rng(1).normal(0.0, 1.0, (1, 2, task.space.dim)).astype(np.float32)
@@ -244,8 +331,9 @@ def test_robust_objective_is_the_batch_mean_of_independent_rollouts():
     nominal model."""
     axes = jb.parse_axes("mass=0.1,com=0.1,q0=0.02")
     # the seed's parameters make both strides (with more than one swing) on one of these draws
-    task = tuning.Task(space=TASK.space, strides=2, duration=6.0, u_max=5.0, dt=0.004, robust=axes, samples=4,
-                       max_swings=None)
+    task = tuning.Task(
+        space=TASK.space, strides=2, duration=6.0, u_max=5.0, dt=0.004, robust=axes, samples=4, max_swings=None
+    )
     pert = tuning.perturbations(task, [0.1], seed=3)
     batch = jax.tree.map(lambda x: x[0], pert)
     z = jnp.asarray(SEED_Z)
@@ -262,7 +350,9 @@ def test_robust_objective_is_the_batch_mean_of_independent_rollouts():
     assert len(set(np.round(singles, 6))) > 1  # the draws matter
     assert 0 < np.mean(np.asarray(summaries.success)) < 1  # and the bonus separates them
     worst = dataclasses.replace(task, cvar=0.5)
-    assert float(tuning.evaluate(worst, z, jnp.float32(0.1), batch)[0]) == pytest.approx(np.mean(sorted(singles)[:2]), abs=1e-5)
+    assert float(tuning.evaluate(worst, z, jnp.float32(0.1), batch)[0]) == pytest.approx(
+        np.mean(sorted(singles)[:2]), abs=1e-5
+    )
 
 
 def test_robust_spec_errors_before_compiling(capsys):

@@ -21,9 +21,13 @@ TAIL = _frontier.tail_of(0.6, 0.5)
 TASK = tuning.Task(space=tuning.space("fl", 2, tail=TAIL), strides=1, duration=2.4, u_max=5.0, dt=0.004)
 
 
-@pytest.mark.parametrize("law, gains, schedule, cls", [
-    ("phase-locked", ("kp", "kd"), ("amplitude", "phase", "offset"), jb.PhaseLockedTail),
-    ("energy-pumping", ("band", "kp", "kd"), ("pump", "target", "offset"), jb.EnergyPumpingTail)])
+@pytest.mark.parametrize(
+    "law, gains, schedule, cls",
+    [
+        ("phase-locked", ("kp", "kd"), ("amplitude", "phase", "offset"), jb.PhaseLockedTail),
+        ("energy-pumping", ("band", "kp", "kd"), ("pump", "target", "offset"), jb.EnergyPumpingTail),
+    ],
+)
 def test_tail_space_values_inverse_and_params(law, gains, schedule, cls):
     sp = tuning.space("fl", 2, tail=TAIL, tail_law=law)
     assert sp.gains == ("lam1", "lam2") + gains and sp.schedule == ("alpha0", "nu0", "omega") + schedule
@@ -32,8 +36,12 @@ def test_tail_space_values_inverse_and_params(law, gains, schedule, cls):
     assert sp.seed().keys() == seed.keys()
     back = sp.values(jnp.asarray(sp.inverse(seed)))
     for name in schedule + gains:
-        np.testing.assert_allclose(np.atleast_1d(back[name]), np.broadcast_to(seed[name], np.shape(np.atleast_1d(back[name]))),
-                                   rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(
+            np.atleast_1d(back[name]),
+            np.broadcast_to(seed[name], np.shape(np.atleast_1d(back[name]))),
+            rtol=1e-4,
+            atol=1e-5,
+        )
     params = sp.params(back, 0.6, 5.0)
     assert params.robot.tail == jb.Link(*TAIL) and params.tail_u_max == 5.0
     assert type(params.tail_controller) is cls and cls.kind == law
@@ -84,14 +92,34 @@ def test_without_joint_friction_every_joint_is_frictionless_and_the_file_says_so
 
 
 def test_frontier_table_and_figure(tmp_path):
-    rows = lambda made: [{"slope": s, "strides": 5 if ok else 2, "success": ok, "failure": "none" if ok else "multi_swing"}  # noqa: E731
-                         for s, ok in zip((0.6, 0.9), made)]
-    report = {"slopes": [0.6, 0.9], "strides": 5, "beam": 2, "fan": 2, "robots": [
-        {"robot": "two-link", "tail": None, "equal_mass": False, "frontier": 0.6, "results": rows((True, False))},
-        {"robot": "tail 0.6 kg x 0.5 m", "tail": dict(zip(("mass", "inertia", "length", "com"), TAIL)),
-         "equal_mass": False, "frontier": None, "results": rows((False, False))},
-        {"robot": "tail 0.6 kg x 0.5 m, frictionless joint", "tail": dict(zip(("mass", "inertia", "length", "com"), TAIL)),
-         "equal_mass": False, "tail_friction": [0.0, 0.0], "frontier": 0.9, "results": rows((True, True))}]}
+    rows = lambda made: [
+        {"slope": s, "strides": 5 if ok else 2, "success": ok, "failure": "none" if ok else "multi_swing"}  # noqa: E731
+        for s, ok in zip((0.6, 0.9), made)
+    ]
+    report = {
+        "slopes": [0.6, 0.9],
+        "strides": 5,
+        "beam": 2,
+        "fan": 2,
+        "robots": [
+            {"robot": "two-link", "tail": None, "equal_mass": False, "frontier": 0.6, "results": rows((True, False))},
+            {
+                "robot": "tail 0.6 kg x 0.5 m",
+                "tail": dict(zip(("mass", "inertia", "length", "com"), TAIL)),
+                "equal_mass": False,
+                "frontier": None,
+                "results": rows((False, False)),
+            },
+            {
+                "robot": "tail 0.6 kg x 0.5 m, frictionless joint",
+                "tail": dict(zip(("mass", "inertia", "length", "com"), TAIL)),
+                "equal_mass": False,
+                "tail_friction": [0.0, 0.0],
+                "frontier": 0.9,
+                "results": rows((True, True)),
+            },
+        ],
+    }
     stride = {"elbow": 30.0, "tail": 10.0, "friction": -30.0, "impact": -1.0, "lift": 9.0}
     report["robots"][2]["results"][1]["energy"] = [stride, dict(stride, friction=-10.0)]
     _frontier.write(report, str(tmp_path))

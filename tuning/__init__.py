@@ -27,8 +27,8 @@ from ._polish import Polish, polish
 from ._replay import command, record, replay, rounded
 from ._space import BOUNDS, CONTROLLERS, Space, seed_values, space
 from ._stride import stride_control
-from ._sweep import sweep
 from ._sweep import figure as sweep_figure
+from ._sweep import sweep
 from ._sweep import table as sweep_table
 from .plan import bound, bound_table, track, track_table
 

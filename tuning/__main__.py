@@ -63,16 +63,41 @@ def _common(p):
     p.add_argument("--controller", default="fl", help="fl (feedback linearization) or smc (sliding mode)")
     p.add_argument("--umax", type=float, default=5.0, help="N m, elbow torque limit (default 5)")
     p.add_argument("--dt", type=float, default=2e-3, help="s, RK4 step (default: sweep 0.004, stride 0.002)")
-    p.add_argument("--duration", type=float, default=None, help="s, time budget (default per stride: 2 s; sweep --search global 1.5 s)")
-    p.add_argument("--restarts", type=int, default=8, help="restarts per slope (sweep) or Newton candidates per stride (stride); default %(default)s")
-    p.add_argument("--iterations", type=int, default=30, help="Adam iterations (sweep) or Newton steps per stride (stride); default %(default)s")
-    p.add_argument("--lr", type=float, default=0.1, help="sweep: peak Adam learning rate in z space (default %(default)s)")
-    p.add_argument("--out", default=None, help="folder for results, parameter files and the resumable checkpoint "
-                   "(default: out/tuning for sweep, none for stride)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="s, time budget (default per stride: 2 s; sweep --search global 1.5 s)",
+    )
+    p.add_argument(
+        "--restarts",
+        type=int,
+        default=8,
+        help="restarts per slope (sweep) or Newton candidates per stride (stride); default %(default)s",
+    )
+    p.add_argument(
+        "--iterations",
+        type=int,
+        default=30,
+        help="Adam iterations (sweep) or Newton steps per stride (stride); default %(default)s",
+    )
+    p.add_argument(
+        "--lr", type=float, default=0.1, help="sweep: peak Adam learning rate in z space (default %(default)s)"
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        help="folder for results, parameter files and the resumable checkpoint "
+        "(default: out/tuning for sweep, none for stride)",
+    )
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--max-swings", type=int, default=None,
-                   help="forward swings allowed per stride, 0 for no limit (default: sweep 1 = single-swing strides, stride 0)")
+    p.add_argument(
+        "--max-swings",
+        type=int,
+        default=None,
+        help="forward swings allowed per stride, 0 for no limit (default: sweep 1 = single-swing strides, stride 0)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -81,61 +106,145 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="tune per slope: K strides from rest, fastest climb")
     p.add_argument("--slopes", default="0.1:0.6:0.1", help="rad, START:STOP:STEP or A,B,C (default 0.1:0.6:0.1)")
     p.add_argument("--strides", type=int, default=5, help="consecutive strides from rest (default 5)")
-    p.add_argument("--search", default="curriculum",
-                   help="curriculum (per-stride schedule, stride by stride; default) or global (all at once)")
-    p.add_argument("--stages", type=int, default=None, help="global search: oscillator schedule length (default 2: swing-up, climbing)")
-    p.add_argument("--beam", type=int, default=32, help="curriculum: beam members kept per stride (default %(default)s)")
-    p.add_argument("--fan", type=int, default=128, help="curriculum: random draws per beam member and stride (default %(default)s)")
-    p.add_argument("--robust", default=DEFAULT_ROBUST,
-                   help="training perturbations, Monte-Carlo axes as for `jaxbrach montecarlo --random` "
-                        "(default %(default)s), or none: nominal tuning")
+    p.add_argument(
+        "--search",
+        default="curriculum",
+        help="curriculum (per-stride schedule, stride by stride; default) or global (all at once)",
+    )
+    p.add_argument(
+        "--stages",
+        type=int,
+        default=None,
+        help="global search: oscillator schedule length (default 2: swing-up, climbing)",
+    )
+    p.add_argument(
+        "--beam", type=int, default=32, help="curriculum: beam members kept per stride (default %(default)s)"
+    )
+    p.add_argument(
+        "--fan", type=int, default=128, help="curriculum: random draws per beam member and stride (default %(default)s)"
+    )
+    p.add_argument(
+        "--robust",
+        default=DEFAULT_ROBUST,
+        help="training perturbations, Monte-Carlo axes as for `jaxbrach montecarlo --random` "
+        "(default %(default)s), or none: nominal tuning",
+    )
     p.add_argument("--samples", type=int, default=64, help="perturbed rollouts per evaluation (default %(default)s)")
-    p.add_argument("--generations", type=int, default=16,
-                   help="curriculum, robust arms: generations of the robust polish (default %(default)s; 0: none)")
-    p.add_argument("--population", type=int, default=32,
-                   help="curriculum, robust arms: children per slope and polish generation (default %(default)s)")
-    p.add_argument("--cvar", type=float, default=1.0,
-                   help="score the mean J of this worst fraction of the batch (default 1: the plain mean)")
-    p.add_argument("--feedback", action="store_true",
-                   help="main arm: robust tuning with the stride feedback (default: without; tuned for comparison "
-                        "unless --no-compare)")
-    p.add_argument("--no-compare", action="store_true",
-                   help="tune the main arm only (default: also nominal and robust-without-feedback, for comparison)")
-    p.add_argument("--holdout", type=int, default=1000,
-                   help="held-out Monte-Carlo rollouts per result (fresh seed; default %(default)s, 0: none)")
-    p.add_argument("--holdout-seed", type=int, default=None, help=f"seed of the held-out draws (default: seed + {HOLDOUT_OFFSET})")
-    p.add_argument("--file-dt", type=float, default=1e-3, help="s, step written into the parameter files and used "
-                   "for selection and held-out evaluation (default 0.001)")
+    p.add_argument(
+        "--generations",
+        type=int,
+        default=16,
+        help="curriculum, robust arms: generations of the robust polish (default %(default)s; 0: none)",
+    )
+    p.add_argument(
+        "--population",
+        type=int,
+        default=32,
+        help="curriculum, robust arms: children per slope and polish generation (default %(default)s)",
+    )
+    p.add_argument(
+        "--cvar",
+        type=float,
+        default=1.0,
+        help="score the mean J of this worst fraction of the batch (default 1: the plain mean)",
+    )
+    p.add_argument(
+        "--feedback",
+        action="store_true",
+        help="main arm: robust tuning with the stride feedback (default: without; tuned for comparison "
+        "unless --no-compare)",
+    )
+    p.add_argument(
+        "--no-compare",
+        action="store_true",
+        help="tune the main arm only (default: also nominal and robust-without-feedback, for comparison)",
+    )
+    p.add_argument(
+        "--holdout",
+        type=int,
+        default=1000,
+        help="held-out Monte-Carlo rollouts per result (fresh seed; default %(default)s, 0: none)",
+    )
+    p.add_argument(
+        "--holdout-seed", type=int, default=None, help=f"seed of the held-out draws (default: seed + {HOLDOUT_OFFSET})"
+    )
+    p.add_argument(
+        "--file-dt",
+        type=float,
+        default=1e-3,
+        help="s, step written into the parameter files and used for selection and held-out evaluation (default 0.001)",
+    )
     p.add_argument("--devices", type=int, default=None, help="devices for the held-out Monte Carlo (default: all)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--init", metavar="SWEEP.json", help="global search: continue from a previous sweep, exploring around its results")
-    p.add_argument("--robot", default="two-link", help="two-link (the seed's robot, default) or tail (with a tail "
-                   "at the elbow and its own motor, limited to --umax too; its law is tuned with the rest)")
+    p.add_argument(
+        "--init",
+        metavar="SWEEP.json",
+        help="global search: continue from a previous sweep, exploring around its results",
+    )
+    p.add_argument(
+        "--robot",
+        default="two-link",
+        help="two-link (the seed's robot, default) or tail (with a tail "
+        "at the elbow and its own motor, limited to --umax too; its law is tuned with the rest)",
+    )
     p.add_argument("--tail-mass", type=float, default=0.6, help="kg, --robot tail (default %(default)s)")
     p.add_argument("--tail-length", type=float, default=0.5, help="m, pivot to tip, --robot tail (default %(default)s)")
     p.add_argument("--tail-com", type=float, default=None, help="m from the pivot (default: the tip, a tip mass)")
-    p.add_argument("--tail-inertia", type=float, default=None,
-                   help=f"kg m^2 about its COM (default: mass x {GYRATION:g}^2, a compact tip mass)")
-    p.add_argument("--equal-mass", action="store_true", help="--robot tail: take the tail's mass from the links "
-                   "(masses and inertias scaled), so the robot weighs what the two-link robot does")
-    p.add_argument("--tail-law", default="phase-locked", choices=tuple(TAIL_LAW_SPACES),
-                   help="--robot tail: the tail motor's law (default %(default)s)")
+    p.add_argument(
+        "--tail-inertia",
+        type=float,
+        default=None,
+        help=f"kg m^2 about its COM (default: mass x {GYRATION:g}^2, a compact tip mass)",
+    )
+    p.add_argument(
+        "--equal-mass",
+        action="store_true",
+        help="--robot tail: take the tail's mass from the links "
+        "(masses and inertias scaled), so the robot weighs what the two-link robot does",
+    )
+    p.add_argument(
+        "--tail-law",
+        default="phase-locked",
+        choices=tuple(TAIL_LAW_SPACES),
+        help="--robot tail: the tail motor's law (default %(default)s)",
+    )
     _common(p)
     p.set_defaults(func=_sweep, restarts=4, iterations=25, lr=0.03, dt=0.004)
-    p = sub.add_parser("frontier", help="the tail experiment: the steepest slope with K single-swing strides, "
-                       "two-link robot against tailed ones, tuned with the same budget")
+    p = sub.add_parser(
+        "frontier",
+        help="the tail experiment: the steepest slope with K single-swing strides, "
+        "two-link robot against tailed ones, tuned with the same budget",
+    )
     p.add_argument("--slopes", default="0.6:1.0:0.1", help="rad (default %(default)s)")
-    p.add_argument("--tails", default="0.3x0.5,0.6x0.5,1x0.5,0.6x0.3",
-                   help="tip-mass tails MASSxLENGTH (kg x m), comma-separated (default %(default)s)")
-    p.add_argument("--equal-mass", default=None, metavar="TAILS",
-                   help="tails (as --tails) also run with their mass taken from the links, or none "
-                        "(default: every tail of --tails)")
-    p.add_argument("--frictionless", default="none", metavar="TAILS",
-                   help="tails (as --tails) also run with a frictionless tail joint (default none)")
-    p.add_argument("--no-friction", action="store_true",
-                   help="every robot without friction in any joint (wrists, elbow, tail): a what-if")
-    p.add_argument("--tail-law", default="phase-locked", choices=tuple(TAIL_LAW_SPACES),
-                   help="every tailed robot's tail law (default %(default)s)")
+    p.add_argument(
+        "--tails",
+        default="0.3x0.5,0.6x0.5,1x0.5,0.6x0.3",
+        help="tip-mass tails MASSxLENGTH (kg x m), comma-separated (default %(default)s)",
+    )
+    p.add_argument(
+        "--equal-mass",
+        default=None,
+        metavar="TAILS",
+        help="tails (as --tails) also run with their mass taken from the links, or none "
+        "(default: every tail of --tails)",
+    )
+    p.add_argument(
+        "--frictionless",
+        default="none",
+        metavar="TAILS",
+        help="tails (as --tails) also run with a frictionless tail joint (default none)",
+    )
+    p.add_argument(
+        "--no-friction",
+        action="store_true",
+        help="every robot without friction in any joint (wrists, elbow, tail): a what-if",
+    )
+    p.add_argument(
+        "--tail-law",
+        default="phase-locked",
+        choices=tuple(TAIL_LAW_SPACES),
+        help="every tailed robot's tail law (default %(default)s)",
+    )
     p.add_argument("--strides", type=int, default=5, help="consecutive strides from rest (default 5)")
     p.add_argument("--umax", type=float, default=5.0, help="N m, both motors' limit (default 5)")
     p.add_argument("--beam", type=int, default=32, help="curriculum beam (default %(default)s)")
@@ -143,32 +252,58 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     _outputs(p, "frontier", "no progress bar")
     p.set_defaults(func=_frontier_command)
-    p = sub.add_parser("bound", help="law-free: the steepest slope at which any torque history climbs a file's "
-                                     "strides (multiple shooting from the file's climb, then up the slope)")
+    p = sub.add_parser(
+        "bound",
+        help="law-free: the steepest slope at which any torque history climbs a file's "
+        "strides (multiple shooting from the file's climb, then up the slope)",
+    )
     p.add_argument("params", help="a parameter file whose rollout climbs its strides on a member")
-    p.add_argument("--step", type=float, default=0.025, help="rad, first slope step (halved on a miss; default %(default)s)")
+    p.add_argument(
+        "--step", type=float, default=0.025, help="rad, first slope step (halved on a miss; default %(default)s)"
+    )
     p.add_argument("--min-step", type=float, default=0.00625, help="rad, smallest step (default %(default)s)")
     p.add_argument("--stop", type=float, default=1.5, help="rad, steepest slope tried (default %(default)s)")
-    p.add_argument("--iters", type=int, default=800, help="Levenberg-Marquardt iterations per slope (default %(default)s)")
+    p.add_argument(
+        "--iters", type=int, default=800, help="Levenberg-Marquardt iterations per slope (default %(default)s)"
+    )
     p.add_argument("--knots", type=int, default=40, help="torque values per motor and stride (default %(default)s)")
     p.add_argument("--segments", type=int, default=4, help="shooting segments per stride (default %(default)s)")
     p.add_argument("--steps", type=int, default=300, help="RK4 steps per stride (default %(default)s)")
-    p.add_argument("--refine", type=int, default=4, help="solve the steepest plan again at this many times the steps (default %(default)s)")
-    p.add_argument("--tails", default="none",
-                   help="a two-link file only: tip-mass tails MASSxLENGTH (kg x m), comma-separated, each hung from "
-                        "the two-link plan at the file's slope, grown to its mass, walked up (default none)")
-    p.add_argument("--tail-umax", type=float, default=None, help="N m, the tails' motor limit (default: the file's elbow limit)")
+    p.add_argument(
+        "--refine",
+        type=int,
+        default=4,
+        help="solve the steepest plan again at this many times the steps (default %(default)s)",
+    )
+    p.add_argument(
+        "--tails",
+        default="none",
+        help="a two-link file only: tip-mass tails MASSxLENGTH (kg x m), comma-separated, each hung from "
+        "the two-link plan at the file's slope, grown to its mass, walked up (default none)",
+    )
+    p.add_argument(
+        "--tail-umax", type=float, default=None, help="N m, the tails' motor limit (default: the file's elbow limit)"
+    )
     _outputs(p, "bound", "no progress lines")
     p.set_defaults(func=_bound_command)
-    p = sub.add_parser("track", help="a law that replays a bound's plan: feed-forward torques plus TVLQR, written "
-                                     "as a parameter file and replayed at several steps")
+    p = sub.add_parser(
+        "track",
+        help="a law that replays a bound's plan: feed-forward torques plus TVLQR, written "
+        "as a parameter file and replayed at several steps",
+    )
     p.add_argument("params", help="the parameter file the bound started from")
     p.add_argument("plan", help="the bound's re-solved plan (its refined.npz, or tail-MxL/refined.npz)")
-    p.add_argument("--samples", type=int, default=SAMPLES, help="reference and gain samples per stride (default %(default)s)")
+    p.add_argument(
+        "--samples", type=int, default=SAMPLES, help="reference and gain samples per stride (default %(default)s)"
+    )
     p.add_argument("--angle", type=float, default=ANGLE, help="rad, angle error of unit cost (default %(default)s)")
     p.add_argument("--rate", type=float, default=RATE, help="rad/s, rate error of unit cost (default %(default)s)")
-    p.add_argument("--torque", type=float, default=TORQUE, help="N m, feedback torque of unit cost (default %(default)s)")
-    p.add_argument("--terminal", type=float, default=TERMINAL, help="the grasp's state cost in running costs (default %(default)s)")
+    p.add_argument(
+        "--torque", type=float, default=TORQUE, help="N m, feedback torque of unit cost (default %(default)s)"
+    )
+    p.add_argument(
+        "--terminal", type=float, default=TERMINAL, help="the grasp's state cost in running costs (default %(default)s)"
+    )
     _outputs(p, "track", "no progress lines")
     p.set_defaults(func=_track_command)
     p = sub.add_parser("stride", help="tune a per-stride nu0 schedule for a commanded stride length")
@@ -215,15 +350,40 @@ def _sweep(args) -> int:
             raise InputError(f"--init={args.init!r}: cannot read a sweep report ({err})") from None
     robust = jb.parse_axes(args.robust)  # checked before anything compiles
     tail = _tail(args)
-    report = sweep(parse_slopes(args.slopes), controller=args.controller, u_max=args.umax, strides=args.strides,
-                   duration=args.duration, dt=args.dt, stages=args.stages, restarts=args.restarts,
-                   iterations=args.iterations, lr=args.lr, robust=robust, samples=args.samples, cvar=args.cvar,
-                   generations=args.generations, population=args.population,
-                   feedback=args.feedback, compare=not args.no_compare, holdout=args.holdout,
-                   holdout_seed=args.holdout_seed, file_dt=args.file_dt, seed=args.seed,
-                   out=args.out or os.path.join("out", "tuning"), init=init, max_swings=_swings(args.max_swings, 1),
-                   search=args.search, beam=args.beam, fan=args.fan, devices=_devices(args.devices),
-                   progress=not args.quiet, tail=tail, equal_mass=args.equal_mass, tail_law=args.tail_law)
+    report = sweep(
+        parse_slopes(args.slopes),
+        controller=args.controller,
+        u_max=args.umax,
+        strides=args.strides,
+        duration=args.duration,
+        dt=args.dt,
+        stages=args.stages,
+        restarts=args.restarts,
+        iterations=args.iterations,
+        lr=args.lr,
+        robust=robust,
+        samples=args.samples,
+        cvar=args.cvar,
+        generations=args.generations,
+        population=args.population,
+        feedback=args.feedback,
+        compare=not args.no_compare,
+        holdout=args.holdout,
+        holdout_seed=args.holdout_seed,
+        file_dt=args.file_dt,
+        seed=args.seed,
+        out=args.out or os.path.join("out", "tuning"),
+        init=init,
+        max_swings=_swings(args.max_swings, 1),
+        search=args.search,
+        beam=args.beam,
+        fan=args.fan,
+        devices=_devices(args.devices),
+        progress=not args.quiet,
+        tail=tail,
+        equal_mass=args.equal_mass,
+        tail_law=args.tail_law,
+    )
     _print(report, table(report), args.json)
     return 0
 
@@ -239,8 +399,12 @@ def _tail(args):
             raise InputError(f"--tail-law={args.tail_law} needs --robot tail")
         return None
     mass, inertia, length, com = tail_of(args.tail_mass, args.tail_length)
-    tail = (mass, inertia if args.tail_inertia is None else args.tail_inertia, length,
-            com if args.tail_com is None else args.tail_com)
+    tail = (
+        mass,
+        inertia if args.tail_inertia is None else args.tail_inertia,
+        length,
+        com if args.tail_com is None else args.tail_com,
+    )
     jb.validate_robot(tail_robot(tail, args.equal_mass), "tail robot")
     return tail
 
@@ -252,9 +416,21 @@ def _frontier_command(args) -> int:
     for robot in [(t, False) for t in tails + free] + [(t, True) for t in equal]:  # checked before anything compiles
         (mass, length), taken = robot
         jb.validate_robot(tail_robot(tail_of(mass, length), taken), f"tail {mass:g}x{length:g}")
-    report = frontier(parse_slopes(args.slopes), tails, equal_mass=equal, frictionless=free, strides=args.strides,
-                      u_max=args.umax, beam=args.beam, fan=args.fan, seed=args.seed, out=args.out,
-                      progress=not args.quiet, joint_friction=not args.no_friction, tail_law=args.tail_law)
+    report = frontier(
+        parse_slopes(args.slopes),
+        tails,
+        equal_mass=equal,
+        frictionless=free,
+        strides=args.strides,
+        u_max=args.umax,
+        beam=args.beam,
+        fan=args.fan,
+        seed=args.seed,
+        out=args.out,
+        progress=not args.quiet,
+        joint_friction=not args.no_friction,
+        tail_law=args.tail_law,
+    )
     _print(report, _frontier.table(report) + "\n" + _frontier.energy_table(report), args.json)
     return 0
 
@@ -266,10 +442,21 @@ def _bound_command(args) -> int:
     jax.config.update("jax_enable_x64", True)
     from . import plan  # noqa: PLC0415
 
-    report = plan.bound(args.params, step=args.step, min_step=args.min_step, stop=args.stop, iters=args.iters,
-                          knots=args.knots, segments=args.segments, steps=args.steps, refine=args.refine,
-                          tails=tails, tail_u_max=args.tail_umax,
-                          out=args.out, progress=not args.quiet)
+    report = plan.bound(
+        args.params,
+        step=args.step,
+        min_step=args.min_step,
+        stop=args.stop,
+        iters=args.iters,
+        knots=args.knots,
+        segments=args.segments,
+        steps=args.steps,
+        refine=args.refine,
+        tails=tails,
+        tail_u_max=args.tail_umax,
+        out=args.out,
+        progress=not args.quiet,
+    )
     _print(report, plan.bound_table(report), args.json)
     return 0
 
@@ -280,25 +467,49 @@ def _track_command(args) -> int:
     jax.config.update("jax_enable_x64", True)
     from . import plan  # noqa: PLC0415
 
-    report = plan.track(args.params, args.plan, out=args.out, samples=args.samples, angle=args.angle, rate=args.rate,
-                          torque=args.torque, terminal=args.terminal, progress=not args.quiet)
+    report = plan.track(
+        args.params,
+        args.plan,
+        out=args.out,
+        samples=args.samples,
+        angle=args.angle,
+        rate=args.rate,
+        torque=args.torque,
+        terminal=args.terminal,
+        progress=not args.quiet,
+    )
     _print(report, plan.track_table(report), args.json)
     return 0
 
 
 def _stride(args) -> int:
     slope = parse_slopes(repr(args.slope))[0]
-    report = stride_control(slope, args.target, strides=args.strides, tol=args.tol, controller=args.controller,
-                            u_max=args.umax, duration=args.duration, dt=args.dt, restarts=args.restarts,
-                            iterations=args.iterations, tuned=tuple(args.tune.split(",")), out=args.out,
-                            max_swings=_swings(args.max_swings, 0), progress=not args.quiet)
+    report = stride_control(
+        slope,
+        args.target,
+        strides=args.strides,
+        tol=args.tol,
+        controller=args.controller,
+        u_max=args.umax,
+        duration=args.duration,
+        dt=args.dt,
+        restarts=args.restarts,
+        iterations=args.iterations,
+        tuned=tuple(args.tune.split(",")),
+        out=args.out,
+        max_swings=_swings(args.max_swings, 0),
+        progress=not args.quiet,
+    )
     _print(report, stride_table(report), args.json)
     return 0
 
 
 def main(argv=None) -> int:
-    return dispatch("tuning", build_parser().parse_args(argv),
-                    interrupted="interrupted (rerun the same command to resume from the checkpoint)")
+    return dispatch(
+        "tuning",
+        build_parser().parse_args(argv),
+        interrupted="interrupted (rerun the same command to resume from the checkpoint)",
+    )
 
 
 if __name__ == "__main__":

@@ -34,7 +34,9 @@ def load(path: str, fingerprint: str, templates: dict | None = None):
     """
     with np.load(path, allow_pickle=False) as data:
         if str(data["fingerprint"]) != fingerprint:
-            raise InputError(f"checkpoint {path} was written by a different run; delete it or choose another output folder")
+            raise InputError(
+                f"checkpoint {path} was written by a different run; delete it or choose another output folder"
+            )
         arrays = {k[2:]: data[k] for k in data.files if k.startswith("a:")}
         trees = {}
         for name, template in (templates or {}).items():

@@ -59,7 +59,7 @@ class Beam:
     fan: int = 64
     refine: int = 4
 
-    def validate(self) -> "Beam":
+    def validate(self) -> Beam:
         for name in ("beam", "fan", "refine"):
             value = getattr(self, name)
             if int(value) != value or value < 1:
@@ -81,12 +81,18 @@ def stride_columns(task: Task, k: int, names=None) -> np.ndarray:
     """Columns of ``z`` that level ``k`` changes: stride ``k``'s schedule entries and feedback
     gain (and the controller gains at level 1); ``names`` restricts them to those names."""
     sp = task.space
-    return np.array([j for j, (name, i) in enumerate(sp.entries)
-                     if (names is None or name in names)
-                     and ((name in sp.gains and k == 1) or (name not in sp.gains and i == k - 1))], int)
+    return np.array(
+        [
+            j
+            for j, (name, i) in enumerate(sp.entries)
+            if (names is None or name in names)
+            and ((name in sp.gains and k == 1) or (name not in sp.gains and i == k - 1))
+        ],
+        int,
+    )
 
 
-def nudges(task: Task, slopes, seed: int) -> "jb.Draw":
+def nudges(task: Task, slopes, seed: int) -> jb.Draw:
     """The nominal tuning's check batch: :data:`CHECKS` starts within +-:data:`NUDGE` rad of
     rest per slope (the Monte-Carlo ``q0`` axis), leading axes ``(S, CHECKS)``."""
     nudge = dataclasses.replace(task, robust=(("q0", (NUDGE / np.pi,)),), samples=CHECKS)
@@ -105,9 +111,22 @@ def _best(z, value, slopes_n, keep):
     return z[rows, order], value[rows, order]
 
 
-def curriculum(task: Task, slopes, center, beam: Beam, settings: Settings, *, arm: str = "gradient",
-               seed: int = 0, pert=None, check=None, folder: str | None = None, fingerprint: str = "",
-               progress: bool = True, stop_after: int | None = None) -> dict:
+def curriculum(
+    task: Task,
+    slopes,
+    center,
+    beam: Beam,
+    settings: Settings,
+    *,
+    arm: str = "gradient",
+    seed: int = 0,
+    pert=None,
+    check=None,
+    folder: str | None = None,
+    fingerprint: str = "",
+    progress: bool = True,
+    stop_after: int | None = None,
+) -> dict:
     """Tune a per-stride schedule stride by stride for every slope (``slopes`` (S,), rad).
 
     ``center`` (D,) is the starting point in ``z`` space (its schedule entries are redrawn at
@@ -145,9 +164,13 @@ def curriculum(task: Task, slopes, center, beam: Beam, settings: Settings, *, ar
 
         def draws(base, with_gain=False):
             z = base.copy()
-            z[:, :, setting_cols] = SIGMA * rng.standard_normal((n, base.shape[1], len(setting_cols))).astype(np.float32)
+            z[:, :, setting_cols] = SIGMA * rng.standard_normal((n, base.shape[1], len(setting_cols))).astype(
+                np.float32
+            )
             if with_gain:
-                z[:, :, gain_cols] = GAIN_SIGMA * rng.standard_normal((n, base.shape[1], len(gain_cols))).astype(np.float32)
+                z[:, :, gain_cols] = GAIN_SIGMA * rng.standard_normal((n, base.shape[1], len(gain_cols))).astype(
+                    np.float32
+                )
             return z
 
         def score(z, batch=pert):
@@ -159,17 +182,26 @@ def curriculum(task: Task, slopes, center, beam: Beam, settings: Settings, *, ar
         value = score(z)
         if arm == "gradient":
             top, _ = _best(z, value, n, beam.refine)
-            adam = gradient_tune(sub, np.repeat(slopes, beam.refine), top.reshape(-1, d), settings,
-                                 pert=per_row(pert, beam.refine),
-                                 checkpoint=None if folder is None else os.path.join(folder, f"adam-{k}.npz"),
-                                 fingerprint=fingerprint, progress=progress, label=f"stride {k} adam", free=cols)
+            adam = gradient_tune(
+                sub,
+                np.repeat(slopes, beam.refine),
+                top.reshape(-1, d),
+                settings,
+                pert=per_row(pert, beam.refine),
+                checkpoint=None if folder is None else os.path.join(folder, f"adam-{k}.npz"),
+                fingerprint=fingerprint,
+                progress=progress,
+                label=f"stride {k} adam",
+                free=cols,
+            )
             extra_z = adam["best_z"].reshape(n, beam.refine, d)
             extra_value = adam["best_value"].reshape(n, beam.refine)
         else:
             extra_z = draws(_cycle(pop, beam.refine * settings.iterations), with_gain=task.feedback)
             extra_value = score(extra_z)
-        finalists, final_value = _best(np.concatenate([z, extra_z], axis=1),
-                                       np.concatenate([value, extra_value], axis=1), n, 2 * beam.beam)
+        finalists, final_value = _best(
+            np.concatenate([z, extra_z], axis=1), np.concatenate([value, extra_value], axis=1), n, 2 * beam.beam
+        )
         # A grasp that only grazes the capture band is lost to rounding (a rollout compiled
         # another way, e.g. the single replay, misses it), and a robust J can fit its training
         # draws: finalists are ranked by the mean of their J and their J on the check batch, so
@@ -180,9 +212,15 @@ def curriculum(task: Task, slopes, center, beam: Beam, settings: Settings, *, ar
         wall += time.perf_counter() - t0
         if progress:
             made = np.mean(pop_value[:, 0] > k + 1)
-            print(f"{arm}: stride {k} of {task.strides}: best J median {np.median(pop_value[:, 0]):.3f}, "
-                  f"{made:.0%} of slopes make {k} ({wall:.0f} s)", flush=True)
+            print(
+                f"{arm}: stride {k} of {task.strides}: best J median {np.median(pop_value[:, 0]):.3f}, "
+                f"{made:.0%} of slopes make {k} ({wall:.0f} s)",
+                flush=True,
+            )
         if path is not None:
-            _checkpoint.save(path, fingerprint, {"beam_z": pop, "beam_value": pop_value, "level": k,
-                                                 "wall": wall, "rollouts": rollouts})
+            _checkpoint.save(
+                path,
+                fingerprint,
+                {"beam_z": pop, "beam_value": pop_value, "level": k, "wall": wall, "rollouts": rollouts},
+            )
     return {"beam_z": pop, "beam_value": pop_value, "levels": task.strides, "rollouts": rollouts, "wall": wall}

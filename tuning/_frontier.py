@@ -58,19 +58,40 @@ def _robots(tails, equal_mass, frictionless=()):
     robots = [("two-link", None, False, None)]
     robots += [(f"tail {m:g} kg x {l:g} m", tail_of(m, l), False, None) for m, l in tails]
     robots += [(f"tail {m:g} kg x {l:g} m, equal mass", tail_of(m, l), True, None) for m, l in equal_mass]
-    robots += [(f"tail {m:g} kg x {l:g} m, frictionless joint", tail_of(m, l), False, FRICTIONLESS)
-               for m, l in frictionless]
+    robots += [
+        (f"tail {m:g} kg x {l:g} m, frictionless joint", tail_of(m, l), False, FRICTIONLESS) for m, l in frictionless
+    ]
     return robots
 
 
 def _folder(label: str) -> str:
     """``"tail 0.6 kg x 0.5 m, equal mass"`` -> ``"tail-0.6x0.5-equal"`` (``-free``: frictionless joint)."""
-    return (label.replace(", equal mass", "-equal").replace(", frictionless joint", "-free")
-            .replace(" kg x ", "x").replace(" m", "").replace(" ", "-"))
+    return (
+        label.replace(", equal mass", "-equal")
+        .replace(", frictionless joint", "-free")
+        .replace(" kg x ", "x")
+        .replace(" m", "")
+        .replace(" ", "-")
+    )
 
 
-def frontier(slopes, tails, *, equal_mass=(), frictionless=(), strides=5, u_max=5.0, beam=32, fan=128, seed=0, out=None,
-             progress=True, joint_friction=True, tail_law="phase-locked", **sweep_options) -> dict:
+def frontier(
+    slopes,
+    tails,
+    *,
+    equal_mass=(),
+    frictionless=(),
+    strides=5,
+    u_max=5.0,
+    beam=32,
+    fan=128,
+    seed=0,
+    out=None,
+    progress=True,
+    joint_friction=True,
+    tail_law="phase-locked",
+    **sweep_options,
+) -> dict:
     """Tune every robot on every slope (rad) with the same nominal budget; the JSON-ready report.
 
     ``tails``: ``[(mass, length)]`` (kg, m), each added to the robot; ``equal_mass``: tails
@@ -85,26 +106,68 @@ def frontier(slopes, tails, *, equal_mass=(), frictionless=(), strides=5, u_max=
     """
     out = os.path.join("out", "frontier") if out is None else out
     slopes = [float(s) for s in slopes]
-    report = {"slopes": slopes, "strides": strides, "u_max": u_max, "beam": beam, "fan": fan, "seed": seed,
-              "gyration": GYRATION, "joint_friction": bool(joint_friction), "tail_law": tail_law, "robots": []}
+    report = {
+        "slopes": slopes,
+        "strides": strides,
+        "u_max": u_max,
+        "beam": beam,
+        "fan": fan,
+        "seed": seed,
+        "gyration": GYRATION,
+        "joint_friction": bool(joint_friction),
+        "tail_law": tail_law,
+        "robots": [],
+    }
     t0 = time.perf_counter()
     for label, tail, equal, friction in _robots(tails, equal_mass, frictionless):
         if progress:
             print(f"frontier: {label}", flush=True)
-        r = sweep(slopes, u_max=u_max, strides=strides, robust="none", compare=False, holdout=0, seed=seed,
-                  out=os.path.join(out, _folder(label)), beam=beam, fan=fan, progress=progress, tail=tail,
-                  equal_mass=equal, tail_friction=friction, joint_friction=joint_friction,
-                  tail_law="phase-locked" if tail is None else tail_law, **sweep_options)
-        rows = [{"slope": x["slope"], "strides": x["strides"], "success": x["success"], "failure": x["failure"],
-                 "max_abs_torque": x["max_abs_torque"], "max_abs_tail_torque": x.get("max_abs_tail_torque"),
-                 "mean_stride": x["mean_stride"], "params_file": x["params_file"], "replay": x["replay"],
-                 "energy": energy_budget(x["params_file"])["strides"]}
-                for x in r["results"]]
+        r = sweep(
+            slopes,
+            u_max=u_max,
+            strides=strides,
+            robust="none",
+            compare=False,
+            holdout=0,
+            seed=seed,
+            out=os.path.join(out, _folder(label)),
+            beam=beam,
+            fan=fan,
+            progress=progress,
+            tail=tail,
+            equal_mass=equal,
+            tail_friction=friction,
+            joint_friction=joint_friction,
+            tail_law="phase-locked" if tail is None else tail_law,
+            **sweep_options,
+        )
+        rows = [
+            {
+                "slope": x["slope"],
+                "strides": x["strides"],
+                "success": x["success"],
+                "failure": x["failure"],
+                "max_abs_torque": x["max_abs_torque"],
+                "max_abs_tail_torque": x.get("max_abs_tail_torque"),
+                "mean_stride": x["mean_stride"],
+                "params_file": x["params_file"],
+                "replay": x["replay"],
+                "energy": energy_budget(x["params_file"])["strides"],
+            }
+            for x in r["results"]
+        ]
         made = [x["slope"] for x in rows if x["success"]]
-        report["robots"].append({
-            "robot": label, "tail": None if tail is None else dict(zip(("mass", "inertia", "length", "com"), tail)),
-            "equal_mass": equal, "tail_friction": None if friction is None else list(friction), "frontier": max(made) if made else None, "results": rows,
-            "wall_s": r["wall_s"]["total"]})
+        report["robots"].append(
+            {
+                "robot": label,
+                "tail": None if tail is None else dict(zip(("mass", "inertia", "length", "com"), tail)),
+                "equal_mass": equal,
+                "tail_friction": None if friction is None else list(friction),
+                "frontier": max(made) if made else None,
+                "results": rows,
+                "wall_s": r["wall_s"]["total"],
+            }
+        )
         write(report, out)  # after every robot: an interruption keeps what is done
     report["wall_s"] = time.perf_counter() - t0
     write(report, out)
@@ -129,8 +192,9 @@ def energy_budget(path: str) -> dict:
     config = dataclasses.replace(sc.config, output="trace", decimate=1)
     params = jb.cast(sc.params(), jnp.float32)
     _, tr = jb.simulate(config, params, jnp.asarray(sc.q0, jnp.float32))
-    tr = jax.tree.map(lambda x: np.asarray(x, np.float64) if np.issubdtype(np.asarray(x).dtype, np.floating)
-                      else np.asarray(x), tr)
+    tr = jax.tree.map(
+        lambda x: np.asarray(x, np.float64) if np.issubdtype(np.asarray(x).dtype, np.floating) else np.asarray(x), tr
+    )
     robot = params.robot
     live = np.flatnonzero(tr.status == 0)  # samples while running (the rest repeat the end)
     n = min(int(live[-1]) + 2, len(tr.t)) if live.size else 1
@@ -150,18 +214,29 @@ def energy_budget(path: str) -> dict:
         a, b = int(idx[0]), int(idx[-1])
         if a == b:  # the stride that would follow the last grasp: the rollout ended there
             continue
-        dt = np.diff(t[a:b + 1])
-        mid = lambda x: 0.5 * (x[a:b] + x[a + 1:b + 1])  # noqa: E731 (trapezoid rule)
+        dt = np.diff(t[a : b + 1])
+        mid = lambda x: 0.5 * (x[a:b] + x[a + 1 : b + 1])  # noqa: E731 (trapezoid rule)
         elbow = float(np.sum(dt * mid(elbow_power)))
         work = float(np.sum(dt * mid(power)))
         gain = float(e[b] - e[a])
         ended = b + 1 < n and stride[b + 1] == k + 1
         rise = float(handhold[b + 1, 1] - handhold[a, 1]) if ended else 0.0
         joints = [float(np.sum(dt * mid(joint_power[:, j]))) for j in range(joint_power.shape[1])]
-        strides.append({"stride": k, "duration": float(t[b] - t[a]), "gain": gain, "elbow": elbow,
-                        "tail": work - elbow, "friction": gain - work, "joints": joints,
-                        "impact": float(e[b + 1] - e[b]) if ended else 0.0, "grasped": bool(ended),
-                        "rise": rise, "lift": mass * g * rise})
+        strides.append(
+            {
+                "stride": k,
+                "duration": float(t[b] - t[a]),
+                "gain": gain,
+                "elbow": elbow,
+                "tail": work - elbow,
+                "friction": gain - work,
+                "joints": joints,
+                "impact": float(e[b + 1] - e[b]) if ended else 0.0,
+                "grasped": bool(ended),
+                "rise": rise,
+                "lift": mass * g * rise,
+            }
+        )
     return {"params_file": path, "mass": mass, "strides": strides}
 
 
@@ -169,11 +244,14 @@ def table(report: dict) -> str:
     """Markdown: strides made per robot and slope, and each robot's frontier."""
     slopes = report["slopes"]
     k = report["strides"]
-    lines = ["| robot | " + " | ".join(f"{s:g} rad" for s in slopes) + " | steepest with "
-             f"{k} strides |", "|---|" + "---|" * (len(slopes) + 1)]
+    lines = [
+        "| robot | " + " | ".join(f"{s:g} rad" for s in slopes) + f" | steepest with {k} strides |",
+        "|---|" + "---|" * (len(slopes) + 1),
+    ]
     for r in report["robots"]:
-        cells = [f"{x['strides']}" + ("" if x["success"] else f" ({x['failure'].replace('_', ' ')})")
-                 for x in r["results"]]
+        cells = [
+            f"{x['strides']}" + ("" if x["success"] else f" ({x['failure'].replace('_', ' ')})") for x in r["results"]
+        ]
         best = "none" if r["frontier"] is None else f"{r['frontier']:g} rad"
         lines.append(f"| {r['robot']} | " + " | ".join(cells) + f" | **{best}** |")
     return "\n".join(lines) + "\n"
@@ -188,8 +266,11 @@ def energy_totals(row: dict) -> dict:
     totals = {k: sum(x[k] for x in row["energy"]) for k in ENERGY}
     work = totals["elbow"] + totals["tail"]
     joints = np.sum([x.get("joints", [np.nan]) for x in row["energy"]], axis=0) if row["energy"] else [np.nan]
-    return {**totals, "lost": -totals["friction"] / work if work > 0 else float("nan"),
-            "elbow_joint": -float(joints[1]) / work if len(joints) > 1 and work > 0 else float("nan")}
+    return {
+        **totals,
+        "lost": -totals["friction"] / work if work > 0 else float("nan"),
+        "elbow_joint": -float(joints[1]) / work if len(joints) > 1 and work > 0 else float("nan"),
+    }
 
 
 def _percent(share: float) -> str:
@@ -199,16 +280,21 @@ def _percent(share: float) -> str:
 
 def energy_table(report: dict) -> str:
     """Markdown: per robot and slope, where the energy went over the whole replayed rollout (J)."""
-    lines = ["| robot | slope | strides | elbow work | tail work | friction | impacts | lift M g h | "
-             "friction / work | elbow joint's / work |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| robot | slope | strides | elbow work | tail work | friction | impacts | lift M g h | "
+        "friction / work | elbow joint's / work |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in report["robots"]:
         for x in r["results"]:
             if "energy" not in x:
                 continue
             t = energy_totals(x)
-            lines.append(f"| {r['robot']} | {x['slope']:g} | {x['strides']} | {t['elbow']:.1f} | {t['tail']:.1f} | "
-                         f"{t['friction']:.1f} | {t['impact']:.1f} | {t['lift']:.1f} | {_percent(t['lost'])} | "
-                         f"{_percent(t['elbow_joint'])} |")
+            lines.append(
+                f"| {r['robot']} | {x['slope']:g} | {x['strides']} | {t['elbow']:.1f} | {t['tail']:.1f} | "
+                f"{t['friction']:.1f} | {t['impact']:.1f} | {t['lift']:.1f} | {_percent(t['lost'])} | "
+                f"{_percent(t['elbow_joint'])} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -217,7 +303,8 @@ def _friction_note(report: dict) -> str:
     the paper's robot and the phase-locked law)."""
     law = report.get("tail_law", "phase-locked")
     return ("" if report.get("joint_friction", True) else "; no joint friction") + (
-        "" if law == "phase-locked" else f"; {law} tail law")
+        "" if law == "phase-locked" else f"; {law} tail law"
+    )
 
 
 def write(report: dict, out: str) -> None:
@@ -240,8 +327,12 @@ def energy_figure(report: dict, path: str) -> None:
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
     slope = min(report["slopes"])
-    rows = [(r["robot"], energy_totals(x), x["strides"]) for r in report["robots"] for x in r["results"]
-            if x["slope"] == slope and "energy" in x]
+    rows = [
+        (r["robot"], energy_totals(x), x["strides"])
+        for r in report["robots"]
+        for x in r["results"]
+        if x["slope"] == slope and "energy" in x
+    ]
     fig, ax = plt.subplots(figsize=(8.0, 0.4 * len(rows) + 1.4))
     y = np.arange(len(rows))[::-1]
     t = {k: np.array([row[1][k] for row in rows]) for k in ENERGY}
@@ -284,16 +375,24 @@ def figure(report: dict, path: str) -> None:
         pts.sort()
         # a small sideways shift per line, so that robots at the same point stay visible
         x = [m + 0.012 * (j - (len(groups) - 1) / 2) for m, _ in pts]
-        ax.plot(x, [y for _, y in pts], ("--" if equal else "-." if free else "-") + markers[j % len(markers)], ms=7,
-                label=f"tail {length:g} m" + (", equal total mass" if equal else "")
-                + (", frictionless joint" if free else ""))
+        ax.plot(
+            x,
+            [y for _, y in pts],
+            ("--" if equal else "-." if free else "-") + markers[j % len(markers)],
+            ms=7,
+            label=f"tail {length:g} m"
+            + (", equal total mass" if equal else "")
+            + (", frictionless joint" if free else ""),
+        )
     ax.axhline(floor, color="#999999", lw=0.8, ls=":")
     ax.set_xlabel("tail mass (kg)")
     ax.set_ylabel(f"steepest slope with {report['strides']} strides (rad)")
     ax.set_ylim(floor - 0.05, max(report["slopes"]) + 0.05)
-    ax.set_title(f"tuned with the same budget (beam {report['beam']} x fan {report['fan']}); "
-                 f"dotted: none of {', '.join(f'{s:g}' for s in report['slopes'])} rad{_friction_note(report)}",
-                 fontsize=8)
+    ax.set_title(
+        f"tuned with the same budget (beam {report['beam']} x fan {report['fan']}); "
+        f"dotted: none of {', '.join(f'{s:g}' for s in report['slopes'])} rad{_friction_note(report)}",
+        fontsize=8,
+    )
     ax.legend(fontsize=7, loc="best")
     ax.grid(alpha=0.25)
     fig.tight_layout()

@@ -102,7 +102,7 @@ class Task:
         """Whether the stride feedback is part of the tuned space."""
         return self.space.feedback
 
-    def validate(self) -> "Task":
+    def validate(self) -> Task:
         if self.mode not in ("climb", "stride"):
             raise jb.InputError(f"mode={self.mode!r} is not one of: climb, stride")
         if int(self.strides) != self.strides or self.strides < 1:
@@ -123,15 +123,24 @@ class Task:
         the space's robot (the paper's, or with a tail) from rest, the task's motor limit, horizon
         and strides (the tail law at its search centre: draws do not depend on it)."""
         base = jb.scenario(CONTROLLERS[self.space.controller][0])
-        config = dataclasses.replace(base.config, dt=self.dt, duration=self.duration, target_strides=self.strides,
-                                     max_swings=self.max_swings)
-        sc = base.replace(world=jb.Member(slope=float(slope)), u_max=float(self.u_max),
-                          q0=(0.0,) * self.space.coordinates, config=config, robot=self.space.robot())
+        config = dataclasses.replace(
+            base.config, dt=self.dt, duration=self.duration, target_strides=self.strides, max_swings=self.max_swings
+        )
+        sc = base.replace(
+            world=jb.Member(slope=float(slope)),
+            u_max=float(self.u_max),
+            q0=(0.0,) * self.space.coordinates,
+            config=config,
+            robot=self.space.robot(),
+        )
         if self.space.tail is not None:
             seed = self.space.law.seed
-            sc = sc.replace(tail_controller=self.space.tail_controller(
-                {k: np.full((1,), v) if k in self.space.schedule else v for k, v in seed.items()}),
-                            tail_u_max=float(self.u_max))
+            sc = sc.replace(
+                tail_controller=self.space.tail_controller(
+                    {k: np.full((1,), v) if k in self.space.schedule else v for k, v in seed.items()}
+                ),
+                tail_u_max=float(self.u_max),
+            )
         return sc
 
 
@@ -186,8 +195,9 @@ def candidate_params(task: Task, z, slope, smooth: bool | None = None):
     params = jb.cast(task.space.params(values, slope, task.u_max), z.dtype)
     if not task.feedback:
         return params, None
-    nominal = jb.rollout(dataclasses.replace(task.config(smooth), record_starts=True), params,
-                         jnp.zeros(task.space.coordinates, z.dtype))
+    nominal = jb.rollout(
+        dataclasses.replace(task.config(smooth), record_starts=True), params, jnp.zeros(task.space.coordinates, z.dtype)
+    )
     reference = jb.feedback_reference(nominal, task.space.stages)
     return dataclasses.replace(params, feedback=jb.StrideFeedback(values["gain"], reference)), nominal
 

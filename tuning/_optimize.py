@@ -124,9 +124,20 @@ def samples_of(pert) -> int:
     return 1 if pert is None else int(jax.tree.leaves(pert)[0].shape[1])
 
 
-def gradient_tune(task: Task, slopes, z0, settings: Settings, *, pert=None, checkpoint: str | None = None,
-                  fingerprint: str = "", progress: bool = True, stop_after: int | None = None,
-                  label: str = "adam", free: tuple[int, ...] | None = None) -> dict:
+def gradient_tune(
+    task: Task,
+    slopes,
+    z0,
+    settings: Settings,
+    *,
+    pert=None,
+    checkpoint: str | None = None,
+    fingerprint: str = "",
+    progress: bool = True,
+    stop_after: int | None = None,
+    label: str = "adam",
+    free: tuple[int, ...] | None = None,
+) -> dict:
     """Tune every row of ``z0`` (shape (P, D)) on its slope (``slopes`` shape (P,), rad).
 
     Adam on ``-J`` with a cosine schedule, safeguarded by backtracking: each iteration evaluates
@@ -162,7 +173,8 @@ def gradient_tune(task: Task, slopes, z0, settings: Settings, *, pert=None, chec
         arrays, trees = _checkpoint.load(checkpoint, fingerprint, {"opt": opt_state})
         opt_state = trees["opt"]
         z, best_z, best_value, best_success, best_dir, scale, stall, history = (
-            arrays[k] for k in ("z", "best_z", "best_value", "best_success", "best_dir", "scale", "stall", "history"))
+            arrays[k] for k in ("z", "best_z", "best_value", "best_success", "best_dir", "scale", "stall", "history")
+        )
         start, wall = int(arrays["iteration"]), float(arrays["wall"])
     grads, adam = _grad_fn(task, robust, None if free is None else tuple(int(i) for i in free)), _adam_fn(settings)
     bar = Progress(settings.iterations, label, enabled=progress)
@@ -170,11 +182,23 @@ def gradient_tune(task: Task, slopes, z0, settings: Settings, *, pert=None, chec
 
     def save():
         if checkpoint is not None:
-            _checkpoint.save(checkpoint, fingerprint, {
-                "z": z, "best_z": best_z, "best_value": best_value, "best_success": best_success,
-                "best_dir": best_dir, "scale": scale, "stall": stall, "iteration": it, "history": history,
-                "wall": wall + time.perf_counter() - bar.start,
-            }, {"opt": opt_state})
+            _checkpoint.save(
+                checkpoint,
+                fingerprint,
+                {
+                    "z": z,
+                    "best_z": best_z,
+                    "best_value": best_value,
+                    "best_success": best_success,
+                    "best_dir": best_dir,
+                    "scale": scale,
+                    "stall": stall,
+                    "iteration": it,
+                    "history": history,
+                    "wall": wall + time.perf_counter() - bar.start,
+                },
+                {"opt": opt_state},
+            )
 
     while it < settings.iterations and np.any(stall < settings.patience):
         if stop_after is not None and it - start >= stop_after:
@@ -193,7 +217,9 @@ def gradient_tune(task: Task, slopes, z0, settings: Settings, *, pert=None, chec
         # Adam's moments only learn from accepted points
         opt_state = jax.tree.map(
             lambda new, old: jnp.where(jnp.asarray(better)[:, None], new, old) if jnp.ndim(new) == 2 else new,
-            new_state, opt_state)
+            new_state,
+            opt_state,
+        )
         z = np.where(active[:, None], best_z + scale[:, None] * best_dir, z).astype(np.float32)
         history[it] = value
         it += 1
@@ -202,14 +228,33 @@ def gradient_tune(task: Task, slopes, z0, settings: Settings, *, pert=None, chec
             save()
     save()
     wall += bar.close(f"best J median {np.median(best_value):.3f}")
-    return {"best_z": best_z, "best_value": best_value, "best_success": best_success, "history": history,
-            "iterations": it, "rollouts": it * samples_of(pert if robust else None),
-            "wall": wall, "done": it >= settings.iterations or not np.any(stall < settings.patience)}
+    return {
+        "best_z": best_z,
+        "best_value": best_value,
+        "best_success": best_success,
+        "history": history,
+        "iterations": it,
+        "rollouts": it * samples_of(pert if robust else None),
+        "wall": wall,
+        "done": it >= settings.iterations or not np.any(stall < settings.patience),
+    }
 
 
-def random_search(task: Task, slopes, z_center, samples: int, batch: int, *, keep: int = 1,
-                  sigma: float = 1.0, seed: int = 0, include_center: bool = True, pert=None,
-                  progress: bool = True, label: str = "random") -> dict:
+def random_search(
+    task: Task,
+    slopes,
+    z_center,
+    samples: int,
+    batch: int,
+    *,
+    keep: int = 1,
+    sigma: float = 1.0,
+    seed: int = 0,
+    include_center: bool = True,
+    pert=None,
+    progress: bool = True,
+    label: str = "random",
+) -> dict:
     """The ``keep`` best of ``samples`` random points per problem (rows of ``z_center``, (P, D)).
 
     ``pert``: each problem's training batch, leading axes ``(P, R)`` (robust tuning).
@@ -235,8 +280,11 @@ def random_search(task: Task, slopes, z_center, samples: int, batch: int, *, kee
         if c == 0 and include_center:
             noise[:, 0] = 0.0
         z = center[:, None, :] + noise
-        value, success = values_of(jnp.asarray(z.reshape(p * batch, d)), jnp.asarray(np.repeat(slopes, batch)),
-                                   per_row(pert, batch) if robust else pert)
+        value, success = values_of(
+            jnp.asarray(z.reshape(p * batch, d)),
+            jnp.asarray(np.repeat(slopes, batch)),
+            per_row(pert, batch) if robust else pert,
+        )
         all_z = np.concatenate([top_z, z], axis=1)
         all_value = np.concatenate([top_value, np.asarray(value).reshape(p, batch)], axis=1)
         all_success = np.concatenate([top_success, np.asarray(success).reshape(p, batch)], axis=1)
@@ -245,16 +293,22 @@ def random_search(task: Task, slopes, z_center, samples: int, batch: int, *, kee
         top_z, top_value, top_success = all_z[rows, order], all_value[rows, order], all_success[rows, order]
         bar.update(c + 1, f"best J median {np.median(top_value[:, 0]):.3f}")
     wall = bar.close(f"best J median {np.median(top_value[:, 0]):.3f}")
-    return {"top_z": top_z, "top_value": top_value, "top_success": top_success,
-            "rollouts": chunks * batch, "wall": wall}
+    return {
+        "top_z": top_z,
+        "top_value": top_value,
+        "top_success": top_success,
+        "rollouts": chunks * batch,
+        "wall": wall,
+    }
 
 
 def values(task: Task, z, slopes, *, pert=None, smooth: bool | None = None):
     """``(J, success rate)`` of each row of ``z`` (P, D) on ``slopes`` (P,), as numpy arrays."""
     robust = pert is not None
     fn = _value_fn(task, robust, smooth)
-    value, success = fn(jnp.asarray(z, jnp.float32), jnp.asarray(slopes, jnp.float32),
-                        _none_pert() if pert is None else pert)
+    value, success = fn(
+        jnp.asarray(z, jnp.float32), jnp.asarray(slopes, jnp.float32), _none_pert() if pert is None else pert
+    )
     return np.asarray(value), np.asarray(success)
 
 

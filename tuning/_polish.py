@@ -51,7 +51,7 @@ class Polish:
     sigma0: float = 0.3
     sigma1: float = 0.05
 
-    def validate(self) -> "Polish":
+    def validate(self) -> Polish:
         for name in ("generations", "population", "keep"):
             value = getattr(self, name)
             if int(value) != value or value < (0 if name == "generations" else 1):
@@ -69,8 +69,20 @@ class Polish:
         return (start + self.generations * self.population) * samples
 
 
-def polish(task: Task, slopes, start, sizes: Polish, pert, *, seed: int = 0, checkpoint: str | None = None,
-           fingerprint: str = "", progress: bool = True, label: str = "polish", stop_after: int | None = None) -> dict:
+def polish(
+    task: Task,
+    slopes,
+    start,
+    sizes: Polish,
+    pert,
+    *,
+    seed: int = 0,
+    checkpoint: str | None = None,
+    fingerprint: str = "",
+    progress: bool = True,
+    label: str = "polish",
+    stop_after: int | None = None,
+) -> dict:
     """Polish the candidates ``start`` (S, C, D) per slope on the robust objective of ``task``.
 
     ``pert``: the training batch, leading axes ``(S, R)``. Returns ``elite_z`` (S, keep, D) and
@@ -109,14 +121,23 @@ def polish(task: Task, slopes, start, sizes: Polish, pert, *, seed: int = 0, che
         parents = elite[np.arange(n)[:, None], rng.integers(0, elite.shape[1], (n, sizes.population))]
         noise = rng.standard_normal(parents.shape).astype(np.float32)
         children = (parents + sizes.sigma(g) * step * noise).astype(np.float32)
-        elite, elite_value = best(np.concatenate([elite, children], axis=1),
-                                  np.concatenate([elite_value, score(children)], axis=1))
+        elite, elite_value = best(
+            np.concatenate([elite, children], axis=1), np.concatenate([elite_value, score(children)], axis=1)
+        )
         wall += time.perf_counter() - t0
         bar.update(g + 1, f"best J median {np.median(elite_value[:, 0]):.3f}")
         if checkpoint is not None:
-            _checkpoint.save(checkpoint, fingerprint, {"elite_z": elite, "elite_value": elite_value,
-                                                       "generation": g + 1, "wall": wall})
+            _checkpoint.save(
+                checkpoint,
+                fingerprint,
+                {"elite_z": elite, "elite_value": elite_value, "generation": g + 1, "wall": wall},
+            )
         done = g + 1
     bar.close(f"best J median {np.median(elite_value[:, 0]):.3f}")
-    return {"elite_z": elite, "elite_value": elite_value, "generations": done,
-            "rollouts": dataclasses.replace(sizes, generations=done).rollouts(start.shape[1], samples_of(pert)), "wall": wall}
+    return {
+        "elite_z": elite,
+        "elite_value": elite_value,
+        "generations": done,
+        "rollouts": dataclasses.replace(sizes, generations=done).rollouts(start.shape[1], samples_of(pert)),
+        "wall": wall,
+    }

@@ -43,34 +43,57 @@ def rounded(space: Space, z) -> dict[str, list]:
 
 def plain(space: Space, values: dict) -> dict[str, list[float]]:
     """``values`` (e.g. :func:`seed_values`) in the record format: floats, schedules as lists."""
-    return {name: [float(v) for v in np.atleast_1d(values[name])] if name in space.schedule else float(values[name])
-            for name in space.gains + space.schedule}
+    return {
+        name: [float(v) for v in np.atleast_1d(values[name])] if name in space.schedule else float(values[name])
+        for name in space.gains + space.schedule
+    }
 
 
-def result_scenario(task: Task, values: dict, slope: float, file_dt: float, provenance: dict | None = None,
-                    name: str = "tuned") -> jb.Scenario:
+def result_scenario(
+    task: Task, values: dict, slope: float, file_dt: float, provenance: dict | None = None, name: str = "tuned"
+) -> jb.Scenario:
     """The scenario of tuned ``values`` on ``slope`` (rad) at step ``file_dt`` (s): the task's
     strides, horizon, motor limit and swing rule, from rest; with a feedback gain, its references
     are the start states of the nominal rollout at ``file_dt`` (float32, as ``jaxbrach run``)."""
     base = jb.scenario(CONTROLLERS[task.space.controller][0])
     gains = {g: float(values[g]) for g in CONTROLLERS[task.space.controller][1]}
-    config = dataclasses.replace(base.config, dt=float(file_dt), duration=float(_fmt(task.duration)),
-                                 target_strides=task.strides, max_swings=task.max_swings)
+    config = dataclasses.replace(
+        base.config,
+        dt=float(file_dt),
+        duration=float(_fmt(task.duration)),
+        target_strides=task.strides,
+        max_swings=task.max_swings,
+    )
     sc = base.replace(
-        name=name, summary=f"tuned on a {float(_fmt(slope)):g} rad member ({task.strides} strides from rest)",
-        seed_result="", notes="", controller=dataclasses.replace(base.controller, **gains),
-        oscillator=jb.oscillator(*(np.asarray(values[k], float) for k in SCHEDULE)), config=config,
-        world=jb.Member(slope=float(_fmt(slope))), u_max=float(task.u_max), q0=(0.0,) * task.space.coordinates,
-        provenance=provenance, robot=task.space.robot())
+        name=name,
+        summary=f"tuned on a {float(_fmt(slope)):g} rad member ({task.strides} strides from rest)",
+        seed_result="",
+        notes="",
+        controller=dataclasses.replace(base.controller, **gains),
+        oscillator=jb.oscillator(*(np.asarray(values[k], float) for k in SCHEDULE)),
+        config=config,
+        world=jb.Member(slope=float(_fmt(slope))),
+        u_max=float(task.u_max),
+        q0=(0.0,) * task.space.coordinates,
+        provenance=provenance,
+        robot=task.space.robot(),
+    )
     if task.space.tail is not None:
         sp = task.space
-        sc = sc.replace(tail_controller=sp.tail_controller(
-            {k: np.asarray(values[k], float) if k in sp.schedule else float(values[k]) for k in sp.law.schedule + sp.law.gains}),
-            tail_u_max=float(task.u_max))
+        sc = sc.replace(
+            tail_controller=sp.tail_controller(
+                {
+                    k: np.asarray(values[k], float) if k in sp.schedule else float(values[k])
+                    for k in sp.law.schedule + sp.law.gains
+                }
+            ),
+            tail_u_max=float(task.u_max),
+        )
     if GAIN in values:
         params = jb.cast(sc.params(), jnp.float32)
-        fb = jb.nominal_feedback(config, params, jnp.zeros(task.space.coordinates, jnp.float32),
-                                 jnp.asarray(values[GAIN], jnp.float32))
+        fb = jb.nominal_feedback(
+            config, params, jnp.zeros(task.space.coordinates, jnp.float32), jnp.asarray(values[GAIN], jnp.float32)
+        )
         sc = sc.replace(feedback=jb.StrideFeedback(np.asarray(fb.gain, float), np.asarray(fb.reference, float)))
     return sc
 
@@ -89,8 +112,9 @@ def replay(cmd: str) -> jb.Summary:
     return jb.simulate(sc.config, jb.cast(sc.params(), jnp.float32), jnp.asarray(sc.q0, jnp.float32))
 
 
-def record(task: Task, values: dict, slope: float, path: str, *, file_dt: float = 1e-3,
-           provenance: dict | None = None) -> dict:
+def record(
+    task: Task, values: dict, slope: float, path: str, *, file_dt: float = 1e-3, provenance: dict | None = None
+) -> dict:
     """Write ``values`` on ``slope`` as a parameter file at ``path`` and replay it: strides,
     lengths, rates, torque and ``J`` of ``jaxbrach run --params path`` (``J`` under ``task``)."""
     jb.save_params(path, result_scenario(task, values, slope, file_dt, provenance))

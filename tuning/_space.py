@@ -46,10 +46,12 @@ class TailLawSpace:
 
 # tail-law kind (as parameter files spell it) -> how it is tuned
 TAIL_LAW_SPACES = {
-    "phase-locked": TailLawSpace(jb.PhaseLockedTail,
-                                 {"amplitude": 0.5, "phase": 0.0, "offset": 0.0, "kp": 20.0, "kd": 2.0}),
-    "energy-pumping": TailLawSpace(jb.EnergyPumpingTail,
-                                   {"pump": 0.0, "target": -15.0, "offset": 0.0, "band": 1.0, "kp": 20.0, "kd": 2.0}),
+    "phase-locked": TailLawSpace(
+        jb.PhaseLockedTail, {"amplitude": 0.5, "phase": 0.0, "offset": 0.0, "kp": 20.0, "kd": 2.0}
+    ),
+    "energy-pumping": TailLawSpace(
+        jb.EnergyPumpingTail, {"pump": 0.0, "target": -15.0, "offset": 0.0, "band": 1.0, "kp": 20.0, "kd": 2.0}
+    ),
 }
 GAIN = "gain"  # the stride feedback's gain, (S, 3, 4): FEEDBACK_ROWS x FEEDBACK_COLS per stride
 FEEDBACK_SIZE = 12
@@ -114,8 +116,12 @@ def _with_tail(robot: jb.Robot, tail, equal_mass: bool, friction) -> jb.Robot:
         if not 0 <= mass < total:
             raise jb.InputError(f"tail mass={mass:g} kg must be below the links' {total:g} kg to be taken from them")
         f = (total - mass) / total
-        robot = dataclasses.replace(robot, links=tuple(
-            dataclasses.replace(link, mass=link.mass * f, inertia=link.inertia * f) for link in robot.links))
+        robot = dataclasses.replace(
+            robot,
+            links=tuple(
+                dataclasses.replace(link, mass=link.mass * f, inertia=link.inertia * f) for link in robot.links
+            ),
+        )
     return dataclasses.replace(robot, tail=jb.Link(mass=mass, inertia=inertia, length=length, com=com))
 
 
@@ -154,7 +160,9 @@ class Space:
         # fields added later show only when not at their default, so checkpoints fingerprinted
         # before they existed stay valid
         later = {"tail_friction": None, "joint_friction": True, "tail_law": "phase-locked"}
-        shown = [f.name for f in dataclasses.fields(self) if f.name not in later or getattr(self, f.name) != later[f.name]]
+        shown = [
+            f.name for f in dataclasses.fields(self) if f.name not in later or getattr(self, f.name) != later[f.name]
+        ]
         return f"{type(self).__qualname__}({', '.join(f'{n}={getattr(self, n)!r}' for n in shown)})"
 
     @property
@@ -206,8 +214,11 @@ class Space:
     def _bounds(self):
         lo, hi, log = (np.array([BOUNDS[n][i] for n, _ in self.entries]) for i in range(3))
         log = log.astype(bool)
-        return (np.where(log, np.log(np.abs(np.where(log, lo, 1.0))), lo),
-                np.where(log, np.log(np.abs(np.where(log, hi, 1.0))), hi), log)
+        return (
+            np.where(log, np.log(np.abs(np.where(log, lo, 1.0))), lo),
+            np.where(log, np.log(np.abs(np.where(log, hi, 1.0))), hi),
+            log,
+        )
 
     def values(self, z) -> dict[str, jax.Array]:
         """Parameter values (gains scalar, schedule entries shape ``(S,)``) at ``z`` (shape (dim,))."""
@@ -229,8 +240,15 @@ class Space:
         """The ``z`` that gives ``values`` (clipped just inside the bounds)."""
         lo, hi, log = self._bounds()
         gain = np.asarray(values.get(GAIN, np.zeros((self.stages, 3, 4))), float).reshape(-1)
-        x = np.array([np.broadcast_to(np.asarray(values[n], float), (self.stages,))[i] if n in self.schedule
-                      else float(values[n]) for n, i in self.entries if n != GAIN])
+        x = np.array(
+            [
+                np.broadcast_to(np.asarray(values[n], float), (self.stages,))[i]
+                if n in self.schedule
+                else float(values[n])
+                for n, i in self.entries
+                if n != GAIN
+            ]
+        )
         if self.feedback:  # the gain's coordinates are the last ones (it is tuned last)
             x = np.concatenate([x, gain])
         u = np.where(log, np.log(np.where(log, np.abs(x), 1.0)), x)
@@ -258,9 +276,18 @@ class Space:
         return 2 if self.tail is None else 3
 
 
-def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = None, feedback: bool = False,
-          tail=None, equal_mass: bool = False, tail_friction=None, joint_friction: bool = True,
-          tail_law: str = "phase-locked") -> Space:
+def space(
+    controller: str,
+    stages: int = 2,
+    tuned=None,
+    fixed: dict | None = None,
+    feedback: bool = False,
+    tail=None,
+    equal_mass: bool = False,
+    tail_friction=None,
+    joint_friction: bool = True,
+    tail_law: str = "phase-locked",
+) -> Space:
     """A :class:`Space` for ``controller``; default: tune every gain and the whole schedule.
 
     ``fixed`` gives the values of what is not tuned (default: the seed's hand-tuned ones);
@@ -297,9 +324,17 @@ def space(controller: str, stages: int = 2, tuned=None, fixed: dict | None = Non
     if fixed:
         base.update({k: np.broadcast_to(np.asarray(v, float), np.shape(base[k])) for k, v in fixed.items()})
     frozen = tuple((k, tuple(float(x) for x in np.atleast_1d(v))) for k, v in base.items() if k not in tuned)
-    return Space(controller=controller, stages=int(stages), tuned=tuned + ((GAIN,) if feedback else ()), fixed=frozen,
-                 tail=tail, equal_mass=bool(equal_mass), tail_friction=tail_friction,
-                 joint_friction=bool(joint_friction), tail_law=tail_law)
+    return Space(
+        controller=controller,
+        stages=int(stages),
+        tuned=tuned + ((GAIN,) if feedback else ()),
+        fixed=frozen,
+        tail=tail,
+        equal_mass=bool(equal_mass),
+        tail_friction=tail_friction,
+        joint_friction=bool(joint_friction),
+        tail_law=tail_law,
+    )
 
 
 def open_loop(sp: Space) -> Space:

@@ -54,9 +54,23 @@ def _length_fn(task: Task):
     return _COMPILED[task]
 
 
-def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max=5.0, duration=None, dt=2e-3,
-                   restarts=12, iterations=8, tuned=("alpha0", "nu0", "omega"), out=None,
-                   max_swings=None, progress=True) -> dict:
+def stride_control(
+    slope,
+    target,
+    *,
+    strides=6,
+    tol=0.02,
+    controller="fl",
+    u_max=5.0,
+    duration=None,
+    dt=2e-3,
+    restarts=12,
+    iterations=8,
+    tuned=("alpha0", "nu0", "omega"),
+    out=None,
+    max_swings=None,
+    progress=True,
+) -> dict:
     """A per-stride schedule making each of ``strides`` strides on ``slope`` (rad) ``target`` m.
 
     ``restarts`` Gauss-Newton candidates per stride start spread over :data:`RANGES` (a
@@ -71,18 +85,29 @@ def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max
         if name not in RANGES:
             raise jb.InputError(f"cannot set {name!r} per stride; choose from: {', '.join(RANGES)}")
     sp = space(controller, stages=strides, tuned=tuned)
-    task = Task(space=sp, strides=strides, duration=duration, u_max=u_max, mode="stride", target=target,
-                dt=dt, max_swings=max_swings).validate()
+    task = Task(
+        space=sp,
+        strides=strides,
+        duration=duration,
+        u_max=u_max,
+        mode="stride",
+        target=target,
+        dt=dt,
+        max_swings=max_swings,
+    ).validate()
     if int(restarts) != restarts or restarts < 1 or int(iterations) != iterations or iterations < 1:
         raise jb.InputError(f"restarts={restarts} and iterations={iterations} must be integers >= 1")
     base = seed_values(controller, strides)
     shape = (len(tuned), strides)  # z as (name, entry)
     z = sp.inverse(base).reshape(shape)
     rng = np.random.default_rng(0)
-    grid = [np.linspace(lo, hi, restarts)[rng.permutation(restarts) if j else np.arange(restarts)]
-            for j, (lo, hi) in enumerate(RANGES[n] for n in tuned)]
-    starts = np.stack([sp.inverse({**base, **{n: np.full(strides, g[r]) for n, g in zip(tuned, grid)}})
-                       for r in range(restarts)]).reshape((restarts,) + shape)
+    grid = [
+        np.linspace(lo, hi, restarts)[rng.permutation(restarts) if j else np.arange(restarts)]
+        for j, (lo, hi) in enumerate(RANGES[n] for n in tuned)
+    ]
+    starts = np.stack(
+        [sp.inverse({**base, **{n: np.full(strides, g[r]) for n, g in zip(tuned, grid)}}) for r in range(restarts)]
+    ).reshape((restarts,) + shape)
     fn = _length_fn(task)
     bar = Progress(strides * iterations, "newton", enabled=progress)
     for k in range(strides):
@@ -108,19 +133,31 @@ def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max
     wall = bar.close()
     folder = os.path.join(tempfile.mkdtemp(prefix="jaxbrach-stride-") if out is None else out, "params")
     os.makedirs(folder, exist_ok=True)
-    rec = record(task, rounded(sp, z), float(slope), os.path.join(folder, f"stride-slope-{float(slope):.2f}.json"),
-                 file_dt=dt, provenance=jb.provenance_now("python -m tuning stride", target=target))
+    rec = record(
+        task,
+        rounded(sp, z),
+        float(slope),
+        os.path.join(folder, f"stride-slope-{float(slope):.2f}.json"),
+        file_dt=dt,
+        provenance=jb.provenance_now("python -m tuning stride", target=target),
+    )
     seed_rec = record(task, plain(sp, base), float(slope), os.path.join(folder, "seed-values.json"), file_dt=dt)
     errors = [abs(v - target) for v in rec["stride_lengths"]]
-    rec.update({
-        "target": target,
-        "tol": tol,
-        "max_error": max(errors) if rec["success"] else None,
-        "within_tol": bool(rec["success"] and max(errors) <= tol),
-        "seed_stride_lengths": seed_rec["stride_lengths"],
-        "budget": {"rollouts": int(strides * iterations * restarts), "restarts": restarts, "iterations": iterations},
-        "wall_s": wall,
-    })
+    rec.update(
+        {
+            "target": target,
+            "tol": tol,
+            "max_error": max(errors) if rec["success"] else None,
+            "within_tol": bool(rec["success"] and max(errors) <= tol),
+            "seed_stride_lengths": seed_rec["stride_lengths"],
+            "budget": {
+                "rollouts": int(strides * iterations * restarts),
+                "restarts": restarts,
+                "iterations": iterations,
+            },
+            "wall_s": wall,
+        }
+    )
     if out is not None:
         jb.write_text(os.path.join(out, "stride.json"), json.dumps(rec, indent=1) + "\n")
     return rec
@@ -128,14 +165,18 @@ def stride_control(slope, target, *, strides=6, tol=0.02, controller="fl", u_max
 
 def stride_table(rec: dict) -> str:
     """Plain-text report of :func:`stride_control`."""
-    lines = [f"stride control on {rec['slope']:g} rad: target {rec['target']:g} m +- {rec['tol']:g} m, "
-             f"{rec['strides']} strides made ({'success' if rec['success'] else rec['failure']})",
-             "  stride  length [m]  error [m]   seed's length [m]"]
+    lines = [
+        f"stride control on {rec['slope']:g} rad: target {rec['target']:g} m +- {rec['tol']:g} m, "
+        f"{rec['strides']} strides made ({'success' if rec['success'] else rec['failure']})",
+        "  stride  length [m]  error [m]   seed's length [m]",
+    ]
     for k, v in enumerate(rec["stride_lengths"]):
         s = rec["seed_stride_lengths"][k] if k < len(rec["seed_stride_lengths"]) else float("nan")
         lines.append(f"  {k + 1:>6}  {v:>10.4f}  {v - rec['target']:>+9.4f}   {s:>10.4f}")
     verdict = "holds" if rec["within_tol"] else "does NOT hold"
-    lines += [f"  max error {rec['max_error']} m: {verdict} the tolerance",
-              f"  nu0 schedule (rad/s): {', '.join(f'{v:g}' for v in rec['params']['nu0'])}",
-              f"  replay: {rec['replay']}  ({rec['budget']['rollouts']} rollouts, {rec['wall_s']:.0f} s)"]
+    lines += [
+        f"  max error {rec['max_error']} m: {verdict} the tolerance",
+        f"  nu0 schedule (rad/s): {', '.join(f'{v:g}' for v in rec['params']['nu0'])}",
+        f"  replay: {rec['replay']}  ({rec['budget']['rollouts']} rollouts, {rec['wall_s']:.0f} s)",
+    ]
     return "\n".join(lines)

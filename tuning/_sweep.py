@@ -48,8 +48,21 @@ from ._space import open_loop, space, with_feedback
 REACH = 0.1  # rad, how far down the slope a continuation looks for a starting point
 DEFAULT_ROBUST = "mass=0.05,inertia=0.05,com=0.05,q0=0.016"  # +-5 % of each link's values, +-0.05 rad start
 HOLDOUT_OFFSET = 1_000_003  # the held-out seed's distance from the tuner's (which uses seed and seed + 1)
-FIELDS = ("slope", "strides", "success", "mean_stride", "climb_rate", "max_abs_torque", "objective", "search",
-          "gradient_objective", "random_objective", "seed_objective", "success_rate", "params_file")
+FIELDS = (
+    "slope",
+    "strides",
+    "success",
+    "mean_stride",
+    "climb_rate",
+    "max_abs_torque",
+    "objective",
+    "search",
+    "gradient_objective",
+    "random_objective",
+    "seed_objective",
+    "success_rate",
+    "params_file",
+)
 
 
 def _cached_random(path, key, run):
@@ -86,11 +99,44 @@ def _arms(robust: tuple, feedback: bool, compare: bool) -> tuple[str, ...]:
     return (main,) + tuple(a for a in others if a != main)
 
 
-def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e-3, stages=None,
-          restarts=4, iterations=25, lr=0.03, sigma=1.0, robust=DEFAULT_ROBUST, samples=64, cvar=1.0,
-          generations=16, population=32, feedback=False, compare=True, holdout=1000, holdout_seed=None, file_dt=1e-3, seed=0, out=None,
-          init=None, max_swings=1, search="curriculum", beam=32, fan=128, devices=None, progress=True,
-          tail=None, equal_mass=False, tail_friction=None, joint_friction=True, tail_law="phase-locked") -> dict:
+def sweep(
+    slopes,
+    *,
+    controller="fl",
+    u_max=5.0,
+    strides=5,
+    duration=None,
+    dt=4e-3,
+    stages=None,
+    restarts=4,
+    iterations=25,
+    lr=0.03,
+    sigma=1.0,
+    robust=DEFAULT_ROBUST,
+    samples=64,
+    cvar=1.0,
+    generations=16,
+    population=32,
+    feedback=False,
+    compare=True,
+    holdout=1000,
+    holdout_seed=None,
+    file_dt=1e-3,
+    seed=0,
+    out=None,
+    init=None,
+    max_swings=1,
+    search="curriculum",
+    beam=32,
+    fan=128,
+    devices=None,
+    progress=True,
+    tail=None,
+    equal_mass=False,
+    tail_friction=None,
+    joint_friction=True,
+    tail_law="phase-locked",
+) -> dict:
     """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
 
     ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.5 s`` per
@@ -145,9 +191,22 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     # the protocol's sizes checked on the task's scenario at every slope, before anything compiles
     if tail is not None and feedback:
         raise InputError("stride feedback is not supported for a robot with a tail yet (drop --feedback)")
-    probe = Task(space=space(controller, stages, tail=tail, equal_mass=equal_mass, tail_friction=tail_friction,
-                             joint_friction=joint_friction, tail_law=tail_law), strides=strides,
-                 duration=duration, u_max=u_max, dt=dt, max_swings=max_swings).validate()
+    probe = Task(
+        space=space(
+            controller,
+            stages,
+            tail=tail,
+            equal_mass=equal_mass,
+            tail_friction=tail_friction,
+            joint_friction=joint_friction,
+            tail_law=tail_law,
+        ),
+        strides=strides,
+        duration=duration,
+        u_max=u_max,
+        dt=dt,
+        max_swings=max_swings,
+    ).validate()
     for slope in slopes:
         jb.Study(scenario=probe.scenario(float(slope)), n=1, design="random", axes=protocol).validate()
     settings = Settings(iterations=iterations, lr=lr)
@@ -161,25 +220,59 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     tuned, wall, budget = {}, {}, {}
     for arm in arms:
         arm_axes = () if arm == "nominal" else protocol
-        task = Task(space=space(controller, stages, feedback=arm == "feedback", tail=tail, equal_mass=equal_mass,
-                                tail_friction=tail_friction, joint_friction=joint_friction, tail_law=tail_law),
-                    strides=strides, duration=duration,
-                    u_max=u_max, dt=dt, robust=arm_axes, samples=samples if arm_axes else 0,
-                    cvar=cvar if arm_axes else 1.0, max_swings=max_swings).validate()
+        task = Task(
+            space=space(
+                controller,
+                stages,
+                feedback=arm == "feedback",
+                tail=tail,
+                equal_mass=equal_mass,
+                tail_friction=tail_friction,
+                joint_friction=joint_friction,
+                tail_law=tail_law,
+            ),
+            strides=strides,
+            duration=duration,
+            u_max=u_max,
+            dt=dt,
+            robust=arm_axes,
+            samples=samples if arm_axes else 0,
+            cvar=cvar if arm_axes else 1.0,
+            max_swings=max_swings,
+        ).validate()
         folder = os.path.join(out, arm)
         os.makedirs(folder, exist_ok=True)
         # the curriculum's searches are shared by every arm, so each arm polishes and picks from both
         searches = ("gradient", "random") if arm == arms[0] or search == "curriculum" else ("gradient",)
-        tuned[arm] = _tune(task, slopes, settings, search=search, searches=searches, beam=beam, fan=fan,
-                           restarts=restarts, iterations=iterations, sigma=sigma, seed=seed, init=init, folder=folder,
-                           shared=os.path.join(out, "curriculum"), polish_sizes=sizes, progress=progress, label=arm)
+        tuned[arm] = _tune(
+            task,
+            slopes,
+            settings,
+            search=search,
+            searches=searches,
+            beam=beam,
+            fan=fan,
+            restarts=restarts,
+            iterations=iterations,
+            sigma=sigma,
+            seed=seed,
+            init=init,
+            folder=folder,
+            shared=os.path.join(out, "curriculum"),
+            polish_sizes=sizes,
+            progress=progress,
+            label=arm,
+        )
         wall[arm], budget[arm] = tuned[arm]["wall"], tuned[arm]["budget"]
 
     def file_of(arm, slope):
         return os.path.join(out, "params", f"{arm}-slope-{float(slope):.2f}.json")
 
-    command = ("python -m tuning " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-               if sys.argv[0].endswith(("tuning", "__main__.py")) else "tuning.sweep(...)")
+    command = (
+        "python -m tuning " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        if sys.argv[0].endswith(("tuning", "__main__.py"))
+        else "tuning.sweep(...)"
+    )
     provenance = jb.provenance_now(command, seed=seed)
     results, baseline, arm_results = [], [], {a: [] for a in arms}
     picks = {a: [] for a in arms}
@@ -187,12 +280,20 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
         t = tuned[arm]
         for i, slope in enumerate(slopes):
             # each search's pick at the file's step; the arm's result is the better one (gradient on ties)
-            pick = {name: _select(t["task"], t[name][i], float(slope), t["check"], file_dt, i)
-                    for name in ("gradient", "random") if name in t}
+            pick = {
+                name: _select(t["task"], t[name][i], float(slope), t["check"], file_dt, i)
+                for name in ("gradient", "random")
+                if name in t
+            }
             found = max(pick, key=lambda name: pick[name][1])
-            rec = record(t["task"], rounded(t["task"].space, pick[found][0]), float(slope), file_of(arm, slope),
-                         file_dt=file_dt, provenance={**provenance, "arm": arm, "search": found,
-                                                      "objective_tuned": float(t["value"][found][i])})
+            rec = record(
+                t["task"],
+                rounded(t["task"].space, pick[found][0]),
+                float(slope),
+                file_of(arm, slope),
+                file_dt=file_dt,
+                provenance={**provenance, "arm": arm, "search": found, "objective_tuned": float(t["value"][found][i])},
+            )
             arm_results[arm].append(rec | {"search": found})
             picks[arm].append(pick)
     main = arms[0]
@@ -200,12 +301,27 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     for i, slope in enumerate(slopes):
         rec = dict(arm_results[main][i])
         # the searches compared on their own picks, each replayed from its own file
-        own = {name: rec if rec["search"] == name else
-               record(t["task"], rounded(t["task"].space, picks[main][i][name][0]), float(slope), file_of(name, slope),
-                      file_dt=file_dt, provenance={**provenance, "arm": f"{main} ({name} search)"})
-               for name in ("gradient", "random")}
-        ref = record(t["task"], plain(t["task"].space, t["task"].space.seed()), float(slope),
-                     file_of("seed-values", slope), file_dt=file_dt, provenance={**provenance, "arm": "seed values"})
+        own = {
+            name: rec
+            if rec["search"] == name
+            else record(
+                t["task"],
+                rounded(t["task"].space, picks[main][i][name][0]),
+                float(slope),
+                file_of(name, slope),
+                file_dt=file_dt,
+                provenance={**provenance, "arm": f"{main} ({name} search)"},
+            )
+            for name in ("gradient", "random")
+        }
+        ref = record(
+            t["task"],
+            plain(t["task"].space, t["task"].space.seed()),
+            float(slope),
+            file_of("seed-values", slope),
+            file_dt=file_dt,
+            provenance={**provenance, "arm": "seed values"},
+        )
         rec["gradient_objective"] = own["gradient"]["objective"]
         rec["random_objective"] = own["random"]["objective"]
         rec["seed_objective"] = ref["objective"]
@@ -227,25 +343,45 @@ def sweep(slopes, *, controller="fl", u_max=5.0, strides=5, duration=None, dt=4e
     report = {
         "results": results,
         "random_search": baseline,
-        "arms": {arm: [{k: r[k] for k in ("slope", "strides", "success", "objective", "params_file", "replay")}
-                       | ({"heldout": r["heldout"]} if "heldout" in r else {}) for r in arm_results[arm]]
-                 for arm in arms},
+        "arms": {
+            arm: [
+                {k: r[k] for k in ("slope", "strides", "success", "objective", "params_file", "replay")}
+                | ({"heldout": r["heldout"]} if "heldout" in r else {})
+                for r in arm_results[arm]
+            ]
+            for arm in arms
+        },
         "seed_heldout": heldout.get("seed"),
         "highest_slope": max(reached) if reached else None,
         "gradient_beats_random": {"wins": int(wins), "ties": int(ties), "slopes": len(slopes)},
         "budget": budget[main] | {"arms": budget},
         "wall_s": {"tuning": wall, "total": time.perf_counter() - t_start},
-        "task": {"controller": controller, "u_max": u_max, "strides": strides, "duration": duration, "dt": dt,
-                 "file_dt": file_dt, "stages": stages, "max_swings": max_swings, "search": search, "main_arm": main,
-                 "robust": _spec(robust), "samples": samples, "cvar": cvar, "generations": generations,
-                 "population": population, "holdout": holdout,
-                 "holdout_protocol": _spec(protocol), "holdout_seed": holdout_seed,
-                 "tail": None if tail is None else dict(zip(("mass", "inertia", "length", "com"), map(float, tail))),
-                 "equal_mass": bool(equal_mass),
-                 "tail_friction": None if tail_friction is None else [float(x) for x in tail_friction],
-                 "joint_friction": bool(joint_friction),
-                 "tail_law": tail_law if tail is not None else None,
-                 "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)"},
+        "task": {
+            "controller": controller,
+            "u_max": u_max,
+            "strides": strides,
+            "duration": duration,
+            "dt": dt,
+            "file_dt": file_dt,
+            "stages": stages,
+            "max_swings": max_swings,
+            "search": search,
+            "main_arm": main,
+            "robust": _spec(robust),
+            "samples": samples,
+            "cvar": cvar,
+            "generations": generations,
+            "population": population,
+            "holdout": holdout,
+            "holdout_protocol": _spec(protocol),
+            "holdout_seed": holdout_seed,
+            "tail": None if tail is None else dict(zip(("mass", "inertia", "length", "com"), map(float, tail))),
+            "equal_mass": bool(equal_mass),
+            "tail_friction": None if tail_friction is None else [float(x) for x in tail_friction],
+            "joint_friction": bool(joint_friction),
+            "tail_law": tail_law if tail is not None else None,
+            "objective": "climb: J = K + 1 + progress/s on success, else n + w exp(margin/0.05)",
+        },
         "out": out,
     }
     write(report, out)
@@ -257,8 +393,26 @@ def _spec(axes: tuple) -> str:
     return ",".join(f"{a}={'/'.join(f'{v:g}' for v in sizes)}" for a, sizes in axes) or "none"
 
 
-def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iterations, sigma, seed, init, folder,
-          shared, polish_sizes, progress, label) -> dict:
+def _tune(
+    task,
+    slopes,
+    settings,
+    *,
+    search,
+    searches,
+    beam,
+    fan,
+    restarts,
+    iterations,
+    sigma,
+    seed,
+    init,
+    folder,
+    shared,
+    polish_sizes,
+    progress,
+    label,
+) -> dict:
     """Run one arm's searches; per slope the candidates (z rows) of each search, best first.
 
     The curriculum is always the nominal one, run once in ``shared`` for every arm (resumed
@@ -272,12 +426,26 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
     if search == "curriculum":
         sizes = Beam(beam, fan, restarts).validate()
         nominal = dataclasses.replace(task, space=open_loop(task.space), robust=(), samples=0, cvar=1.0)
-        key = fingerprint(slopes=slopes.tolist(), task=repr(nominal), settings=repr(settings), beam=repr(sizes), seed=seed)
+        key = fingerprint(
+            slopes=slopes.tolist(), task=repr(nominal), settings=repr(settings), beam=repr(sizes), seed=seed
+        )
         os.makedirs(shared, exist_ok=True)
         center = nominal.space.inverse(task.space.seed())
-        found = {arm: curriculum(nominal, slopes, center,
-                                 sizes, settings, arm=arm, seed=seed, folder=shared, fingerprint=key,
-                                 progress=progress) for arm in searches}
+        found = {
+            arm: curriculum(
+                nominal,
+                slopes,
+                center,
+                sizes,
+                settings,
+                arm=arm,
+                seed=seed,
+                folder=shared,
+                fingerprint=key,
+                progress=progress,
+            )
+            for arm in searches
+        }
         out = {arm: found[arm]["beam_z"] for arm in searches}
         out["value"] = {arm: found[arm]["beam_value"][:, 0] for arm in searches}
         rollouts = int(found["gradient"]["rollouts"])
@@ -286,45 +454,99 @@ def _tune(task, slopes, settings, *, search, searches, beam, fan, restarts, iter
             pkey = fingerprint(curriculum=key, task=repr(task), polish=repr(polish_sizes), seed=seed)
             for arm in searches:
                 start = with_feedback(task.space, out[arm])
-                res = polish(task, slopes, start, polish_sizes, pert, seed=seed,
-                             checkpoint=os.path.join(folder, f"polish-{arm}.npz"), fingerprint=pkey,
-                             progress=progress, label=f"{label} polish ({arm})")
+                res = polish(
+                    task,
+                    slopes,
+                    start,
+                    polish_sizes,
+                    pert,
+                    seed=seed,
+                    checkpoint=os.path.join(folder, f"polish-{arm}.npz"),
+                    fingerprint=pkey,
+                    progress=progress,
+                    label=f"{label} polish ({arm})",
+                )
                 out[arm] = res["elite_z"]
                 out["wall"][f"{arm}_polish"] = float(res["wall"])
                 out["value"][arm] = res["elite_value"][:, 0]
                 if arm == "gradient":
                     rollouts += int(res["rollouts"])
-        out["budget"] = {"rollouts_per_slope": rollouts, "beam": beam, "fan": fan, "restarts": restarts,
-                         "iterations": iterations, "robust_samples": task.samples,
-                         "polish_generations": polish_sizes.generations if task.robust else 0,
-                         "polish_population": polish_sizes.population if task.robust else 0}
+        out["budget"] = {
+            "rollouts_per_slope": rollouts,
+            "beam": beam,
+            "fan": fan,
+            "restarts": restarts,
+            "iterations": iterations,
+            "robust_samples": task.samples,
+            "polish_generations": polish_sizes.generations if task.robust else 0,
+            "polish_population": polish_sizes.population if task.robust else 0,
+        }
     else:
         center = centers(task.space, slopes, init, seed_z)
-        key = fingerprint(slopes=slopes.tolist(), task=repr(task), settings=repr(settings), sigma=sigma, seed=seed,
-                          center=center.tolist())
+        key = fingerprint(
+            slopes=slopes.tolist(),
+            task=repr(task),
+            settings=repr(settings),
+            sigma=sigma,
+            seed=seed,
+            center=center.tolist(),
+        )
         paths = {k: os.path.join(folder, f"{k}.npz") for k in ("explore", "extra", "adam")}
 
         def explore(name, rng_seed, include):
             def run():
-                r = random_search(task, slopes, center, restarts * iterations, restarts, keep=restarts, sigma=sigma,
-                                  seed=rng_seed, include_center=include, pert=pert, progress=progress, label=name)
+                r = random_search(
+                    task,
+                    slopes,
+                    center,
+                    restarts * iterations,
+                    restarts,
+                    keep=restarts,
+                    sigma=sigma,
+                    seed=rng_seed,
+                    include_center=include,
+                    pert=pert,
+                    progress=progress,
+                    label=name,
+                )
                 return {k: np.asarray(v) for k, v in r.items()}
+
             return _cached_random(paths[name], key, run)
 
         first = explore("explore", seed, True)
         extra = explore("extra", seed + 1, False)
         z0 = first["top_z"].reshape(n_slopes * restarts, dim)
-        adam = gradient_tune(task, np.repeat(slopes, restarts), z0, settings, pert=per_row(pert, restarts),
-                             checkpoint=paths["adam"], fingerprint=key, progress=progress)
+        adam = gradient_tune(
+            task,
+            np.repeat(slopes, restarts),
+            z0,
+            settings,
+            pert=per_row(pert, restarts),
+            checkpoint=paths["adam"],
+            fingerprint=key,
+            progress=progress,
+        )
         # each method keeps 2R candidates per slope, the best of each half of its budget
-        out = {"gradient": np.concatenate([adam["best_z"].reshape(n_slopes, restarts, dim), first["top_z"]], axis=1),
-               "random": np.concatenate([first["top_z"], extra["top_z"]], axis=1),
-               "value": {"gradient": adam["best_value"].reshape(n_slopes, restarts).max(axis=1),
-                         "random": np.maximum(first["top_value"], extra["top_value"]).max(axis=1)}}
-        out["budget"] = {"rollouts_per_slope": int(2 * restarts * iterations * max(task.samples, 1)),
-                         "restarts": restarts, "iterations": iterations,
-                         "adam_iterations_run": int(adam["iterations"]), "robust_samples": task.samples}
-        out["wall"] = {"explore": float(first["wall"]), "random_extra": float(extra["wall"]), "adam": float(adam["wall"])}
+        out = {
+            "gradient": np.concatenate([adam["best_z"].reshape(n_slopes, restarts, dim), first["top_z"]], axis=1),
+            "random": np.concatenate([first["top_z"], extra["top_z"]], axis=1),
+            "value": {
+                "gradient": adam["best_value"].reshape(n_slopes, restarts).max(axis=1),
+                "random": np.maximum(first["top_value"], extra["top_value"]).max(axis=1),
+            },
+        }
+        out["budget"] = {
+            "rollouts_per_slope": int(2 * restarts * iterations * max(task.samples, 1)),
+            "restarts": restarts,
+            "iterations": iterations,
+            "adam_iterations_run": int(adam["iterations"]),
+            "robust_samples": task.samples,
+        }
+        out["wall"] = {
+            "explore": float(first["wall"]),
+            "random_extra": float(extra["wall"]),
+            "adam": float(adam["wall"]),
+        }
     out["task"], out["check"] = task, check
     return out
 
@@ -336,8 +558,12 @@ def _select(task: Task, candidates, slope: float, check, file_dt: float, row: in
     at_file_dt = dataclasses.replace(task, dt=file_dt, samples=samples_of(check))
     n = len(candidates)
     nominal, _ = values(at_file_dt, candidates, np.full(n, slope, np.float32))
-    checked, _ = values(at_file_dt, candidates, np.full(n, slope, np.float32),
-                        pert=per_row(jax.tree.map(lambda x: x[row:row + 1], check), n))
+    checked, _ = values(
+        at_file_dt,
+        candidates,
+        np.full(n, slope, np.float32),
+        pert=per_row(jax.tree.map(lambda x: x[row : row + 1], check), n),
+    )
     value = 0.5 * (nominal + checked)
     best = int(np.argmax(value))
     return candidates[best], float(value[best])
@@ -349,13 +575,24 @@ def _holdout(arm_results: dict, slopes, protocol: tuple, n: int, seed: int, devi
     def study_of(path):
         sc = jb.load_params(path)
         kind = jb.controller_kind(sc.controller)
-        result = jb.run_study(jb.Study(scenario=sc, n=n, seed=seed, design="random", axes=protocol,
-                                       controllers=(kind,)), devices=devices, progress=progress,
-                             share_compile=True)  # one compile for every file of an arm
+        result = jb.run_study(
+            jb.Study(scenario=sc, n=n, seed=seed, design="random", axes=protocol, controllers=(kind,)),
+            devices=devices,
+            progress=progress,
+            share_compile=True,
+        )  # one compile for every file of an arm
         (tally,) = result.tallies[kind]
         low, high = jb.wilson(tally.successes, tally.n)
-        return {"success_rate": tally.successes / tally.n, "ci_low": low, "ci_high": high, "n": tally.n,
-                "successes": int(tally.successes), "params_file": path, "seed": seed, "protocol": _spec(protocol)}
+        return {
+            "success_rate": tally.successes / tally.n,
+            "ci_low": low,
+            "ci_high": high,
+            "n": tally.n,
+            "successes": int(tally.successes),
+            "params_file": path,
+            "seed": seed,
+            "protocol": _spec(protocol),
+        }
 
     out = {"arms": {arm: [study_of(r["params_file"]) for r in recs] for arm, recs in arm_results.items()}}
     if any(abs(float(s) - 0.1) < 1e-6 for s in slopes):
@@ -373,34 +610,50 @@ def _rate(h) -> str:
 def table(report: dict) -> str:
     """Markdown tables of a sweep report: the main arm's results, then held-out success per arm."""
     k = report["task"]["strides"]
-    lines = [f"| slope (rad) | strides (of {k}) | mean stride (m) | climb rate (m/s) | peak torque (N m) "
-             "| J (search) | J gradient | J random | J seed | held-out success |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"| slope (rad) | strides (of {k}) | mean stride (m) | climb rate (m/s) | peak torque (N m) "
+        "| J (search) | J gradient | J random | J seed | held-out success |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in report["results"]:
-        lines.append(f"| {r['slope']:.3f} | {r['strides']} | {r['mean_stride']:.3f} | {r['climb_rate']:.3f} "
-                     f"| {r['max_abs_torque']:.2f} | {r['objective']:.3f} ({r['search']}) "
-                     f"| {r['gradient_objective']:.3f} | {r['random_objective']:.3f} "
-                     f"| {r['seed_objective']:.3f} | {_rate(r.get('heldout'))} |")
+        lines.append(
+            f"| {r['slope']:.3f} | {r['strides']} | {r['mean_stride']:.3f} | {r['climb_rate']:.3f} "
+            f"| {r['max_abs_torque']:.2f} | {r['objective']:.3f} ({r['search']}) "
+            f"| {r['gradient_objective']:.3f} | {r['random_objective']:.3f} "
+            f"| {r['seed_objective']:.3f} | {_rate(r.get('heldout'))} |"
+        )
     best = report["highest_slope"]
     g = report["gradient_beats_random"]
     task = report["task"]
     swings = task.get("max_swings")
     kind = "single-swing strides" if swings == 1 else "strides" if swings is None else f"strides of <= {swings} swings"
-    lines += ["", f"Highest slope with {k} {kind} (nominal replay at dt = {task['file_dt'] * 1e3:g} ms): "
-              f"{'none' if best is None else f'{best:.3f} rad'}. Main arm: {task['main_arm']}. "
-              f"Gradient tuning beats random search on {g['wins']} of {g['slopes']} slopes "
-              f"({g['ties']} ties) at {report['budget']['rollouts_per_slope']} rollouts per slope."]
+    lines += [
+        "",
+        f"Highest slope with {k} {kind} (nominal replay at dt = {task['file_dt'] * 1e3:g} ms): "
+        f"{'none' if best is None else f'{best:.3f} rad'}. Main arm: {task['main_arm']}. "
+        f"Gradient tuning beats random search on {g['wins']} of {g['slopes']} slopes "
+        f"({g['ties']} ties) at {report['budget']['rollouts_per_slope']} rollouts per slope.",
+    ]
     if task.get("holdout"):
         arms = list(report["arms"])
-        lines += ["", f"Held-out success (n = {task['holdout']}, seed {task['holdout_seed']}, "
-                  f"{task['holdout_protocol']}, dt = {task['file_dt'] * 1e3:g} ms; 95 % Wilson interval; "
-                  "nominal replay strides in parentheses):", "",
-                  "| slope (rad) | " + " | ".join(arms) + " |", "|---|" + "---|" * len(arms)]
+        lines += [
+            "",
+            f"Held-out success (n = {task['holdout']}, seed {task['holdout_seed']}, "
+            f"{task['holdout_protocol']}, dt = {task['file_dt'] * 1e3:g} ms; 95 % Wilson interval; "
+            "nominal replay strides in parentheses):",
+            "",
+            "| slope (rad) | " + " | ".join(arms) + " |",
+            "|---|" + "---|" * len(arms),
+        ]
         for i, r in enumerate(report["results"]):
             cells = [f"{_rate(report['arms'][a][i].get('heldout'))} ({report['arms'][a][i]['strides']})" for a in arms]
             lines.append(f"| {r['slope']:.3f} | " + " | ".join(cells) + " |")
         if report.get("seed_heldout"):
-            lines += ["", f"The seed's climb-fl (0.1 rad, as the seed runs it: 6 strides, no swing limit), "
-                      f"same protocol: {_rate(report['seed_heldout'])}."]
+            lines += [
+                "",
+                f"The seed's climb-fl (0.1 rad, as the seed runs it: 6 strides, no swing limit), "
+                f"same protocol: {_rate(report['seed_heldout'])}.",
+            ]
     return "\n".join(lines) + "\n"
 
 
@@ -437,12 +690,21 @@ def figure(report: dict, path: str) -> None:
         for j, (arm, recs) in enumerate(report["arms"].items()):
             h = [r["heldout"] for r in recs]
             rate = np.array([x["success_rate"] for x in h])
-            err = np.clip([[x["success_rate"] - x["ci_low"] for x in h], [x["ci_high"] - x["success_rate"] for x in h]], 0, 1)
+            err = np.clip(
+                [[x["success_rate"] - x["ci_low"] for x in h], [x["ci_high"] - x["success_rate"] for x in h]], 0, 1
+            )
             a.errorbar(slopes + (j * 0.012 - width / 2), rate, yerr=err, fmt="o-", capsize=2, label=arm)
         if report.get("seed_heldout"):
             x = report["seed_heldout"]
-            a.errorbar([0.1], [x["success_rate"]], yerr=np.clip([[x["success_rate"] - x["ci_low"]], [x["ci_high"] - x["success_rate"]]], 0, 1),
-                       fmt="k*", ms=9, capsize=2, label="seed's climb-fl")
+            a.errorbar(
+                [0.1],
+                [x["success_rate"]],
+                yerr=np.clip([[x["success_rate"] - x["ci_low"]], [x["ci_high"] - x["success_rate"]]], 0, 1),
+                fmt="k*",
+                ms=9,
+                capsize=2,
+                label="seed's climb-fl",
+            )
         a.set_ylim(-0.03, 1.03)
         a.set_ylabel(f"held-out success (n = {report['task']['holdout']})")
         a.set_title(report["task"]["holdout_protocol"], fontsize=8)

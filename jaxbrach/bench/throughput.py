@@ -206,16 +206,25 @@ def run_jax(fn, args, batch_args: tuple[int, ...], batch: int, steps: int, repea
         s = batch_sharding()
         args = tuple(jax.device_put(a, s) if i in batch_args else a for i, a in enumerate(args))
         spec = jax.sharding.PartitionSpec
-        fn = jax.shard_map(fn, mesh=s.mesh, in_specs=tuple(spec("batch") if i in batch_args else spec()
-                                                           for i in range(len(args))),
-                           out_specs=spec("batch"), check_vma=False)
+        fn = jax.shard_map(
+            fn,
+            mesh=s.mesh,
+            in_specs=tuple(spec("batch") if i in batch_args else spec() for i in range(len(args))),
+            out_specs=spec("batch"),
+            check_vma=False,
+        )
     jitted = jax.jit(fn)
     t0 = time.perf_counter()
     compiled = jitted.lower(*args).compile()
     compile_s = time.perf_counter() - t0
     seconds, cpu_seconds = time_compiled(compiled, args, repeats)
-    return dict(rollout_steps_per_s=batch * steps / seconds, compile_s=compile_s,
-                peak_mem_mb=memory_mb(compiled), seconds=seconds, cpu_seconds=cpu_seconds)
+    return dict(
+        rollout_steps_per_s=batch * steps / seconds,
+        compile_s=compile_s,
+        peak_mem_mb=memory_mb(compiled),
+        seconds=seconds,
+        cpu_seconds=cpu_seconds,
+    )
 
 
 def measure_jax(system, dtype_name, batch, steps, plan, make):
@@ -228,11 +237,16 @@ def measure_jax(system, dtype_name, batch, steps, plan, make):
     records = []
     for shard in layouts:
         r = run_jax(fn, args, batch_args, batch, steps, plan.repeats, shard)
-        records.append(dict(system=system, dtype=dtype_name, batch=batch, steps=steps,
-                            sharded=shard, devices=n if shard else 1, **r))
-        log(f"  {system:16s} {dtype_name} B={batch:6d} {'sharded' if shard else 'single ':8s}"
+        records.append(
+            dict(
+                system=system, dtype=dtype_name, batch=batch, steps=steps, sharded=shard, devices=n if shard else 1, **r
+            )
+        )
+        log(
+            f"  {system:16s} {dtype_name} B={batch:6d} {'sharded' if shard else 'single ':8s}"
             f" {r['rollout_steps_per_s']:10.3g} rollout-steps/s  compile {r['compile_s']:5.1f} s"
-            f"  mem {r['peak_mem_mb']:8.2f} MB")
+            f"  mem {r['peak_mem_mb']:8.2f} MB"
+        )
     return records
 
 
@@ -261,8 +275,16 @@ def with_theta(params, theta):
 def make_jacfwd(dtype, batch, steps):
     sc, params = problem(dtype)
     config = dataclasses.replace(sc.config, duration=steps * DT, dt=DT)
-    theta = jnp.array([params.controller.lam1, params.controller.lam2, params.oscillator.alpha0[0],
-                       params.oscillator.nu0[0], params.oscillator.omega[0]], dtype)
+    theta = jnp.array(
+        [
+            params.controller.lam1,
+            params.controller.lam2,
+            params.oscillator.alpha0[0],
+            params.oscillator.nu0[0],
+            params.oscillator.omega[0],
+        ],
+        dtype,
+    )
 
     def quantities(th, q):
         s = jb.rollout(config, with_theta(params, th), q)
@@ -353,9 +375,16 @@ def make_diffrax(dtype, batch, steps):
     def one(q0):
         y0 = jnp.concatenate([q0, jnp.zeros_like(q0)])
         sol = diffrax.diffeqsolve(
-            term, solver, t0=0.0, t1=t1, dt0=DT, y0=y0,
+            term,
+            solver,
+            t0=0.0,
+            t1=t1,
+            dt0=DT,
+            y0=y0,
             stepsize_controller=diffrax.ConstantStepSize(),
-            event=diffrax.Event(grasped), saveat=diffrax.SaveAt(t1=True), max_steps=steps + 8,
+            event=diffrax.Event(grasped),
+            saveat=diffrax.SaveAt(t1=True),
+            max_steps=steps + 8,
         )
         return sol.ts[-1], sol.ys[-1], sol.stats["num_steps"]
 
@@ -536,8 +565,18 @@ def measure_numpy(dtype_name, batch, steps, plan):
         best = min(best, time.perf_counter() - t0)
         peak = max(peak, tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
-    r = dict(system="numpy", dtype=dtype_name, batch=batch, steps=steps, sharded=False, devices=1,
-             rollout_steps_per_s=batch * steps / best, compile_s=0.0, peak_mem_mb=peak / 1e6, seconds=best)
+    r = dict(
+        system="numpy",
+        dtype=dtype_name,
+        batch=batch,
+        steps=steps,
+        sharded=False,
+        devices=1,
+        rollout_steps_per_s=batch * steps / best,
+        compile_s=0.0,
+        peak_mem_mb=peak / 1e6,
+        seconds=best,
+    )
     log(f"  {'numpy':16s} {dtype_name} B={batch:6d} {'':8s} {r['rollout_steps_per_s']:10.3g} rollout-steps/s")
     return [r]
 
@@ -554,12 +593,26 @@ def measure_scipy(dtype_name, batches, plan):
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     rate = (simulated / DT) / seconds  # rollout-steps per second, one rollout at a time
-    log(f"  {'scipy':16s} {dtype_name} {plan.scipy_rollouts} rollouts, {simulated:.2f} s simulated:"
-        f" {rate:10.3g} rollout-steps/s (a loop: the same at every batch)")
-    return [dict(system="scipy", dtype=dtype_name, batch=b, steps=steps, sharded=False, devices=1,
-                 rollout_steps_per_s=rate, compile_s=0.0, peak_mem_mb=peak / 1e6,
-                 seconds=seconds * b / plan.scipy_rollouts, extrapolated=b != plan.scipy_rollouts)
-            for b in batches]
+    log(
+        f"  {'scipy':16s} {dtype_name} {plan.scipy_rollouts} rollouts, {simulated:.2f} s simulated:"
+        f" {rate:10.3g} rollout-steps/s (a loop: the same at every batch)"
+    )
+    return [
+        dict(
+            system="scipy",
+            dtype=dtype_name,
+            batch=b,
+            steps=steps,
+            sharded=False,
+            devices=1,
+            rollout_steps_per_s=rate,
+            compile_s=0.0,
+            peak_mem_mb=peak / 1e6,
+            seconds=seconds * b / plan.scipy_rollouts,
+            extrapolated=b != plan.scipy_rollouts,
+        )
+        for b in batches
+    ]
 
 
 # ------------------------------------------------------------------------------ the whole run
@@ -587,8 +640,13 @@ def ratios(results) -> dict:
     # (time of the Jacobian / time of the rollout, CPU and wall); the single-device layout of both
     for r in results:
         if r["system"] == "jaxbrach-jacfwd" and not r.get("sharded"):
-            base = [b for b in results if (b["system"], b["dtype"], b["batch"], b.get("sharded")) ==
-                    ("jaxbrach", r["dtype"], r["batch"], False) and b["steps"] == r["steps"]]
+            base = [
+                b
+                for b in results
+                if (b["system"], b["dtype"], b["batch"], b.get("sharded"))
+                == ("jaxbrach", r["dtype"], r["batch"], False)
+                and b["steps"] == r["steps"]
+            ]
             if base:
                 for kind, key in (("cpu", "cpu_seconds"), ("wall", "seconds")):
                     out[f"jaxbrach-jacfwd/jaxbrach cost ({kind}) {r['dtype']} B={r['batch']}"] = r[key] / base[0][key]
@@ -625,15 +683,22 @@ def run(plan: Plan) -> dict:
         for dtype_name, batches in table.items():
             for batch in batches:
                 steps = horizon_steps(plan, batch)
-                results += measure_jax(system, dtype_name, batch, steps, plan,
-                                       lambda: make(DTYPES[dtype_name], batch, steps))
+                results += measure_jax(
+                    system, dtype_name, batch, steps, plan, lambda: make(DTYPES[dtype_name], batch, steps)
+                )
     for dtype_name, batches in plan.numpy.items():
         for batch in batches:
             results += measure_numpy(dtype_name, batch, horizon_steps(plan, batch), plan)
     all_batches = sorted({r["batch"] for r in results if r["system"] == "jaxbrach" and r["dtype"] == "float32"})
     results += measure_scipy("float64", all_batches, plan)  # a script would use float64
-    return {"machine": machine(), "scenario": SCENARIO, "dt_s": DT, "peer_check": check,
-            "results": results, "ratios": ratios(results)}
+    return {
+        "machine": machine(),
+        "scenario": SCENARIO,
+        "dt_s": DT,
+        "peer_check": check,
+        "results": results,
+        "ratios": ratios(results),
+    }
 
 
 def plot(report: dict, path: str) -> None:
@@ -665,12 +730,16 @@ def plot(report: dict, path: str) -> None:
 
 
 def table(report: dict) -> str:
-    lines = [f"{'system':16s} {'dtype':8s} {'batch':>6s} {'layout':8s} {'rollout-steps/s':>16s}"
-             f" {'compile s':>9s} {'peak MB':>9s}"]
+    lines = [
+        f"{'system':16s} {'dtype':8s} {'batch':>6s} {'layout':8s} {'rollout-steps/s':>16s}"
+        f" {'compile s':>9s} {'peak MB':>9s}"
+    ]
     for r in report["results"]:
         layout = "sharded" if r.get("sharded") else ("extrap." if r.get("extrapolated") else "single")
-        lines.append(f"{r['system']:16s} {r['dtype']:8s} {r['batch']:6d} {layout:8s}"
-                     f" {r['rollout_steps_per_s']:16.4g} {r['compile_s']:9.2f} {r['peak_mem_mb']:9.2f}")
+        lines.append(
+            f"{r['system']:16s} {r['dtype']:8s} {r['batch']:6d} {layout:8s}"
+            f" {r['rollout_steps_per_s']:16.4g} {r['compile_s']:9.2f} {r['peak_mem_mb']:9.2f}"
+        )
     lines.append("ratios (jaxbrach summary / other, best layout of each; 'cost': time / the rollout's time):")
     lines += [f"  {k}: {v:.3g}" for k, v in report["ratios"].items()]
     return "\n".join(lines)

@@ -20,12 +20,14 @@ DEVICES_FLAG = "--xla_force_host_platform_device_count"
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
-        "bench", help="rollout throughput and memory against SciPy, NumPy and diffrax",
+        "bench",
+        help="rollout throughput and memory against SciPy, NumPy and diffrax",
         description="Measure hybrid-rollout throughput (rollout-steps per second), compile time and peak memory of "
-                    "jaxbrach against peer implementations (SciPy solve_ivp, a NumPy RK4, diffrax) on climb-fl.",
+        "jaxbrach against peer implementations (SciPy solve_ivp, a NumPy RK4, diffrax) on climb-fl.",
         epilog="examples:\n  jaxbrach bench --quick\n  jaxbrach bench --json > bench.json\n"
-               "  jaxbrach bench --plot out/throughput.png",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        "  jaxbrach bench --plot out/throughput.png",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--quick", action="store_true", help="a small run (under a minute on 2 cores)")
     p.add_argument("--plot", metavar="FILE", help="write throughput against batch size to FILE (PNG)")

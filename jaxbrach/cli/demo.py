@@ -40,8 +40,6 @@ SWEPT = ("climb-fl", "climb-smc")
 SWEEP_CAP = 16  # strides: a sweep rollout runs until this many grasps, a failure, or the horizon
 
 
-
-
 def _progress(message: str) -> None:
     print(f"[demo] {message}", file=sys.stderr, flush=True)
 
@@ -69,11 +67,15 @@ def _ours(r: dict) -> str:
     if r["strides"] == 0:
         return f"no grasp ({r['failure']} at {r['end_time']:.2f} s), peak {r['max_abs_torque']:.2f} N m"
     if r["strides"] == 1:
-        return (f"bar at {r['first_grasp_time']:.3f} s, peak {r['max_abs_torque']:.2f} N m, "
-                f"{r['stride_lengths'][0]:.3f} m from the handhold")
+        return (
+            f"bar at {r['first_grasp_time']:.3f} s, peak {r['max_abs_torque']:.2f} N m, "
+            f"{r['stride_lengths'][0]:.3f} m from the handhold"
+        )
     end = "" if r["success"] else f", then {r['failure']}"
-    return (f"{r['strides']} strides in {r['end_time']:.2f} s{end}, peak {r['max_abs_torque']:.2f} N m, "
-            f"climbed {r['climb']:.3f} m")
+    return (
+        f"{r['strides']} strides in {r['end_time']:.2f} s{end}, peak {r['max_abs_torque']:.2f} N m, "
+        f"climbed {r['climb']:.3f} m"
+    )
 
 
 def run_scenarios(out: str) -> list[dict]:
@@ -87,30 +89,35 @@ def run_scenarios(out: str) -> list[dict]:
         rec = summary_record(name, summary)
         title = f"{name}: {sc.summary}"
         _plot.plot_panels(summary, trace, params, title=title, path=os.path.join(out, f"{name}-panels.png"))
-        _plot.plot_configurations(summary, trace, params, config, title=title,
-                                  path=os.path.join(out, f"{name}-configurations.png"))
+        _plot.plot_configurations(
+            summary, trace, params, config, title=title, path=os.path.join(out, f"{name}-configurations.png")
+        )
         if name == ANIMATED:
             _plot.animate_rollout(summary, trace, params, config, os.path.join(out, f"{name}.gif"), title=title)
         checks = [(label, bool(test(rec))) for label, test in SEED_CHECKS.get(name, [])]
-        rows.append({
-            "scenario": name,
-            "seed_reports": sc.seed_result,
-            "ours": _ours(rec),
-            "strides": rec["strides"],
-            "first_grasp_time_s": rec["first_grasp_time"],
-            "max_abs_torque_Nm": rec["max_abs_torque"],
-            "first_stride_m": rec["stride_lengths"][0] if rec["stride_lengths"] else None,
-            "climb_m": rec["climb"],
-            "success": rec["success"],
-            "failure": rec["failure"],
-            "checks": "; ".join(f"{label}: {'yes' if ok else 'NO'}" for label, ok in checks),
-            "meets_seed": all(ok for _, ok in checks),
-            "notes": sc.notes,
-            "record": rec,
-        })
-        _progress(f"{k + 1}/{len(SCENARIOS)} {name}: {rows[-1]['ours']} "
-                  f"[{'meets the seed' if rows[-1]['meets_seed'] else 'DIFFERS from the seed'}] "
-                  f"({time.perf_counter() - start:.1f} s)")
+        rows.append(
+            {
+                "scenario": name,
+                "seed_reports": sc.seed_result,
+                "ours": _ours(rec),
+                "strides": rec["strides"],
+                "first_grasp_time_s": rec["first_grasp_time"],
+                "max_abs_torque_Nm": rec["max_abs_torque"],
+                "first_stride_m": rec["stride_lengths"][0] if rec["stride_lengths"] else None,
+                "climb_m": rec["climb"],
+                "success": rec["success"],
+                "failure": rec["failure"],
+                "checks": "; ".join(f"{label}: {'yes' if ok else 'NO'}" for label, ok in checks),
+                "meets_seed": all(ok for _, ok in checks),
+                "notes": sc.notes,
+                "record": rec,
+            }
+        )
+        _progress(
+            f"{k + 1}/{len(SCENARIOS)} {name}: {rows[-1]['ours']} "
+            f"[{'meets the seed' if rows[-1]['meets_seed'] else 'DIFFERS from the seed'}] "
+            f"({time.perf_counter() - start:.1f} s)"
+        )
     return rows
 
 
@@ -149,16 +156,20 @@ def run_sensitivity() -> list[dict]:
         part = sweep(name, impact, swap)
         rows += part
         made = ", ".join(f"{r['omega']:g}: {r['strides']}" for r in part)
-        _progress(f"sensitivity {k + 1}/{len(combos)} {name} impact={impact} swap={swap}: strides by "
-                  f"omega {{{made}}} ({time.perf_counter() - start:.1f} s)")
+        _progress(
+            f"sensitivity {k + 1}/{len(combos)} {name} impact={impact} swap={swap}: strides by "
+            f"omega {{{made}}} ({time.perf_counter() - start:.1f} s)"
+        )
     return rows
 
 
 def _sensitivity_markdown(rows: list[dict]) -> str:
     head = ["scenario", "impact", "swap"] + [f"omega {w:g}" for w in OMEGAS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    keys = sorted({(r["scenario"], r["impact"], r["swap"]) for r in rows},
-                  key=lambda k: (SWEPT.index(k[0]), k[1] != "plastic", k[2] != "physical"))
+    keys = sorted(
+        {(r["scenario"], r["impact"], r["swap"]) for r in rows},
+        key=lambda k: (SWEPT.index(k[0]), k[1] != "plastic", k[2] != "physical"),
+    )
     for key in keys:
         cells = []
         for w in OMEGAS:
@@ -171,11 +182,13 @@ def _sensitivity_markdown(rows: list[dict]) -> str:
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
-        "demo", help="the seed's experiments: figures, a results table and a sensitivity study",
+        "demo",
+        help="the seed's experiments: figures, a results table and a sensitivity study",
         description="Run every named scenario of the seed's experiments; write their figures, a results table "
-                    "(the seed's reported result beside ours, checked) and a sensitivity study over omega to OUT.",
+        "(the seed's reported result beside ours, checked) and a sensitivity study over omega to OUT.",
         epilog="examples:\n  jaxbrach demo\n  jaxbrach demo --out figures --no-sensitivity",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--out", default="out", help="output folder, created if missing (default: out)")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity study over omega")
     p.set_defaults(func=demo)
@@ -186,8 +199,13 @@ def demo(args) -> int:
     start = time.perf_counter()
 
     rows = run_scenarios(args.out)
-    columns = {"scenario": "scenario", "seed_reports": "seed reports", "ours": "ours (computed)",
-               "checks": "checks", "meets_seed": "meets the seed"}
+    columns = {
+        "scenario": "scenario",
+        "seed_reports": "seed reports",
+        "ours": "ours (computed)",
+        "checks": "checks",
+        "meets_seed": "meets the seed",
+    }
     flat = [{k: v for k, v in r.items() if k != "record"} for r in rows]
     write_text(os.path.join(args.out, "results.csv"), _csv(flat))
     write_text(os.path.join(args.out, "results.md"), _markdown(flat, columns))
@@ -197,8 +215,10 @@ def demo(args) -> int:
     if not args.no_sensitivity:
         sens = run_sensitivity()
         table = _sensitivity_markdown(sens)
-        note = (f"Strides made by `omega` (rad/s) until {SWEEP_CAP} grasps, the scenario's horizon, or a "
-                "failure (named in brackets), from `jaxbrach demo`.\n\n")
+        note = (
+            f"Strides made by `omega` (rad/s) until {SWEEP_CAP} grasps, the scenario's horizon, or a "
+            "failure (named in brackets), from `jaxbrach demo`.\n\n"
+        )
         write_text(os.path.join(args.out, "sensitivity.csv"), _csv(sens))
         write_text(os.path.join(args.out, "sensitivity.md"), note + table)
         write_text(os.path.join(args.out, "sensitivity.json"), json.dumps(sens, indent=1) + "\n")
@@ -208,4 +228,3 @@ def demo(args) -> int:
         _progress(f"WARNING: these differ from the seed's reported result: {', '.join(differ)}")
     _progress(f"done in {time.perf_counter() - start:.0f} s; wrote {os.path.abspath(args.out)}")
     return 0
-

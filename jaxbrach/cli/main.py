@@ -14,8 +14,7 @@ from ..core.errors import InputError
 
 # subcommand modules, each with ``add_parser(subparsers)`` setting ``func`` on its parser
 _SUBCOMMANDS = ("jaxbrach.cli.run", "jaxbrach.cli.demo")
-_OPTIONAL = ("jaxbrach.cli.sensitivity", "jaxbrach.cli.montecarlo", "jaxbrach.cli.robustness",
-             "jaxbrach.cli.bench")
+_OPTIONAL = ("jaxbrach.cli.sensitivity", "jaxbrach.cli.montecarlo", "jaxbrach.cli.robustness", "jaxbrach.cli.bench")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -55,7 +54,7 @@ def dispatch(prog: str, args: argparse.Namespace, interrupted: str = "interrupte
         return 141
 
 
-def run_scenario(argv) -> "Scenario":  # noqa: F821 (imported on call: the CLI starts fast)
+def run_scenario(argv) -> Scenario:  # noqa: F821 (imported on call: the CLI starts fast)
     """The validated :class:`~jaxbrach.Scenario` that ``jaxbrach run ARGV...`` simulates, built
     by the command's own parser (``argv`` without the leading ``run``), e.g.
     ``run_scenario(["--params", "tuned.json"])``; bad input raises :class:`InputError`."""

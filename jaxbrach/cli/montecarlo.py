@@ -57,8 +57,17 @@ def study_from_args(args) -> Study:
 
 def _argv(args) -> list[str]:
     """The options of ``args`` as a command line (for the re-exec that sets the device count)."""
-    out = ["montecarlo", "--n", str(args.n), "--seed", str(args.seed), "--chunk", str(args.chunk),
-           "--lanes", str(args.lanes)]
+    out = [
+        "montecarlo",
+        "--n",
+        str(args.n),
+        "--seed",
+        str(args.seed),
+        "--chunk",
+        str(args.chunk),
+        "--lanes",
+        str(args.lanes),
+    ]
     for flag in ("scenario", "params", "controllers", "grid", "random", "duration", "strides", "devices", "plot"):
         if getattr(args, flag) is not None:
             out += [f"--{flag}", str(getattr(args, flag))]
@@ -107,8 +116,10 @@ def _reexec(args, n: int, argv=None):
 
 def table(doc: dict) -> str:
     """A text table of the study's results (one row per point and controller)."""
-    head = (f"{'point':<16} {'ctrl':<8} {'n':>7} {'succ':>7} {'rate':>6} {'95% CI':>15} "
-            f"{'g-strk':>7} {'e-strk':>7} {'nonfin':>6} {'timeout':>7} {'t_grasp':>8} {'stride':>7} {'peak':>6}")
+    head = (
+        f"{'point':<16} {'ctrl':<8} {'n':>7} {'succ':>7} {'rate':>6} {'95% CI':>15} "
+        f"{'g-strk':>7} {'e-strk':>7} {'nonfin':>6} {'timeout':>7} {'t_grasp':>8} {'stride':>7} {'peak':>6}"
+    )
     lines = [head, "-" * len(head)]
     results = doc["results"]
     kinds = doc["study"]["controllers"]
@@ -128,8 +139,9 @@ def table(doc: dict) -> str:
                 f"{fmt(r['first_grasp_s']['mean'], '8.3f'):>8} {fmt(r['stride_length_m']['mean'], '7.3f'):>7} "
                 f"{fmt(r['peak_torque_Nm']['mean'], '6.2f'):>6}"
             )
-    lines.append("t_grasp: mean time to the first grasp (s); stride: mean stride length (m); "
-                 "peak: mean peak |tau| (N m)")
+    lines.append(
+        "t_grasp: mean time to the first grasp (s); stride: mean stride length (m); peak: mean peak |tau| (N m)"
+    )
     if len(kinds) > 1:
         lines.append("same draws, by the controllers that succeeded on them:")
         for label, counts in results["paired"].items():
@@ -154,16 +166,23 @@ def run(args) -> int:
     if isinstance(devices, int):
         _reexec(args, devices)
     if study.nominal_only:
-        print(f"nominal study (no perturbation axis of size > 0): all {study.n} rollouts would be the same, "
-              f"so each controller runs it once (reported as n = 1)", file=sys.stderr)
+        print(
+            f"nominal study (no perturbation axis of size > 0): all {study.n} rollouts would be the same, "
+            f"so each controller runs it once (reported as n = 1)",
+            file=sys.stderr,
+        )
     result = run_study(study, chunk=args.chunk, lanes=args.lanes, devices=devices, progress=not args.quiet)
     doc = result.to_json()
     if args.params is not None:
         doc["study"]["params_file"] = os.path.abspath(args.params)
     run_info = doc["run"]
-    report(doc, args.json, table(doc),
-           f"{result.study.total} rollouts x {len(study.controllers)} controllers in {run_info['wall_s']:.1f} s "
-           f"on {run_info['devices']} {run_info['platform']} device(s), chunk {run_info['chunk']}")
+    report(
+        doc,
+        args.json,
+        table(doc),
+        f"{result.study.total} rollouts x {len(study.controllers)} controllers in {run_info['wall_s']:.1f} s "
+        f"on {run_info['devices']} {run_info['platform']} device(s), chunk {run_info['chunk']}",
+    )
     if args.plot is not None:
         for path in study_plots(doc, args.plot):
             print(f"wrote {path}", file=sys.stderr if args.json == "-" else sys.stdout)
@@ -184,26 +203,37 @@ def report(doc: dict, json_path: str | None, text: str, summary: str) -> None:
 
 
 def add_parser(subparsers) -> None:
-    p = subparsers.add_parser("montecarlo", help="Monte-Carlo robustness study (success rates, CIs, plots)",
-                              description=__doc__.splitlines()[0])
+    p = subparsers.add_parser(
+        "montecarlo",
+        help="Monte-Carlo robustness study (success rates, CIs, plots)",
+        description=__doc__.splitlines()[0],
+    )
     p.add_argument("--scenario", help=f"scenario name (default {DEFAULT_SCENARIO})")
-    p.add_argument("--params", metavar="FILE.json", help="study the scenario of this parameter file (its controller "
-                   "only; docs/params.md)")
+    p.add_argument(
+        "--params",
+        metavar="FILE.json",
+        help="study the scenario of this parameter file (its controller only; docs/params.md)",
+    )
     p.add_argument("--n", type=int, default=1000, help="rollouts per grid point, or in all with --random")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--grid", metavar="SPEC", help="one-at-a-time grid, e.g. mass=0.1/0.25,noise=0.02")
     p.add_argument("--random", metavar="SPEC", help="joint random sampling, e.g. q0=1,mass=0.25")
-    p.add_argument("--controllers", help=f"subset of fl,smc,td (and fl_exact: FL with the exact plant model); default "
-                   f"{','.join(CONTROLLERS)}, with --params the file's controller")
+    p.add_argument(
+        "--controllers",
+        help=f"subset of fl,smc,td (and fl_exact: FL with the exact plant model); default "
+        f"{','.join(CONTROLLERS)}, with --params the file's controller",
+    )
     p.add_argument("--duration", type=float, help="horizon in s (default: the scenario's)")
     p.add_argument("--strides", type=int, help="grasps that make a success (default: the scenario's)")
-    p.add_argument("--devices", type=int, help="JAX devices to shard over (default: every local core on CPU, "
-                   "forcing that many host devices, or every accelerator); --devices 1: one device")
+    p.add_argument(
+        "--devices",
+        type=int,
+        help="JAX devices to shard over (default: every local core on CPU, "
+        "forcing that many host devices, or every accelerator); --devices 1: one device",
+    )
     p.add_argument("--chunk", type=int, default=8192, help="rollouts per device call (memory bound)")
     p.add_argument("--lanes", type=int, default=512, help="rollouts simulated at once per device")
     p.add_argument("--json", nargs="?", const="-", metavar="PATH", help="write JSON (stdout without PATH)")
     p.add_argument("--plot", metavar="DIR", help="write PNG plots into DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
-
-

@@ -32,8 +32,13 @@ def run(args) -> int:
     if args.params is not None and args.controllers is not None:
         raise InputError("--controllers goes with --scenario; a parameter file runs its own controller")
     sc = load_params(args.params) if args.params is not None else args.scenario or DEFAULT_SCENARIO
-    options = dict(controllers=_names(args.controllers), seed=args.seed, repeats=args.repeats,
-                   perturbation_runs=args.perturbation_runs, criteria=_names(args.criteria) or CRITERIA)
+    options = dict(
+        controllers=_names(args.controllers),
+        seed=args.seed,
+        repeats=args.repeats,
+        perturbation_runs=args.perturbation_runs,
+        criteria=_names(args.criteria) or CRITERIA,
+    )
     robustness_study(sc, **options)  # every check before jax compiles anything (or the re-exec)
     devices = _devices(args.devices)
     if isinstance(devices, int):  # CPU host devices to force: re-run this command with them
@@ -42,8 +47,13 @@ def run(args) -> int:
     if args.params is not None:
         doc["run"]["params_file"] = os.path.abspath(args.params)
     table = leaderboard(doc)
-    report(doc, args.json, table, f"{doc['run']['rollouts']} rollouts x {len(doc['scores'])} controllers in "
-           f"{doc['run']['wall_s']:.1f} s on {doc['run']['devices']} {doc['run']['platform']} device(s)")
+    report(
+        doc,
+        args.json,
+        table,
+        f"{doc['run']['rollouts']} rollouts x {len(doc['scores'])} controllers in "
+        f"{doc['run']['wall_s']:.1f} s on {doc['run']['devices']} {doc['run']['platform']} device(s)",
+    )
     if args.plot is not None:
         os.makedirs(args.plot, exist_ok=True)
         md = os.path.join(args.plot, "leaderboard.md")
@@ -55,8 +65,11 @@ def run(args) -> int:
 
 
 def add_parser(subparsers) -> None:
-    p = subparsers.add_parser("robustness", help="robustness scorecard (double_pendulum robustness_v2 protocol)",
-                              description=__doc__.splitlines()[0])
+    p = subparsers.add_parser(
+        "robustness",
+        help="robustness scorecard (double_pendulum robustness_v2 protocol)",
+        description=__doc__.splitlines()[0],
+    )
     p.add_argument("--scenario", help=f"scenario name (default {DEFAULT_SCENARIO})")
     p.add_argument("--params", metavar="FILE.json", help="score the scenario of this parameter file (its controller)")
     p.add_argument("--controllers", help=f"with --scenario: subset of {','.join(CONTROLLERS)} (default all)")

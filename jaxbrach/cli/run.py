@@ -83,8 +83,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="write the panel figure and, next to it, FILE-configurations.png")
     p.add_argument("--animate", metavar="FILE.gif", help="write a GIF animation")
-    p.add_argument("--save-params", metavar="FILE.json", help="write the scenario that ran (with the overrides) "
-                   "as a parameter file")
+    p.add_argument(
+        "--save-params",
+        metavar="FILE.json",
+        help="write the scenario that ran (with the overrides) as a parameter file",
+    )
     p.add_argument("--x64", action="store_true", help="simulate in float64 (default float32)")
     add_overrides(p)
     p.set_defaults(func=_run)
@@ -158,9 +161,7 @@ def build_run(args: argparse.Namespace) -> Scenario:
             continue
         if gain not in fields:
             allowed = ", ".join(f"--{f}" for f in fields)
-            raise InputError(
-                f"--{gain} does not apply to {sc.name} ({type(controller).__name__} takes {allowed})"
-            )
+            raise InputError(f"--{gain} does not apply to {sc.name} ({type(controller).__name__} takes {allowed})")
         gains[gain] = float(check_positive(f"--{gain}", _number(f"--{gain}", text)))
     controller = dataclasses.replace(controller, **gains)
 
@@ -196,8 +197,11 @@ def build_run(args: argparse.Namespace) -> Scenario:
     if args.slope is not None:
         if "slope" not in {f.name for f in dataclasses.fields(world)}:
             raise InputError(f"--slope does not apply to {sc.name} (its world is a {type(world).__name__})")
-        slope = float(check_interval("--slope", _number("--slope", args.slope), -math.pi / 2, math.pi / 2,
-                                     text="inside (-pi/2, pi/2) rad"))
+        slope = float(
+            check_interval(
+                "--slope", _number("--slope", args.slope), -math.pi / 2, math.pi / 2, text="inside (-pi/2, pi/2) rad"
+            )
+        )
         world = dataclasses.replace(world, slope=slope)
     u_max = sc.u_max
     if args.umax is not None:

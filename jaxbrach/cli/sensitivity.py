@@ -40,8 +40,12 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--x64", action="store_true", help="differentiate in float64 (default float32)")
-    p.add_argument("--mode", choices=("forward", "reverse"), default="forward",
-                   help="forward (jax.jacfwd, default) or reverse (jax.jacrev over checkpointed chunks)")
+    p.add_argument(
+        "--mode",
+        choices=("forward", "reverse"),
+        default="forward",
+        help="forward (jax.jacfwd, default) or reverse (jax.jacrev over checkpointed chunks)",
+    )
     _cli_run.add_overrides(p)
     p.set_defaults(func=_grad, plot=None, animate=None, save_params=None)  # build_run also checks run's outputs
 

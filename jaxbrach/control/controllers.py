@@ -8,7 +8,6 @@ a tail law (:mod:`jaxbrach.control.tail_laws`) beside the elbow controller; a pl
 flown by :class:`~jaxbrach.PlanTracking` (:mod:`jaxbrach.control.plan`).
 """
 
-
 from __future__ import annotations
 
 import dataclasses
@@ -17,11 +16,10 @@ from typing import ClassVar, Protocol
 import jax
 import jax.numpy as jnp
 
-
-from ..physics.dynamics import ModelTerms
 from ..core.errors import check_positive, is_concrete
-from .oscillator import Stride
 from ..core.registry import kind_of, register
+from ..physics.dynamics import ModelTerms
+from .oscillator import Stride
 
 
 def sync_error(q, dq, alpha, dalpha, lam1):
@@ -166,5 +164,3 @@ def validate_controller(ctrl, name: str = "controller", body=None):
     for field in dataclasses.fields(ctrl):
         check_positive(f"{name}.{field.name}", getattr(ctrl, field.name))
     return ctrl
-
-

@@ -20,8 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core.numerics import wrap_angle
 from ..core.errors import InputError, check_finite, is_concrete
+from ..core.numerics import wrap_angle
 from .oscillator import Oscillator, Stride, stride_setting
 
 OMEGA_FLOOR = 0.5  # rad/s, smallest corrected oscillator frequency
@@ -45,7 +45,7 @@ class StrideFeedback:
 def _check_shape(name: str, value, shape: tuple[int, ...], stages: int) -> None:
     """``value``'s trailing axes are ``shape`` (leading axes: a batch) and it is finite."""
     got = np.shape(value)
-    if len(got) < len(shape) or got[-len(shape):] != shape:
+    if len(got) < len(shape) or got[-len(shape) :] != shape:
         want = ", ".join(map(str, shape))
         raise InputError(f"{name} has shape {got}; it must be ({want}) for a schedule of {stages}")
     check_finite(name, value)
@@ -83,8 +83,9 @@ def stride_start_setting(osc: Oscillator, fb: StrideFeedback | None, k, q, dq) -
     gain, ref = jnp.asarray(fb.gain)[j], jnp.asarray(fb.reference)[j]  # numpy leaves too (a scenario built by hand)
     deviation = (*wrap_angle(q - ref[:2]), *(dq - ref[2:]))
     # written out: under vmap a matrix product is a separate kernel call on XLA's CPU backend
-    d_alpha0, d_nu0, d_omega = (sum((row[i] * deviation[i] for i in range(1, 4)), row[0] * deviation[0])
-                                for row in gain)
+    d_alpha0, d_nu0, d_omega = (
+        sum((row[i] * deviation[i] for i in range(1, 4)), row[0] * deviation[0]) for row in gain
+    )
     omega = jnp.maximum(setting.omega + d_omega, jnp.minimum(setting.omega, OMEGA_FLOOR))
     return Stride(setting.alpha0 + d_alpha0, setting.nu0 + d_nu0, omega)
 

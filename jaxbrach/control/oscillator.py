@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core.numerics import sincos
 from ..core.errors import InputError, check_finite, check_positive, is_concrete
+from ..core.numerics import sincos
 
 
 @jax.tree_util.register_dataclass

@@ -80,15 +80,21 @@ class PlanTracking:
         shapes = [np.shape(getattr(self, f)) for f in self.array_fields]
         dims = [len(s) for s in shapes]
         if dims != [1, 3, 3, 4] or len({s[0] for s in shapes}) != 1:
-            raise InputError(f"{name}: duration (S,), torque (S, K, motors), reference (S, R, 2n) and gain "
-                             f"(S, R, motors, 2n) must share S; got shapes {', '.join(map(str, shapes))}")
+            raise InputError(
+                f"{name}: duration (S,), torque (S, K, motors), reference (S, R, 2n) and gain "
+                f"(S, R, motors, 2n) must share S; got shapes {', '.join(map(str, shapes))}"
+            )
         (_,), (_, knots, motors), (_, samples, width), gain = shapes
         if knots < 2 or samples < 2 or gain[1:] != (samples, motors, width):
-            raise InputError(f"{name}: expected K >= 2 torque knots, R >= 2 reference samples and gain of shape "
-                             f"(S, {samples}, {motors}, {width}); got torque {shapes[1]}, gain {gain}")
+            raise InputError(
+                f"{name}: expected K >= 2 torque knots, R >= 2 reference samples and gain of shape "
+                f"(S, {samples}, {motors}, {width}); got torque {shapes[1]}, gain {gain}"
+            )
         if body is not None and (motors, width) != (body.motors, 2 * body.coordinates):
-            raise InputError(f"{name}: the plan has {motors} motor(s) and states of {width}; this robot has "
-                             f"{body.motors} motor(s) and states of {2 * body.coordinates}")
+            raise InputError(
+                f"{name}: the plan has {motors} motor(s) and states of {width}; this robot has "
+                f"{body.motors} motor(s) and states of {2 * body.coordinates}"
+            )
         for field in self.array_fields:
             check_finite(f"{name}.{field}", getattr(self, field))
         check_positive(f"{name}.duration", self.duration)

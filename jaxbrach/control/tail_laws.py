@@ -21,7 +21,6 @@ from ..core.registry import kind_of, register
 from ..physics.body import TailObservation
 from .oscillator import Stride
 
-
 # the tail laws by short name, as parameter files spell them
 TAIL_LAWS: dict[str, type] = {}
 

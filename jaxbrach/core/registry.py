@@ -20,8 +20,10 @@ def register(table: dict, cls: type, what: str, members: tuple[str, ...]) -> typ
         raise InputError(f"{what} class {cls.__name__} needs a class attribute kind (a non-empty string)")
     missing = [m for m in members if not hasattr(cls, m)]
     if missing or not dataclasses.is_dataclass(cls):
-        raise InputError(f"{what} class {cls.__name__} must be a dataclass with {', '.join(members)}"
-                         + (f" (missing: {', '.join(missing)})" if missing else ""))
+        raise InputError(
+            f"{what} class {cls.__name__} must be a dataclass with {', '.join(members)}"
+            + (f" (missing: {', '.join(missing)})" if missing else "")
+        )
     if table.get(kind, cls) is not cls:
         raise InputError(f"{what} kind {kind!r} is taken by {table[kind].__name__}")
     table[kind] = cls
@@ -32,7 +34,8 @@ def kind_of(table: dict, obj, what: str) -> str:
     """The registered short name of ``obj``'s exact type in ``table``, or :class:`InputError`."""
     kind = getattr(type(obj), "kind", None)
     if table.get(kind) is not type(obj):
-        names = ", ".join(f"jaxbrach.{c.__name__}" if c.__module__.startswith("jaxbrach") else c.__name__
-                          for c in table.values())
+        names = ", ".join(
+            f"jaxbrach.{c.__name__}" if c.__module__.startswith("jaxbrach") else c.__name__ for c in table.values()
+        )
         raise InputError(f"{what} must be one of {names} (or a registered kind), not {type(obj).__name__}")
     return kind

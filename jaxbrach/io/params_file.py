@@ -22,16 +22,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control.controllers import CONTROLLER_TYPES
-from ..control.tail_laws import TAIL_LAWS
-from ..core.errors import InputError
 from ..control.feedback import StrideFeedback
 from ..control.oscillator import Oscillator
-from .atomic import atomic_output
-from ..physics.robot import Link, Robot, paper_robot
-from ..sim.config import SimConfig
-from .scenarios import Scenario
+from ..control.tail_laws import TAIL_LAWS
+from ..core.errors import InputError
 from ..core.registry import kind_of
+from ..physics.robot import Link, Robot, paper_robot
 from ..physics.world import WORLDS
+from ..sim.config import SimConfig
+from .atomic import atomic_output
+from .scenarios import Scenario
 
 SCHEMA = "jaxbrach.params"
 VERSION = 2  # a reader refuses files of a newer version; fields are only ever added with a new version
@@ -73,8 +73,9 @@ def _or_null(value: float, null: float) -> float | None:
 
 def _robot(robot: Robot) -> dict:
     out = {
-        "links": [{f: _scalar(f"robot.links[{k}].{f}", getattr(link, f)) for f in LINK}
-                  for k, link in enumerate(robot.links)],
+        "links": [
+            {f: _scalar(f"robot.links[{k}].{f}", getattr(link, f)) for f in LINK} for k, link in enumerate(robot.links)
+        ],
         **{f: _scalar(f"robot.{f}", getattr(robot, f)) for f in FRICTION},
     }
     if robot.tail is not None:  # a two-link robot's file stays a version-1 file
@@ -109,8 +110,10 @@ def _sim(config: SimConfig) -> dict:
     default = SimConfig()
     for field in _RUN_TIME:
         if getattr(config, field) != getattr(default, field):
-            raise InputError(f"config.{field}={getattr(config, field)!r} is a run-time setting a parameter file "
-                             f"does not keep; save the scenario with the default ({getattr(default, field)!r})")
+            raise InputError(
+                f"config.{field}={getattr(config, field)!r} is a run-time setting a parameter file "
+                f"does not keep; save the scenario with the default ({getattr(default, field)!r})"
+            )
     return {f: getattr(config, f) for f in SIM}
 
 
@@ -127,8 +130,9 @@ def document(sc: Scenario) -> dict:
         "notes": sc.notes,
         "controller": _kinded(CONTROLLER_TYPES, ctrl, "controller"),
         "oscillator": {k: _list(getattr(sc.oscillator, k)) for k in SCHEDULE},
-        "feedback": None if sc.feedback is None else {
-            "gain": _list(sc.feedback.gain), "reference": _list(sc.feedback.reference)},
+        "feedback": None
+        if sc.feedback is None
+        else {"gain": _list(sc.feedback.gain), "reference": _list(sc.feedback.reference)},
         "world": _kinded(WORLDS, sc.world, "world"),
         "u_max": _or_null(_scalar("u_max", sc.u_max), math.inf),
         "sim": _sim(sc.config),
@@ -160,7 +164,7 @@ def package_version() -> str | None:
 
 def provenance_now(command: str, **extra) -> dict:
     """A provenance record: ``command``, ``package_version``, ``created`` (UTC, ISO 8601), ``extra``."""
-    created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     return {"command": command, "package_version": package_version(), "created": created, **extra}
 
 
@@ -290,15 +294,16 @@ def _kind(value, where, kinds) -> str:
     if "kind" not in _free(value, where):
         raise InputError(f"{where}.kind: missing (required)")
     if value["kind"] not in kinds:
-        raise InputError(f"{where}.kind: expected one of {', '.join(map(json.dumps, kinds))}; got {_got(value['kind'])}")
+        raise InputError(
+            f"{where}.kind: expected one of {', '.join(map(json.dumps, kinds))}; got {_got(value['kind'])}"
+        )
     return value["kind"]
 
 
 def _angles(value, where):
     q = _nested(1)(value, where)
     if q.shape not in ((2,), (3,)):
-        raise InputError(f"{where}: expected two numbers (theta1, theta2), or three with a tail "
-                         f"(theta3), got {q.size}")
+        raise InputError(f"{where}: expected two numbers (theta1, theta2), or three with a tail (theta3), got {q.size}")
     return tuple(float(v) for v in value)
 
 
@@ -334,35 +339,53 @@ def _links(value, where):
     return tuple(read(v, f"{where}[{k}]") for k, v in enumerate(value))
 
 
-_ROBOT = _object({"links": _required(_links), **{f: _optional(_number) for f in FRICTION},
-                  "tail": _optional(_object({f: _required(_number) for f in LINK}, Link)),
-                  **{f: _optional(_number) for f in TAIL_FRICTION}}, Robot)
+_ROBOT = _object(
+    {
+        "links": _required(_links),
+        **{f: _optional(_number) for f in FRICTION},
+        "tail": _optional(_object({f: _required(_number) for f in LINK}, Link)),
+        **{f: _optional(_number) for f in TAIL_FRICTION},
+    },
+    Robot,
+)
 
 
-_SIM = _object({"dt": _required(_number), "duration": _required(_number), "target_strides": _required(_integer),
-                "max_strides": _optional(_nullable(_integer)), "max_swings": _optional(_nullable(_integer)),
-                "impact": _optional(_string), "swap": _optional(_string), "event": _optional(_string),
-                "smooth_limit": _optional(_boolean)}, SimConfig)
+_SIM = _object(
+    {
+        "dt": _required(_number),
+        "duration": _required(_number),
+        "target_strides": _required(_integer),
+        "max_strides": _optional(_nullable(_integer)),
+        "max_swings": _optional(_nullable(_integer)),
+        "impact": _optional(_string),
+        "swap": _optional(_string),
+        "event": _optional(_string),
+        "smooth_limit": _optional(_boolean),
+    },
+    SimConfig,
+)
 _FEEDBACK = _nullable(_object({"gain": _required(_nested(3)), "reference": _required(_nested(2))}, StrideFeedback))
-_DOCUMENT = _object({
-    "schema": _required(_string),
-    "version": _required(_integer),
-    "name": _required(_string),
-    "summary": _optional(_string),
-    "seed_result": _optional(_string),
-    "notes": _optional(_string),
-    "controller": _required(_controller),
-    "oscillator": _required(_object({k: _required(_nested(1)) for k in SCHEDULE}, Oscillator)),
-    "feedback": _optional(_FEEDBACK),
-    "world": _required(_world_of),
-    "u_max": _required(_nullable(_number, math.inf)),
-    "robot": _optional(_ROBOT),
-    "sim": _required(_SIM),
-    "q0": _required(_angles),
-    "provenance": _optional(_nullable(_free)),
-    "tail_controller": _optional(_nullable(_tail_law)),
-    "tail_u_max": _optional(_nullable(_number, math.inf)),
-})
+_DOCUMENT = _object(
+    {
+        "schema": _required(_string),
+        "version": _required(_integer),
+        "name": _required(_string),
+        "summary": _optional(_string),
+        "seed_result": _optional(_string),
+        "notes": _optional(_string),
+        "controller": _required(_controller),
+        "oscillator": _required(_object({k: _required(_nested(1)) for k in SCHEDULE}, Oscillator)),
+        "feedback": _optional(_FEEDBACK),
+        "world": _required(_world_of),
+        "u_max": _required(_nullable(_number, math.inf)),
+        "robot": _optional(_ROBOT),
+        "sim": _required(_SIM),
+        "q0": _required(_angles),
+        "provenance": _optional(_nullable(_free)),
+        "tail_controller": _optional(_nullable(_tail_law)),
+        "tail_u_max": _optional(_nullable(_number, math.inf)),
+    }
+)
 
 
 def _check_version(doc) -> None:
@@ -374,16 +397,20 @@ def _check_version(doc) -> None:
     if doc["schema"] != SCHEMA:
         raise InputError(f"schema: expected {json.dumps(SCHEMA)}, got {_got(doc['schema'])}")
     if doc["version"] > VERSION:
-        raise InputError(f"version: {doc['version']} is newer than this jaxbrach reads ({VERSION}); "
-                         f"upgrade jaxbrach (installed {package_version()})")
+        raise InputError(
+            f"version: {doc['version']} is newer than this jaxbrach reads ({VERSION}); "
+            f"upgrade jaxbrach (installed {package_version()})"
+        )
     if doc["version"] < 1:
         raise InputError(f"version: {doc['version']} must be an integer in [1, {VERSION}]")
     if doc["version"] < TAIL_VERSION:
         robot = doc.get("robot")
         tail = [f"robot.{f}" for f in ("tail",) + TAIL_FRICTION if isinstance(robot, dict) and f in robot]
         for field in tail + [f for f in TAIL_FIELDS if f in doc]:
-            raise InputError(f"{field}: a field of version {TAIL_VERSION} in a version-{doc['version']} file "
-                             f"(write \"version\": {TAIL_VERSION})")
+            raise InputError(
+                f"{field}: a field of version {TAIL_VERSION} in a version-{doc['version']} file "
+                f'(write "version": {TAIL_VERSION})'
+            )
 
 
 def _bad_constant(name):

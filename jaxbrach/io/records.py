@@ -11,7 +11,10 @@ from ..sim.config import FAILURES, elbow_peak
 def torque_fields(s) -> dict:
     """``max_abs_torque`` (N m, the elbow's) and, with a tail, ``max_abs_tail_torque`` of a numpy summary."""
     peaks = np.asarray(s.max_abs_torque)
-    return {"max_abs_torque": float(elbow_peak(peaks)), **({"max_abs_tail_torque": float(peaks[1])} if peaks.ndim else {})}
+    return {
+        "max_abs_torque": float(elbow_peak(peaks)),
+        **({"max_abs_tail_torque": float(peaks[1])} if peaks.ndim else {}),
+    }
 
 
 def summary_record(name: str, summary) -> dict:

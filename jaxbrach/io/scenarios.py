@@ -13,13 +13,13 @@ import dataclasses
 import math
 
 from ..control.controllers import FeedbackLinearization, SlidingMode, TargetDynamics
-from ..control.tail_laws import PhaseLockedTail, tail_law
-from ..core.errors import InputError
 from ..control.feedback import StrideFeedback
 from ..control.oscillator import Oscillator, oscillator
+from ..control.tail_laws import PhaseLockedTail, tail_law
+from ..core.errors import InputError
 from ..physics.robot import Link, Robot, paper_robot
-from ..sim.config import SimConfig, SimParams, validate
 from ..physics.world import Ladder, Member
+from ..sim.config import SimConfig, SimParams, validate
 
 INF = float("inf")
 TAIL = Link(mass=0.3, inertia=0.3 * 0.05**2, length=0.5, com=0.5)  # climb-tail-fl's tip-mass tail
@@ -66,10 +66,10 @@ class Scenario:
             tail_u_max=self.tail_u_max,
         )
 
-    def replace(self, **changes) -> "Scenario":
+    def replace(self, **changes) -> Scenario:
         return dataclasses.replace(self, **changes)
 
-    def validate(self) -> "Scenario":
+    def validate(self) -> Scenario:
         """Check every value eagerly (nothing is traced); raise :class:`InputError` on the first fault."""
         for field in ("name", "summary", "seed_result", "notes"):
             if not isinstance(getattr(self, field), str):
@@ -144,24 +144,29 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario(
             name="climb-tail-fl",
             summary="FL elbow with a phase-locked tail (0.3 kg tip mass, 0.5 m) climbing a 0.6 rad member, "
-                    "+-5 N m on both motors",
+            "+-5 N m on both motors",
             seed_result="(not in the seed: its hypothesis) five single-swing strides from rest",
             controller=FeedbackLinearization(0.796443, 0.60065323),
-            oscillator=oscillator([1.6381586, -0.3032601, -0.34225655, -0.74301124, -0.38440895],
-                                  [0.47810078, -5.6221504, -5.540668, -5.1919494, -5.2419877],
-                                  [3.3932722, 2.3089242, 2.5800862, 2.2062356, 2.7404826]),
+            oscillator=oscillator(
+                [1.6381586, -0.3032601, -0.34225655, -0.74301124, -0.38440895],
+                [0.47810078, -5.6221504, -5.540668, -5.1919494, -5.2419877],
+                [3.3932722, 2.3089242, 2.5800862, 2.2062356, 2.7404826],
+            ),
             config=SimConfig(duration=10.0, target_strides=5, max_swings=1),
             q0=(0.0, 0.0, 0.0),
             world=Member(slope=0.6),
             u_max=5.0,
             robot=paper_robot(tail=TAIL),
-            tail_controller=tail_law([0.8344923, 0.18903217, 0.36487514, 0.17278165, 1.2324458],
-                                     [1.3962309, -0.5432687, 2.6170213, 0.62276363, -1.0378778],
-                                     [0.102516174, -1.4426291, -0.12371886, -1.0811063, -1.375536],
-                                     kp=11.008937, kd=0.70020926),
+            tail_controller=tail_law(
+                [0.8344923, 0.18903217, 0.36487514, 0.17278165, 1.2324458],
+                [1.3962309, -0.5432687, 2.6170213, 0.62276363, -1.0378778],
+                [0.102516174, -1.4426291, -0.12371886, -1.0811063, -1.375536],
+                kp=11.008937,
+                kd=0.70020926,
+            ),
             tail_u_max=5.0,
             notes="tuned by `python -m tuning frontier` (nominal curriculum, beam 32 x fan 128): "
-                  "the tail law tracks the tail's absolute angle; single-swing strides (max_swings=1)",
+            "the tail law tracks the tail's absolute angle; single-swing strides (max_swings=1)",
         ),
         Scenario(
             name="swing-up-td",
@@ -205,8 +210,7 @@ SEED_CHECKS = {
     "swing-up-td": [("never reaches the bar from rest", lambda r: r["strides"] == 0)],
     "climb-tail-fl": [
         ("5 single-swing strides, no strike", lambda r: r["strides"] >= 5 and r["success"]),
-        ("|tau| <= 5 N m on both motors",
-         lambda r: max(r["max_abs_torque"], r["max_abs_tail_torque"]) <= 5.0 + 1e-5),
+        ("|tau| <= 5 N m on both motors", lambda r: max(r["max_abs_torque"], r["max_abs_tail_torque"]) <= 5.0 + 1e-5),
     ],
 }
 

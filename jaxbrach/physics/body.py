@@ -97,8 +97,12 @@ class Tailed:
     @staticmethod
     def tail_observation(c, terms, q, dq) -> TailObservation:
         """What the tail law sees (:class:`~jaxbrach.TailObservation`), from ``terms`` at ``q, dq``."""
-        return TailObservation(angle=_tail.absolute_angles(c, q)[2], rate=_tail.absolute_rates(c, dq)[2],
-                               theta_rate=dq[0] + 0.5 * dq[1], energy=_tail.energy_from_terms(c, terms, q, dq))
+        return TailObservation(
+            angle=_tail.absolute_angles(c, q)[2],
+            rate=_tail.absolute_rates(c, dq)[2],
+            theta_rate=dq[0] + 0.5 * dq[1],
+            energy=_tail.energy_from_terms(c, terms, q, dq),
+        )
 
 
 def body_of(robot: Robot):

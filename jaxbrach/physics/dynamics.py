@@ -123,9 +123,7 @@ def points_from_trig(c: Chain, sin1, cos1, sin12, cos12) -> Points:
     u1 = jnp.stack([sin1, -cos1])
     u12 = jnp.stack([sin12, -cos12])
     elbow = c.l1 * u1
-    return Points(
-        elbow=elbow, gripper=elbow + c.l2 * u12, com1=c.lc1 * u1, com2=elbow + c.lc2 * u12
-    )
+    return Points(elbow=elbow, gripper=elbow + c.l2 * u12, com1=c.lc1 * u1, com2=elbow + c.lc2 * u12)
 
 
 def points(c: Chain, q) -> Points:

@@ -35,9 +35,7 @@ def dense_weights(theta):
 def dense_state(y, ks, h, theta):
     """State at ``t0 + theta h`` (third order); ``theta = 1`` gives the RK4 step."""
     b = dense_weights(theta)
-    return jax.tree.map(
-        lambda x, k1, k2, k3, k4: x + h * (b[0] * k1 + b[1] * k2 + b[2] * k3 + b[3] * k4), y, *ks
-    )
+    return jax.tree.map(lambda x, k1, k2, k3, k4: x + h * (b[0] * k1 + b[1] * k2 + b[2] * k3 + b[3] * k4), y, *ks)
 
 
 def hermite(g0, g1, dg0, dg1, theta):

@@ -82,8 +82,15 @@ def paper_robot(*, friction: bool = True, tail: Link | None = None) -> Robot:
 
 def without_friction(robot: Robot) -> Robot:
     """``robot`` with every joint's friction (wrists, elbow, tail) zero."""
-    return dataclasses.replace(robot, wrist_viscous=0.0, wrist_coulomb=0.0, elbow_viscous=0.0,
-                               elbow_coulomb=0.0, tail_viscous=0.0, tail_coulomb=0.0)
+    return dataclasses.replace(
+        robot,
+        wrist_viscous=0.0,
+        wrist_coulomb=0.0,
+        elbow_viscous=0.0,
+        elbow_coulomb=0.0,
+        tail_viscous=0.0,
+        tail_coulomb=0.0,
+    )
 
 
 class Chain(NamedTuple):
@@ -166,9 +173,7 @@ def validate_robot(robot: Robot, name: str = "robot") -> Robot:
         bad = ~np.isfinite(com) | (com < 0) | (com > length)
         if np.any(bad):
             first = float(np.broadcast_to(com, bad.shape)[bad].ravel()[0])
-            raise InputError(
-                f"{where}.com={first:g} must lie on the link, in [0, length={float(np.max(length)):g}] m"
-            )
+            raise InputError(f"{where}.com={first:g} must lie on the link, in [0, length={float(np.max(length)):g}] m")
     for field in ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "tail_viscous", "tail_coulomb"):
         check_nonnegative(f"{name}.{field}", getattr(robot, field))
     if robot.tail is not None:  # a massless tail with inertia (a free rotor) acts as the two-link robot
@@ -179,11 +184,15 @@ def validate_robot(robot: Robot, name: str = "robot") -> Robot:
         bad = ~np.isfinite(com) | (com < 0) | (com > length)
         if np.any(bad):
             first = float(np.broadcast_to(com, bad.shape)[bad].ravel()[0])
-            raise InputError(f"{name}.tail.com={first:g} must lie on the tail, in [0, length={float(np.max(length)):g}] m")
+            raise InputError(
+                f"{name}.tail.com={first:g} must lie on the tail, in [0, length={float(np.max(length)):g}] m"
+            )
         pivot_inertia = np.asarray(robot.tail.inertia + robot.tail.mass * robot.tail.com**2, dtype=float)
         if np.any(~(pivot_inertia > 0)):
-            raise InputError(f"{name}.tail: inertia + mass * com^2 = {float(np.min(pivot_inertia)):g} kg m^2 (about "
-                             "its pivot) must be > 0, else the mass matrix is singular; give it some inertia")
+            raise InputError(
+                f"{name}.tail: inertia + mass * com^2 = {float(np.min(pivot_inertia)):g} kg m^2 (about "
+                "its pivot) must be > 0, else the mass matrix is singular; give it some inertia"
+            )
     check_positive(f"{name}.coulomb_scale", robot.coulomb_scale)
     check_positive(f"{name}.gravity", robot.gravity)
     for support in (0, 1):

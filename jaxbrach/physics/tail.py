@@ -26,8 +26,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import dynamics as dyn
 from ..core.numerics import sincos
+from . import dynamics as dyn
 from .robot import Robot, chain
 
 
@@ -66,11 +66,27 @@ def tail_chain(robot: Robot, support) -> TailChain:
     c = chain(robot, support)
     tail = robot.tail
     return TailChain(
-        m1=c.m1, m2=c.m2, mt=jnp.asarray(tail.mass), i1=c.i1, i2=c.i2, it=jnp.asarray(tail.inertia),
-        l1=c.l1, l2=c.l2, lt=jnp.asarray(tail.length), lc1=c.lc1, lc2=c.lc2, lct=jnp.asarray(tail.com),
+        m1=c.m1,
+        m2=c.m2,
+        mt=jnp.asarray(tail.mass),
+        i1=c.i1,
+        i2=c.i2,
+        it=jnp.asarray(tail.inertia),
+        l1=c.l1,
+        l2=c.l2,
+        lt=jnp.asarray(tail.length),
+        lc1=c.lc1,
+        lc2=c.lc2,
+        lct=jnp.asarray(tail.com),
         sigma=(jnp.asarray(support) == 1).astype(jnp.result_type(c.m1)),
-        b1=c.b1, c1=c.c1, b2=c.b2, c2=c.c2, b3=jnp.asarray(robot.tail_viscous), c3=jnp.asarray(robot.tail_coulomb),
-        v_scale=c.v_scale, gravity=c.gravity,
+        b1=c.b1,
+        c1=c.c1,
+        b2=c.b2,
+        c2=c.c2,
+        b3=jnp.asarray(robot.tail_viscous),
+        c3=jnp.asarray(robot.tail_coulomb),
+        v_scale=c.v_scale,
+        gravity=c.gravity,
     )
 
 
@@ -133,14 +149,23 @@ def tail_terms(c: TailChain, q, dq) -> TailTerms:
     m13 = b13 + a3
     m12 = a2 + b12 + s * (b13 + a3)
     m11 = a1 + a2 + a3 + 2.0 * (b12 + b13)
-    h = (c.m2 * c.l1 * c.lc2 * s12 * w2**2 + c.mt * c.l1 * c.lct * s13 * w3**2,
-         -c.m2 * c.l1 * c.lc2 * s12 * w1**2,
-         -c.mt * c.l1 * c.lct * s13 * w1**2)
-    g = (c.gravity * (c.m1 * c.lc1 + (c.m2 + c.mt) * c.l1) * sin1, c.gravity * c.m2 * c.lc2 * sin2,
-         c.gravity * c.mt * c.lct * sin3)
-    friction = jnp.stack([c.b1 * dq[0] + dyn.smooth_coulomb(c.c1, dq[0], c.v_scale),
-                          c.b2 * dq[1] + dyn.smooth_coulomb(c.c2, dq[1], c.v_scale),
-                          c.b3 * dq[2] + dyn.smooth_coulomb(c.c3, dq[2], c.v_scale)])
+    h = (
+        c.m2 * c.l1 * c.lc2 * s12 * w2**2 + c.mt * c.l1 * c.lct * s13 * w3**2,
+        -c.m2 * c.l1 * c.lc2 * s12 * w1**2,
+        -c.mt * c.l1 * c.lct * s13 * w1**2,
+    )
+    g = (
+        c.gravity * (c.m1 * c.lc1 + (c.m2 + c.mt) * c.l1) * sin1,
+        c.gravity * c.m2 * c.lc2 * sin2,
+        c.gravity * c.mt * c.lct * sin3,
+    )
+    friction = jnp.stack(
+        [
+            c.b1 * dq[0] + dyn.smooth_coulomb(c.c1, dq[0], c.v_scale),
+            c.b2 * dq[1] + dyn.smooth_coulomb(c.c2, dq[1], c.v_scale),
+            c.b3 * dq[2] + dyn.smooth_coulomb(c.c3, dq[2], c.v_scale),
+        ]
+    )
     n = _to_q(c, [h[k] + g[k] for k in range(3)]) + friction
     return TailTerms(m11, m12, m13, m22, m23, m33, n)
 
@@ -154,9 +179,16 @@ def solve(t: TailTerms, r):
     a23 = t.m12 * t.m13 - t.m11 * t.m23
     a33 = t.m11 * t.m22 - t.m12 * t.m12
     det = t.m11 * a11 + t.m12 * a12 + t.m13 * a13
-    return jnp.stack([a11 * r[0] + a12 * r[1] + a13 * r[2],
-                      a12 * r[0] + a22 * r[1] + a23 * r[2],
-                      a13 * r[0] + a23 * r[1] + a33 * r[2]]) / det
+    return (
+        jnp.stack(
+            [
+                a11 * r[0] + a12 * r[1] + a13 * r[2],
+                a12 * r[0] + a22 * r[1] + a23 * r[2],
+                a13 * r[0] + a23 * r[1] + a33 * r[2],
+            ]
+        )
+        / det
+    )
 
 
 def acceleration(t: TailTerms, tau):
@@ -185,8 +217,14 @@ def tail_points(c: TailChain, q) -> TailPoints:
     (s1, s2, s3), (k1, k2, k3) = sincos(*absolute_angles(c, q))
     u1, u2, u3 = jnp.stack([s1, -k1]), jnp.stack([s2, -k2]), jnp.stack([s3, -k3])
     elbow = c.l1 * u1
-    return TailPoints(elbow=elbow, gripper=elbow + c.l2 * u2, tail_tip=elbow + c.lt * u3, com1=c.lc1 * u1,
-                      com2=elbow + c.lc2 * u2, com_tail=elbow + c.lct * u3)
+    return TailPoints(
+        elbow=elbow,
+        gripper=elbow + c.l2 * u2,
+        tail_tip=elbow + c.lt * u3,
+        com1=c.lc1 * u1,
+        com2=elbow + c.lc2 * u2,
+        com_tail=elbow + c.lct * u3,
+    )
 
 
 def energy(c: TailChain, q, dq):
@@ -196,9 +234,13 @@ def energy(c: TailChain, q, dq):
 
 def energy_from_terms(c: TailChain, t: TailTerms, q, dq):
     """:func:`energy` from the terms ``t`` already evaluated at ``q`` (``M`` does not depend on ``dq``)."""
-    m_dq = jnp.stack([t.m11 * dq[0] + t.m12 * dq[1] + t.m13 * dq[2],
-                      t.m12 * dq[0] + t.m22 * dq[1] + t.m23 * dq[2],
-                      t.m13 * dq[0] + t.m23 * dq[1] + t.m33 * dq[2]])
+    m_dq = jnp.stack(
+        [
+            t.m11 * dq[0] + t.m12 * dq[1] + t.m13 * dq[2],
+            t.m12 * dq[0] + t.m22 * dq[1] + t.m23 * dq[2],
+            t.m13 * dq[0] + t.m23 * dq[1] + t.m33 * dq[2],
+        ]
+    )
     p = tail_points(c, q)
     potential = c.gravity * (c.m1 * p.com1[1] + c.m2 * p.com2[1] + c.mt * p.com_tail[1])
     return 0.5 * jnp.dot(dq, m_dq) + potential

@@ -14,8 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core.numerics import materialise
 from ..core.errors import InputError, check_interval, check_positive, is_concrete
+from ..core.numerics import materialise
 from ..core.registry import kind_of, register
 
 
@@ -129,8 +129,10 @@ class Member:
         check_positive(f"{name}.capture_tol", self.capture_tol)
         check_positive(f"{name}.min_stride", self.min_stride)
         if np.any(np.isnan(np.asarray(self.start, dtype=float))) or np.any(np.asarray(self.start) > 0):
-            raise InputError(f"{name}.start={float(np.max(self.start)):g} must be <= 0 m (the member "
-                             "must include the first handhold)")
+            raise InputError(
+                f"{name}.start={float(np.max(self.start)):g} must be <= 0 m (the member "
+                "must include the first handhold)"
+            )
         return self
 
     def sketch(self) -> dict:

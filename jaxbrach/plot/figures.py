@@ -74,7 +74,9 @@ def _positions(robot, q, support, handhold, *, swap):
 
     def one(q, support, handhold):
         p = body.points(body.chain(robot, support if swap == "physical" else 0), q)
-        return jnp.stack([handhold, handhold + p.elbow, handhold + p.gripper, *(handhold + x for x in body.strikers(p))])
+        return jnp.stack(
+            [handhold, handhold + p.elbow, handhold + p.gripper, *(handhold + x for x in body.strikers(p))]
+        )
 
     return jax.vmap(one)(q, support, handhold)
 
@@ -115,19 +117,36 @@ def _mark_grasps(axes, times, summary):
             ax.axvline(t, color=GRASP_COLOR, lw=0.8, ls=":", alpha=0.7, zorder=0)
     top = axes[0]
     for k, t in enumerate(times):
-        top.annotate(f"{k + 1}", (t, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
-                     textcoords="offset points", ha="left", va="top", fontsize=8)
+        top.annotate(
+            f"{k + 1}",
+            (t, 1.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(2, -2),
+            textcoords="offset points",
+            ha="left",
+            va="top",
+            fontsize=8,
+        )
     if not bool(summary.success):
         end = float(summary.end_time)
         for ax in axes:
             ax.axvline(end, color=LIMIT_COLOR, lw=1.2, alpha=0.8)
-        top.annotate(FAILURES[int(summary.failure)].replace("_", " "), (end, 1.0),
-                     xycoords=("data", "axes fraction"), xytext=(-3, -12), textcoords="offset points",
-                     ha="right", va="top", fontsize=8, color=LIMIT_COLOR)
+        top.annotate(
+            FAILURES[int(summary.failure)].replace("_", " "),
+            (end, 1.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(-3, -12),
+            textcoords="offset points",
+            ha="right",
+            va="top",
+            fontsize=8,
+            color=LIMIT_COLOR,
+        )
 
 
-def plot_panels(summary: Summary, trace: Trace, params: SimParams, *, title: str | None = None,
-                path: str | None = None):
+def plot_panels(
+    summary: Summary, trace: Trace, params: SimParams, *, title: str | None = None, path: str | None = None
+):
     """The seed's layout (its Figs. 2-5): theta and alpha (rad) on top, elbow torque below.
 
     Grasps are dotted vertical lines numbered by stride, the torque limit is dashed, a failure
@@ -135,17 +154,20 @@ def plot_panels(summary: Summary, trace: Trace, params: SimParams, *, title: str
     """
     n = _samples(summary, trace)
     torques = np.asarray(trace.tau)[:n].reshape(n, -1)  # (T, motors): the elbow, then a tail
-    t, theta, alpha, tau, *tail_tau = _broken(np.asarray(trace.t)[:n], np.asarray(trace.stride)[:n],
-                                              np.asarray(trace.theta)[:n], np.asarray(trace.alpha)[:n],
-                                              *torques.T)
+    t, theta, alpha, tau, *tail_tau = _broken(
+        np.asarray(trace.t)[:n],
+        np.asarray(trace.stride)[:n],
+        np.asarray(trace.theta)[:n],
+        np.asarray(trace.alpha)[:n],
+        *torques.T,
+    )
     times, _ = _grasps(summary)
     fig = _figure(9.0, 5.2)
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
     top.plot(t, alpha, color=ALPHA_COLOR, lw=2.2, ls="--", label="α, virtual oscillator")
     top.plot(t, theta, color=THETA_COLOR, lw=1.6, label="θ = θ1 + θ2/2, robot")
     top.set_ylabel("angle [rad]")
-    top.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=2, fontsize=8, frameon=False,
-               borderaxespad=0.1)
+    top.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=2, fontsize=8, frameon=False, borderaxespad=0.1)
     bottom.plot(t, tau, color=TAU_COLOR, lw=1.3, label="elbow torque τ")
     for extra in tail_tau:
         bottom.plot(t, extra, color=TAIL_COLOR, lw=1.1, label="tail torque")
@@ -154,8 +176,16 @@ def plot_panels(summary: Summary, trace: Trace, params: SimParams, *, title: str
     if math.isfinite(u_max):
         for sign in (1, -1):
             bottom.axhline(sign * u_max, color=LIMIT_COLOR, lw=1.0, ls="--")
-        bottom.text(1.0, u_max, f" ±{u_max:g} N m", transform=bottom.get_yaxis_transform(),
-                    va="center", ha="left", fontsize=8, color=LIMIT_COLOR)
+        bottom.text(
+            1.0,
+            u_max,
+            f" ±{u_max:g} N m",
+            transform=bottom.get_yaxis_transform(),
+            va="center",
+            ha="left",
+            fontsize=8,
+            color=LIMIT_COLOR,
+        )
     bottom.set_ylabel("τ [N m]")
     bottom.set_xlabel("time [s]")
     for ax in (top, bottom):
@@ -177,16 +207,20 @@ def _draw_world(ax, world, x_range):
         slope = sketch["line"]["slope"]
         start = max(sketch["line"]["start"], x_range[0] / math.cos(slope))
         s = np.array([start, x_range[1] / math.cos(slope)])
-        ax.plot(s * math.cos(slope), s * math.sin(slope), color=MEMBER_COLOR, lw=5,
-                solid_capstyle="butt", zorder=1)
+        ax.plot(s * math.cos(slope), s * math.sin(slope), color=MEMBER_COLOR, lw=5, solid_capstyle="butt", zorder=1)
 
 
 def _link_legend(ax, robot, below: bool = True):
     from matplotlib.lines import Line2D
 
     handles = [
-        Line2D([], [], color=LINK_COLORS[k], lw=3,
-               label=f"link {k}, {float(robot.links[k].mass):.2f} kg" + (" (holds at the start)" if k == 0 else ""))
+        Line2D(
+            [],
+            [],
+            color=LINK_COLORS[k],
+            lw=3,
+            label=f"link {k}, {float(robot.links[k].mass):.2f} kg" + (" (holds at the start)" if k == 0 else ""),
+        )
         for k in (0, 1)
     ]
     if robot.tail is not None:
@@ -211,8 +245,16 @@ def _frame_limits(pos, grasp_points, pad=0.12):
     return (low[0], high[0]), (low[1], high[1])
 
 
-def plot_configurations(summary: Summary, trace: Trace, params: SimParams, config: SimConfig, *,
-                        every: float = 0.1, title: str | None = None, path: str | None = None):
+def plot_configurations(
+    summary: Summary,
+    trace: Trace,
+    params: SimParams,
+    config: SimConfig,
+    *,
+    every: float = 0.1,
+    title: str | None = None,
+    path: str | None = None,
+):
     """Stick figures along the member (the seed's Figs. 6-7), one every ``every`` seconds.
 
     The member is drawn at its slope, each physical link in its own colour, the configuration
@@ -235,19 +277,29 @@ def plot_configurations(summary: Summary, trace: Trace, params: SimParams, confi
     _draw_world(ax, params.world, (x0 - 0.2, x1 + 0.2))
     for idx, alpha, lw in ((picks, 0.28, 1.4), (np.unique(keys), 1.0, 2.6)):
         hold, swing, c_hold, c_swing = _segments(pos[idx], support[idx])
-        ax.add_collection(LineCollection(np.concatenate([hold, swing]), colors=c_hold + c_swing,
-                                         linewidths=lw, alpha=alpha, capstyle="round", zorder=2))
+        ax.add_collection(
+            LineCollection(
+                np.concatenate([hold, swing]),
+                colors=c_hold + c_swing,
+                linewidths=lw,
+                alpha=alpha,
+                capstyle="round",
+                zorder=2,
+            )
+        )
         ax.plot(pos[idx, 1, 0], pos[idx, 1, 1], "o", ms=lw + 1, color="#333333", alpha=alpha, zorder=3)
         if pos.shape[1] > 3:  # the tail, elbow to tip
-            ax.add_collection(LineCollection(pos[idx][:, [1, 3]], colors=TAIL_COLOR, linewidths=lw, alpha=alpha,
-                                             capstyle="round", zorder=1.8))
+            ax.add_collection(
+                LineCollection(
+                    pos[idx][:, [1, 3]], colors=TAIL_COLOR, linewidths=lw, alpha=alpha, capstyle="round", zorder=1.8
+                )
+            )
     _, gx, gy = _broken(np.zeros(n), stride, pos[:, 2, 0], pos[:, 2, 1])
     ax.plot(gx, gy, color="#999999", lw=0.7, zorder=1.5)
     ax.plot([0.0], [0.0], "s", ms=7, color=GRASP_COLOR, zorder=4)
     for k, (x, y) in enumerate(grasp_points):
         ax.plot(x, y, "o", ms=8, mfc="white", mec=GRASP_COLOR, mew=1.6, zorder=4)
-        ax.annotate(f"{k + 1}", (x, y), xytext=(0, 7), textcoords="offset points", ha="center",
-                    fontsize=8)
+        ax.annotate(f"{k + 1}", (x, y), xytext=(0, 7), textcoords="offset points", ha="center", fontsize=8)
     struck = {"elbow_strike": 1, "gripper_strike": 2, "tail_strike": 3}.get(FAILURES[int(summary.failure)])
     if struck is not None:  # where the bar was hit
         ax.plot(*pos[-1, struck], "X", ms=13, color=LIMIT_COLOR, mec="white", zorder=5)
@@ -259,14 +311,28 @@ def plot_configurations(summary: Summary, trace: Trace, params: SimParams, confi
     ax.grid(alpha=0.2)
     _link_legend(ax, params.robot)
     _title(fig, title, "configurations")
-    ax.set_title(_wrap(fig, f"{_outcome(summary)}; one configuration every {step * sample_dt:g} s", 9),
-                 fontsize=9, loc="left", color="#444444")
+    ax.set_title(
+        _wrap(fig, f"{_outcome(summary)}; one configuration every {step * sample_dt:g} s", 9),
+        fontsize=9,
+        loc="left",
+        color="#444444",
+    )
     return _save(fig, path)
 
 
-def animate_rollout(summary: Summary, trace: Trace, params: SimParams, config: SimConfig, path: str,
-                    *, fps: int = 20, speed: float = 1.0, tail: float = 0.6, title: str | None = None,
-                    dpi: int = 70) -> str:
+def animate_rollout(
+    summary: Summary,
+    trace: Trace,
+    params: SimParams,
+    config: SimConfig,
+    path: str,
+    *,
+    fps: int = 20,
+    speed: float = 1.0,
+    tail: float = 0.6,
+    title: str | None = None,
+    dpi: int = 70,
+) -> str:
     """Write a GIF of the rollout to ``path`` (real time at ``speed = 1``); returns ``path``.
 
     Shows the member, the robot with its two physical links coloured, the free gripper's recent
@@ -289,12 +355,12 @@ def animate_rollout(summary: Summary, trace: Trace, params: SimParams, config: S
     ax = fig.subplots()
     _draw_world(ax, params.world, (x0 - 0.2, x1 + 0.2))
     ax.plot([0.0], [0.0], "s", ms=6, color=GRASP_COLOR, zorder=4)
-    trail, = ax.plot([], [], color="#999999", lw=1.0, zorder=1.5)
-    hold_line, = ax.plot([], [], lw=4, solid_capstyle="round", zorder=3)
-    swing_line, = ax.plot([], [], lw=4, solid_capstyle="round", zorder=3)
-    elbow, = ax.plot([], [], "o", ms=5, color="#333333", zorder=4)
-    tail_line, = ax.plot([], [], lw=3, color=TAIL_COLOR, solid_capstyle="round", zorder=2.5)
-    grasps, = ax.plot([], [], "o", ms=7, mfc="white", mec=GRASP_COLOR, mew=1.5, ls="", zorder=4)
+    (trail,) = ax.plot([], [], color="#999999", lw=1.0, zorder=1.5)
+    (hold_line,) = ax.plot([], [], lw=4, solid_capstyle="round", zorder=3)
+    (swing_line,) = ax.plot([], [], lw=4, solid_capstyle="round", zorder=3)
+    (elbow,) = ax.plot([], [], "o", ms=5, color="#333333", zorder=4)
+    (tail_line,) = ax.plot([], [], lw=3, color=TAIL_COLOR, solid_capstyle="round", zorder=2.5)
+    (grasps,) = ax.plot([], [], "o", ms=7, mfc="white", mec=GRASP_COLOR, mew=1.5, ls="", zorder=4)
     clock = ax.text(0.01, 0.97, "", transform=ax.transAxes, va="top", fontsize=9, family="monospace")
     ax.set_aspect("equal")
     ax.set_xlim(x0, x1)

@@ -45,7 +45,9 @@ def study_plots(doc: dict, folder: str) -> list[str]:
                 y = np.array([r["rate"] for r in pts])
                 lo = np.array([r["ci_low"] for r in pts])
                 hi = np.array([r["ci_high"] for r in pts])
-                ax.errorbar(x, y, yerr=[np.maximum(y - lo, 0), np.maximum(hi - y, 0)], marker="o", capsize=3, label=kind)
+                ax.errorbar(
+                    x, y, yerr=[np.maximum(y - lo, 0), np.maximum(hi - y, 0)], marker="o", capsize=3, label=kind
+                )
             ax.set_xlabel(f"{axis} size")
             ax.set_ylim(-0.03, 1.03)
             ax.grid(alpha=0.3)
@@ -55,8 +57,10 @@ def study_plots(doc: dict, folder: str) -> list[str]:
         fig.tight_layout()
         save(fig, "success_vs_size.png")
 
-    for what, xlabel, name in (("first_grasp_s", "time to first grasp (s)", "grasp_times.png"),
-                               ("stride_length_m", "stride length (m)", "stride_lengths.png")):
+    for what, xlabel, name in (
+        ("first_grasp_s", "time to first grasp (s)", "grasp_times.png"),
+        ("stride_length_m", "stride length (m)", "stride_lengths.png"),
+    ):
         fig, ax = plt.subplots(figsize=(5.5, 3.4))
         for kind in kinds:
             rs = list(results[kind].values())

@@ -12,16 +12,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..physics.body import body_of
 from ..control.controllers import Controller, drives_all_motors, validate_controller
+from ..control.feedback import StrideFeedback, validate_feedback
+from ..control.oscillator import Oscillator, Stride, validate_oscillator
 from ..control.tail_laws import EnergyPumpingTail, PhaseLockedTail, validate_tail_law
 from ..core.errors import InputError, check_choice, check_finite, check_positive, is_concrete
-from ..control.oscillator import Oscillator, Stride, validate_oscillator
-from .disturbance import Disturbance, validate_disturbance
-from ..control.feedback import StrideFeedback, validate_feedback
+from ..physics.body import body_of
 from ..physics.robot import Robot, validate_robot
 from ..physics.world import World, validate_world
-
+from .disturbance import Disturbance, validate_disturbance
 
 RUNNING, SUCCESS, FAILED = 0, 1, 2
 FAILURES = ("none", "gripper_strike", "elbow_strike", "non_finite", "timeout", "multi_swing", "tail_strike")
@@ -101,7 +100,7 @@ class SimConfig:
     def slots(self) -> int:
         return max(self.max_strides or self.target_strides, self.target_strides, 1)
 
-    def validate(self) -> "SimConfig":
+    def validate(self) -> SimConfig:
         check_positive("dt", self.dt)
         check_positive("duration", self.duration)
         if self.duration < self.dt:
@@ -276,8 +275,10 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
         raise InputError("model: the controller's model must have a tail exactly when the robot has one")
     if params.tail_controller is not None:
         if not tailed:
-            raise InputError("tail_controller is set but robot.tail is None; give the robot a tail "
-                             "(jaxbrach.paper_robot(tail=jaxbrach.Link(...))) or drop the tail law")
+            raise InputError(
+                "tail_controller is set but robot.tail is None; give the robot a tail "
+                "(jaxbrach.paper_robot(tail=jaxbrach.Link(...))) or drop the tail law"
+            )
         validate_tail_law(params.tail_controller)
     if tailed and params.disturbance is not None:
         raise InputError("disturbance: sensing noise, delay and pulses are not supported for a robot with a tail yet")
@@ -287,10 +288,14 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
         check_positive("tail_u_max", params.tail_u_max, allow_inf=True)
     validate_controller(params.controller, body=body)
     if drives_all_motors(params.controller) and params.tail_controller is not None:
-        raise InputError(f"tail_controller: controller kind {params.controller.kind!r} drives the tail motor itself; "
-                         "set tail_controller to None")
+        raise InputError(
+            f"tail_controller: controller kind {params.controller.kind!r} drives the tail motor itself; "
+            "set tail_controller to None"
+        )
     if drives_all_motors(params.controller) and params.disturbance is not None:
-        raise InputError(f"disturbance: controller kind {params.controller.kind!r} is not supported with a disturbance yet")
+        raise InputError(
+            f"disturbance: controller kind {params.controller.kind!r} is not supported with a disturbance yet"
+        )
     validate_world(params.world)
     validate_oscillator(params.oscillator)
     validate_feedback(params.feedback, np.shape(params.oscillator.alpha0)[-1])

@@ -114,8 +114,14 @@ def validate_disturbance(d: Disturbance | None, max_delay_steps: int, name: str 
         )
     check_finite(f"{name}.impulse_dq", d.impulse_dq)
     if d.response is not None and is_concrete(d.response):
-        check_interval(f"{name}.response", d.response, 0.0, 2.0, closed_high=True,
-                       text="in (0, 2] (1: the ideal actuator; beyond 2 the actuator is unstable)")
+        check_interval(
+            f"{name}.response",
+            d.response,
+            0.0,
+            2.0,
+            closed_high=True,
+            text="in (0, 2] (1: the ideal actuator; beyond 2 the actuator is unstable)",
+        )
     if d.pulses is not None and all(is_concrete(x) for x in jax.tree.leaves(d.pulses)):
         for field in ("start", "amplitude"):
             check_finite(f"{name}.pulses.{field}", getattr(d.pulses, field))

@@ -15,10 +15,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core.errors import InputError
-from ..control.oscillator import evaluate
 from ..control.feedback import StrideFeedback, feedback_reference, validate_gain
-
+from ..control.oscillator import evaluate
+from ..core.errors import InputError
 from .config import SimConfig, SimParams, State, Trace, as_state_array, validate
 from .stages import initial_state, step, summarize
 
@@ -75,8 +74,9 @@ def _trace_sample(config: SimConfig, s: State) -> Trace:
 BLOCK = 2048
 
 
-def rollout_batch(config: SimConfig, params: SimParams, q0, dq0=None, *, params_batched: bool = False,
-                  block: int = BLOCK):
+def rollout_batch(
+    config: SimConfig, params: SimParams, q0, dq0=None, *, params_batched: bool = False, block: int = BLOCK
+):
     """``B`` rollouts from ``q0`` (rad, shape (B, n)) and ``dq0`` (rad/s, default rest).
 
     ``vmap`` of :func:`rollout` over blocks of at most ``block`` rollouts, the blocks one after

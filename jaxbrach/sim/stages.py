@@ -15,17 +15,33 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..physics.body import body_of
 from ..control.controllers import drives_all_motors, limit_torque
-from ..physics.integrate import dense_state, hermite_peak, locate_crossing, rk4_stages
+from ..control.feedback import stride_start_setting
+from ..control.oscillator import Stride, evaluate
 from ..core.masked import where_any
 from ..core.numerics import materialise
-from ..control.oscillator import Stride, evaluate
-from .disturbance import actuate, impulse, measure, pulse_torque
-from ..control.feedback import stride_start_setting
+from ..physics.body import body_of
+from ..physics.integrate import dense_state, hermite_peak, locate_crossing, rk4_stages
 from ..physics.robot import Robot
-
-from .config import ELBOW_STRIKE, FAILED, GRIPPER_STRIKE, MULTI_SWING, NON_FINITE, NO_FAILURE, RUNNING, SUCCESS, SWING_RATE, SimConfig, SimParams, State, Summary, TAIL_STRIKE, TIMEOUT, as_state_array
+from .config import (
+    ELBOW_STRIKE,
+    FAILED,
+    GRIPPER_STRIKE,
+    MULTI_SWING,
+    NO_FAILURE,
+    NON_FINITE,
+    RUNNING,
+    SUCCESS,
+    SWING_RATE,
+    TAIL_STRIKE,
+    TIMEOUT,
+    SimConfig,
+    SimParams,
+    State,
+    Summary,
+    as_state_array,
+)
+from .disturbance import actuate, impulse, measure, pulse_torque
 
 
 def _chain(robot: Robot, support, config: SimConfig):
@@ -93,11 +109,21 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
             (config.delay_buffer if params.disturbance is not None else 0, 2 * body.coordinates),
         ),
         guard=jnp.stack(
-            _guard(params.world, body, _chain(params.robot, 0, config),
-                   params.world.first_handhold().astype(q0.dtype), izero, q0, dq0)[:2]
+            _guard(
+                params.world,
+                body,
+                _chain(params.robot, 0, config),
+                params.world.first_handhold().astype(q0.dtype),
+                izero,
+                q0,
+                dq0,
+            )[:2]
         ),
-        starts=(jnp.full((k + 1, 2 * body.coordinates), jnp.nan, q0.dtype).at[0].set(jnp.concatenate([q0, dq0]))
-                if config.record_starts else None),
+        starts=(
+            jnp.full((k + 1, 2 * body.coordinates), jnp.nan, q0.dtype).at[0].set(jnp.concatenate([q0, dq0]))
+            if config.record_starts
+            else None
+        ),
     )
 
 
@@ -218,14 +244,26 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
             tau = params.controller.motor_torques(q, dq, s.stride, clock)
             if body.motors == 1:
                 return limit_torque(tau[0], params.u_max, config.smooth_limit)
-            return jnp.stack([limit_torque(tau[0], params.u_max, config.smooth_limit),
-                              limit_torque(tau[1], params.tail_u_max, config.smooth_limit)])
+            return jnp.stack(
+                [
+                    limit_torque(tau[0], params.u_max, config.smooth_limit),
+                    limit_torque(tau[1], params.tail_u_max, config.smooth_limit),
+                ]
+            )
         if body.motors == 1:
             return limit_torque(control(terms, q, dq, clock), params.u_max, config.smooth_limit)
         law = params.tail_controller
-        tau_tail = (jnp.zeros_like(q[0]) if law is None else limit_torque(
-            law.torque(body.tail_observation(c if c_model is None else c_model, terms, q, dq), s.stride, s.setting,
-                       clock), params.tail_u_max, config.smooth_limit))
+        tau_tail = (
+            jnp.zeros_like(q[0])
+            if law is None
+            else limit_torque(
+                law.torque(
+                    body.tail_observation(c if c_model is None else c_model, terms, q, dq), s.stride, s.setting, clock
+                ),
+                params.tail_u_max,
+                config.smooth_limit,
+            )
+        )
         tau = limit_torque(control(terms, q, dq, clock, tau_tail), params.u_max, config.smooth_limit)
         return jnp.stack([tau, tau_tail])
 
@@ -270,8 +308,9 @@ def detect(config: SimConfig, params: SimParams, s: State, c, it: Integrated) ->
     non-finite states, and whether this step grasps."""
     h = it.h
     g0, dg0 = s.guard[0], s.guard[1]  # evaluated when this state was reached
-    g1, dg1, valid, strikes, margin1 = _guard(params.world, body_of(params.robot), c, s.handhold, s.stride,
-                                              it.q1, it.dq1)
+    g1, dg1, valid, strikes, margin1 = _guard(
+        params.world, body_of(params.robot), c, s.handhold, s.stride, it.q1, it.dq1
+    )
     running = (s.status == RUNNING) & (s.step < config.n_steps)
     finite = jnp.all(jnp.isfinite(it.q1)) & jnp.all(jnp.isfinite(it.dq1))
     # a guard negative at both step ends can still have been crossed twice inside the step
@@ -289,14 +328,30 @@ def reset(config: SimConfig, params: SimParams, s: State, c, it: Integrated, det
     the crossing's location, the dense state there, the impact, the role swap, the next stride's
     oscillator setting and the new guard (see :func:`_reset`)."""
     h = it.h
-    return Reset(*where_any(
-        det.grasp,
-        functools.partial(_reset, config),
-        dict(g=(det.g0, det.g1, h * det.dg0, h * det.dg1), peak=(det.graze, det.peak_frac, det.guard_peak),
-             grasp=det.grasp, y0=it.y0, ks=it.ks, h=h, step=s.step, stride=s.stride, chain=c, support=s.support,
-             robot=params.robot, controller=params.controller, oscillator=params.oscillator,
-             feedback=params.feedback, world=params.world, handhold=s.handhold),
-    ))
+    return Reset(
+        *where_any(
+            det.grasp,
+            functools.partial(_reset, config),
+            dict(
+                g=(det.g0, det.g1, h * det.dg0, h * det.dg1),
+                peak=(det.graze, det.peak_frac, det.guard_peak),
+                grasp=det.grasp,
+                y0=it.y0,
+                ks=it.ks,
+                h=h,
+                step=s.step,
+                stride=s.stride,
+                chain=c,
+                support=s.support,
+                robot=params.robot,
+                controller=params.controller,
+                oscillator=params.oscillator,
+                feedback=params.feedback,
+                world=params.world,
+                handhold=s.handhold,
+            ),
+        )
+    )
 
 
 def account(config: SimConfig, s: State, it: Integrated, det: Detected, rs: Reset) -> Accounted:
@@ -307,9 +362,14 @@ def account(config: SimConfig, s: State, it: Integrated, det: Detected, rs: Rese
     strike_elbow, strike_gripper, strike_others = det.strikes
     # the most severe failure (the codes are ordered so)
     failure = jnp.max(
-        jnp.stack([jnp.where(~det.finite, NON_FINITE, NO_FAILURE), jnp.where(strike_elbow, ELBOW_STRIKE, NO_FAILURE),
-                   jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE)]
-                  + [jnp.where(struck, TAIL_STRIKE, NO_FAILURE) for struck in strike_others])
+        jnp.stack(
+            [
+                jnp.where(~det.finite, NON_FINITE, NO_FAILURE),
+                jnp.where(strike_elbow, ELBOW_STRIKE, NO_FAILURE),
+                jnp.where(strike_gripper, GRIPPER_STRIKE, NO_FAILURE),
+            ]
+            + [jnp.where(struck, TAIL_STRIKE, NO_FAILURE) for struck in strike_others]
+        )
     ).astype(s.failure.dtype)
     # swings: a forward swing begins when theta's rate turns positive (hysteresis SWING_RATE),
     # read where the stride's step ends: at the grasp in a grasp step, else at the step's end
@@ -377,9 +437,12 @@ def record(config: SimConfig, s: State, it: Integrated, det: Detected, rs: Reset
         stride_swings=jnp.where(grasp & slot, acc.swings, s.stride_swings),
         history=jnp.where(running, it.history, s.history),
         guard=pick(rs.guard_post, jnp.stack([det.g1, det.dg1]), s.guard),
-        starts=None if s.starts is None else jnp.where(
+        starts=None
+        if s.starts is None
+        else jnp.where(
             (grasp & (jnp.arange(config.slots + 1) == new_stride))[:, None],
-            jnp.concatenate([rs.q_post, rs.dq_post]), s.starts,
+            jnp.concatenate([rs.q_post, rs.dq_post]),
+            s.starts,
         ),
     )
 
@@ -406,11 +469,21 @@ def at_fixed_point(before: State, after: State) -> jax.Array:
     can follow, torque, guard and margin repeat, and the rollout times out at the horizon with
     the summary it has now. (The target-dynamics baseline started from rest is such a case.)
     """
-    return jnp.all(jnp.stack([
-        before.status == RUNNING, after.status == RUNNING, before.lag == 0, after.lag == 0,
-        before.stride == after.stride, jnp.all(before.q == after.q), jnp.all(before.dq == after.dq),
-        after.setting.alpha0 == 0, after.setting.nu0 == 0,
-    ]))
+    return jnp.all(
+        jnp.stack(
+            [
+                before.status == RUNNING,
+                after.status == RUNNING,
+                before.lag == 0,
+                after.lag == 0,
+                before.stride == after.stride,
+                jnp.all(before.q == after.q),
+                jnp.all(before.dq == after.dq),
+                after.setting.alpha0 == 0,
+                after.setting.nu0 == 0,
+            ]
+        )
+    )
 
 
 def summarize(config: SimConfig, params: SimParams, s: State) -> Summary:

@@ -31,8 +31,9 @@ import dataclasses
 import numpy as np
 
 from ..core.errors import InputError, check_integer
+from ..io.scenarios import Scenario
+from ..io.scenarios import scenario as named
 from .montecarlo import FRICTION_AXES, LINK_AXES, Study, run_study, validate_study, wilson
-from ..io.scenarios import Scenario, scenario as named
 
 CRITERIA = ("model", "velocity_noise", "torque_noise", "torque_response", "delay", "perturbation")
 LEVELS = 21
@@ -46,8 +47,11 @@ _SWEEPS = {
     "delay": ("delay", (0.0, 0.04), "s"),
 }
 _NOISE = ("velocity_noise", "torque_noise")
-UNITS = {"model": "factor on the nominal value", "perturbation": "N m, largest pulse amplitude",
-         **{c: unit for c, (_, _, unit) in _SWEEPS.items()}}
+UNITS = {
+    "model": "factor on the nominal value",
+    "perturbation": "N m, largest pulse amplitude",
+    **{c: unit for c, (_, _, unit) in _SWEEPS.items()},
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,9 +87,18 @@ def _levels(robot, criteria, levels: int, repeats: int, runs: int) -> list[_Leve
     return out
 
 
-def robustness_study(scenario: str | Scenario = "climb-fl", *, controllers=None, seed: int = 0, repeats: int = 10,
-                     perturbation_runs: int = 50, criteria=CRITERIA, levels: int = LEVELS, duration=None,
-                     target_strides=None) -> tuple[Study, list]:
+def robustness_study(
+    scenario: str | Scenario = "climb-fl",
+    *,
+    controllers=None,
+    seed: int = 0,
+    repeats: int = 10,
+    perturbation_runs: int = 50,
+    criteria=CRITERIA,
+    levels: int = LEVELS,
+    duration=None,
+    target_strides=None,
+) -> tuple[Study, list]:
     """The scorecard's :class:`~jaxbrach.Study` and its levels (validated, nothing compiled).
 
     ``levels`` (>= 2) sets the levels per swept criterion (21 in the protocol; fewer for quick
@@ -118,8 +131,17 @@ def robustness_study(scenario: str | Scenario = "climb-fl", *, controllers=None,
     index = {(lv.axis, lv.size): lv for lv in chosen}
     points = [(a, s) for a, v in axes for s in v]
     counts = (0,) + tuple(index[p].runs if p in index else 0 for p in points)  # point 0, the nominal study: none
-    study = Study(scenario=scenario, n=1, seed=seed, design="grid", axes=axes, controllers=controllers, counts=counts,
-                  duration=duration, target_strides=target_strides)
+    study = Study(
+        scenario=scenario,
+        n=1,
+        seed=seed,
+        design="grid",
+        axes=axes,
+        controllers=controllers,
+        counts=counts,
+        duration=duration,
+        target_strides=target_strides,
+    )
     validate_study(study)
     return study, [index.get(p) for p in points]
 
@@ -149,15 +171,33 @@ def scores(result, levels: list) -> dict:
             else:  # a level counts when more than half its runs succeed (one run: when it does)
                 good, count = sum(2 * e["successes"] > e["runs"] for e in entries), len(entries)
             low, high = wilson(wins, runs) if name in _NOISE else wilson(good, count)
-            criteria[name] = {"score": good / count, "ci_low": low, "ci_high": high, "unit": UNITS[name],
-                              "levels": entries}
+            criteria[name] = {
+                "score": good / count,
+                "ci_low": low,
+                "ci_high": high,
+                "unit": UNITS[name],
+                "levels": entries,
+            }
         out[kind] = {"total": float(np.mean([c["score"] for c in criteria.values()])), "criteria": criteria}
     return out
 
 
-def robustness(scenario: str | Scenario = "climb-fl", *, controllers=None, seed: int = 0, repeats: int = 10,
-               perturbation_runs: int = 50, criteria=CRITERIA, levels: int = LEVELS, duration=None,
-               target_strides=None, devices=None, chunk: int = 4096, lanes: int = 256, progress=False) -> dict:
+def robustness(
+    scenario: str | Scenario = "climb-fl",
+    *,
+    controllers=None,
+    seed: int = 0,
+    repeats: int = 10,
+    perturbation_runs: int = 50,
+    criteria=CRITERIA,
+    levels: int = LEVELS,
+    duration=None,
+    target_strides=None,
+    devices=None,
+    chunk: int = 4096,
+    lanes: int = 256,
+    progress=False,
+) -> dict:
     """Run the scorecard; return its JSON-ready document ``{"scores": ..., "run": ...}``.
 
     Args:
@@ -173,16 +213,34 @@ def robustness(scenario: str | Scenario = "climb-fl", *, controllers=None, seed:
 
     Everything is validated before anything compiles (:class:`~jaxbrach.InputError`).
     """
-    study, lv = robustness_study(scenario, controllers=controllers, seed=seed, repeats=repeats,
-                                 perturbation_runs=perturbation_runs, criteria=criteria, levels=levels,
-                                 duration=duration, target_strides=target_strides)
+    study, lv = robustness_study(
+        scenario,
+        controllers=controllers,
+        seed=seed,
+        repeats=repeats,
+        perturbation_runs=perturbation_runs,
+        criteria=criteria,
+        levels=levels,
+        duration=duration,
+        target_strides=target_strides,
+    )
     check_integer("chunk", chunk, 1)
     result = run_study(study, chunk=min(chunk, study.total), lanes=lanes, devices=devices, progress=progress)
     doc = {"scores": scores(result, lv)}
-    doc["run"] = dict(result.run, scenario=study.base.name, controllers=list(study.controllers), seed=seed,
-                      repeats=repeats, perturbation_runs=perturbation_runs, levels=levels, criteria=list(criteria),
-                      rollouts=study.total, duration_s=study.config.duration, dt_s=study.config.dt,
-                      target_strides=study.config.target_strides)
+    doc["run"] = dict(
+        result.run,
+        scenario=study.base.name,
+        controllers=list(study.controllers),
+        seed=seed,
+        repeats=repeats,
+        perturbation_runs=perturbation_runs,
+        levels=levels,
+        criteria=list(criteria),
+        rollouts=study.total,
+        duration_s=study.config.duration,
+        dt_s=study.config.dt,
+        target_strides=study.config.target_strides,
+    )
     return doc
 
 
@@ -193,8 +251,7 @@ def leaderboard(doc: dict) -> str:
     lines = ["| controller | " + " | ".join(names) + " | total |", "|---" * (len(names) + 2) + "|"]
     for k in kinds:
         crit = doc["scores"][k]["criteria"]
-        lines.append(f"| {k} | " + " | ".join(f"{crit[n]['score']:.3f}" for n in names)
-                     + f" | {doc['scores'][k]['total']:.3f} |")
+        lines.append(
+            f"| {k} | " + " | ".join(f"{crit[n]['score']:.3f}" for n in names) + f" | {doc['scores'][k]['total']:.3f} |"
+        )
     return "\n".join(lines)
-
-

@@ -26,18 +26,21 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Callable, Mapping, NamedTuple
+from collections.abc import Callable, Mapping
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from ..core.errors import InputError, check_choice
 from ..control.oscillator import Oscillator
+from ..core.errors import InputError, check_choice
 from ..sim.config import SimConfig, SimParams, as_state_array, elbow_peak, validate
 from ..sim.rollout import rollout
 
 OSCILLATOR_FIELDS = tuple(f.name for f in dataclasses.fields(Oscillator))  # alpha0, nu0, omega
-TAIL_PREFIX = "tail_"  # a tail law's fields as parameters: tail_amplitude, ..., tail_kp (tail_pump, ... for energy pumping)
+TAIL_PREFIX = (
+    "tail_"  # a tail law's fields as parameters: tail_amplitude, ..., tail_kp (tail_pump, ... for energy pumping)
+)
 
 
 class Quantities(NamedTuple):
@@ -103,8 +106,12 @@ def get_parameters(params: SimParams, names=None) -> dict[str, jax.Array]:
     names = parameter_names(params) if names is None else check_names(params, names)
     source = {n: params.oscillator for n in OSCILLATOR_FIELDS}
     source.update({n: params.tail_controller for n in _tail_names(params)})
-    return {n: jnp.asarray(getattr(source.get(n, params.controller), n.removeprefix(TAIL_PREFIX) if n in _tail_names(params) else n))
-            for n in names}
+    return {
+        n: jnp.asarray(
+            getattr(source.get(n, params.controller), n.removeprefix(TAIL_PREFIX) if n in _tail_names(params) else n)
+        )
+        for n in names
+    }
 
 
 def with_parameters(params: SimParams, theta: Mapping[str, jax.Array]) -> SimParams:

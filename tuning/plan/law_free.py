@@ -99,8 +99,15 @@ def from_trace(problem: Problem, trace) -> np.ndarray:
             if k > 0 or j > 0:
                 at = t0 + (t1 - t0) * j / problem.segments
                 x.append(y[idx[0]] if j == 0 else np.array([np.interp(at, t[idx], col) for col in y[idx].T]))
-    return np.asarray(pack(Plan(np.clip(np.asarray(u), -problem.u_max, problem.u_max), np.asarray(t_raw),
-                                np.asarray(x).reshape(-1, 2 * n))))
+    return np.asarray(
+        pack(
+            Plan(
+                np.clip(np.asarray(u), -problem.u_max, problem.u_max),
+                np.asarray(t_raw),
+                np.asarray(x).reshape(-1, 2 * n),
+            )
+        )
+    )
 
 
 def tilt(problem: Problem, z, delta) -> np.ndarray:
@@ -123,8 +130,19 @@ class Frontier(NamedTuple):
     solves: list
 
 
-def steepest(problem: Problem, z, slope, *, step=0.025, min_step=0.00625, stop=1.5, iters=800,
-             solves=(), progress=None, checkpoint=None) -> Frontier:
+def steepest(
+    problem: Problem,
+    z,
+    slope,
+    *,
+    step=0.025,
+    min_step=0.00625,
+    stop=1.5,
+    iters=800,
+    solves=(),
+    progress=None,
+    checkpoint=None,
+) -> Frontier:
     """Walk the slope up from ``slope`` (rad), where plan ``z`` solves: try ``slope + step``
     warm-started from the last solution tilted by ``step`` (:func:`tilt`), halve ``step`` where a solve fails, stop when ``step``
     falls below ``min_step`` or the next slope is past ``stop``. ``solves`` continues an earlier
@@ -180,10 +198,20 @@ def save_plan(path: str, problem: Problem, z, slope, worst, source: str) -> None
     (mass, inertia, length, com; empty without) and motor limits, and ``source``, the sha256 of
     the parameter file whose robot, start and rules the problem took."""
     tail = problem.robot.tail
-    _checkpoint.save(path, source, dict(
-        z=z, slope=slope, largest_residual=worst, knots=problem.knots, segments=problem.segments, steps=problem.steps,
-        tail=[] if tail is None else [float(getattr(tail, f.name)) for f in dataclasses.fields(tail)],
-        u_max=problem.u_max))
+    _checkpoint.save(
+        path,
+        source,
+        dict(
+            z=z,
+            slope=slope,
+            largest_residual=worst,
+            knots=problem.knots,
+            segments=problem.segments,
+            steps=problem.steps,
+            tail=[] if tail is None else [float(getattr(tail, f.name)) for f in dataclasses.fields(tail)],
+            u_max=problem.u_max,
+        ),
+    )
 
 
 def problem_of(sc: jb.Scenario, *, knots=40, segments=4, steps=300) -> Problem:
@@ -196,10 +224,18 @@ def problem_of(sc: jb.Scenario, *, knots=40, segments=4, steps=300) -> Problem:
     limits = [sc.u_max] + ([] if robot.tail is None else [sc.tail_u_max])
     if not np.all(np.isfinite(limits)):
         raise jb.InputError(f"the bound needs finite motor limits; this file has {limits} N m")
-    return Problem(robot=robot, q0=jnp.asarray(sc.q0, jnp.float64), u_max=jnp.asarray(limits, jnp.float64),
-                   capture_tol=float(sc.world.capture_tol), min_stride=float(sc.world.min_stride),
-                   duration=float(sc.config.duration), strides=int(sc.config.target_strides), knots=knots,
-                   segments=segments, steps=steps)
+    return Problem(
+        robot=robot,
+        q0=jnp.asarray(sc.q0, jnp.float64),
+        u_max=jnp.asarray(limits, jnp.float64),
+        capture_tol=float(sc.world.capture_tol),
+        min_stride=float(sc.world.min_stride),
+        duration=float(sc.config.duration),
+        strides=int(sc.config.target_strides),
+        knots=knots,
+        segments=segments,
+        steps=steps,
+    )
 
 
 def describe(problem: Problem, z, slope) -> dict:
@@ -214,15 +250,34 @@ def describe(problem: Problem, z, slope) -> dict:
         c, duration, path, _ = stride_path(problem, k, z[stride_columns(problem, k)])
         r = rules(problem, body, c, path, jnp.asarray(slope), k)
         u = np.abs(np.asarray(plan.u[k]))
-        rows.append({"duration": round(float(duration), 4), "stride": round(float(r.along[-1]), 4),
-                     "peak_torque": [round(float(v), 3) for v in u.max(axis=0)],
-                     "at_limit": [round(float(v), 3) for v in np.mean(u >= 0.99 * np.asarray(problem.u_max), axis=0)],
-                     "clearance": round(float(-np.max(np.asarray(r.striker_heights))), 4)})
+        rows.append(
+            {
+                "duration": round(float(duration), 4),
+                "stride": round(float(r.along[-1]), 4),
+                "peak_torque": [round(float(v), 3) for v in u.max(axis=0)],
+                "at_limit": [round(float(v), 3) for v in np.mean(u >= 0.99 * np.asarray(problem.u_max), axis=0)],
+                "clearance": round(float(-np.max(np.asarray(r.striker_heights))), 4),
+            }
+        )
     return {"per_stride": rows}
 
 
-def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots=40, segments=4, steps=300,
-          refine=4, tails=(), tail_u_max=None, out=os.path.join("out", "bound"), progress=True) -> dict:
+def bound(
+    path: str,
+    *,
+    step=0.025,
+    min_step=0.00625,
+    stop=1.5,
+    iters=800,
+    knots=40,
+    segments=4,
+    steps=300,
+    refine=4,
+    tails=(),
+    tail_u_max=None,
+    out="out/bound",
+    progress=True,
+) -> dict:
     """The law-free bound from a parameter file whose rollout climbs (see the module's text).
 
     Replays the file at 1 ms in float64 with every step traced, fits the free torques to that
@@ -242,7 +297,12 @@ def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots
     ``out/tail-MxL/refined.npz``."""
     if not jax.config.jax_enable_x64:
         raise jb.InputError("the bound needs float64: jax.config.update('jax_enable_x64', True) first")
-    for name, value, low in (("step", step, 0.0), ("min_step", min_step, 0.0), ("iters", iters, 0), ("refine", refine, 0)):
+    for name, value, low in (
+        ("step", step, 0.0),
+        ("min_step", min_step, 0.0),
+        ("iters", iters, 0),
+        ("refine", refine, 0),
+    ):
         if not value > low:
             raise jb.InputError(f"{name}={value} must be > {low}")
     sc = jb.load_params(path)
@@ -253,8 +313,9 @@ def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots
     if tails and not (np.isfinite(tail_u_max) and tail_u_max > 0):
         raise jb.InputError(f"tail_u_max={tail_u_max} N m must be finite and > 0")
     slope = float(sc.world.slope)
-    settings = dict(step=step, min_step=min_step, stop=stop, iters=iters, knots=knots, segments=segments, steps=steps,
-                    refine=refine)
+    settings = dict(
+        step=step, min_step=min_step, stop=stop, iters=iters, knots=knots, segments=segments, steps=steps, refine=refine
+    )
     with open(path, "rb") as fh:
         source = hashlib.sha256(fh.read()).hexdigest()
     fingerprint = json.dumps({"file": source, **settings}, sort_keys=True)
@@ -264,9 +325,20 @@ def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots
 
     def save(frontier: Frontier, next_step: float, start_worst: float):
         plan = unpack(problem, jnp.asarray(frontier.z))
-        _checkpoint.save(plan_path, fingerprint, dict(
-            z=frontier.z, slope=frontier.slope, step=next_step, start_worst=start_worst,
-            solves=np.asarray(frontier.solves, float).reshape(-1, 4), u=plan.u, durations=durations(plan), x=plan.x))
+        _checkpoint.save(
+            plan_path,
+            fingerprint,
+            dict(
+                z=frontier.z,
+                slope=frontier.slope,
+                step=next_step,
+                start_worst=start_worst,
+                solves=np.asarray(frontier.solves, float).reshape(-1, 4),
+                u=plan.u,
+                durations=durations(plan),
+                x=plan.x,
+            ),
+        )
 
     if os.path.exists(plan_path):
         saved, _ = _checkpoint.load(plan_path, fingerprint)
@@ -278,54 +350,114 @@ def bound(path: str, *, step=0.025, min_step=0.00625, stop=1.5, iters=800, knots
         params = jb.cast(sc.params(), jnp.float64)
         summary, trace = jb.simulate(config, params, jnp.asarray(sc.q0, jnp.float64))
         if int(summary.strides) < problem.strides:
-            raise jb.InputError(f"{path}: its rollout makes {int(summary.strides)} of {problem.strides} strides at "
-                                "1 ms; the bound starts from a climb")
+            raise jb.InputError(
+                f"{path}: its rollout makes {int(summary.strides)} of {problem.strides} strides at "
+                "1 ms; the bound starts from a climb"
+            )
         first = levenberg_marquardt(problem, from_trace(problem, trace), slope, iters=iters)
-        say(f"bound: {slope:g} rad (the file's climb): largest residual {first.worst:.2e}, {first.iterations} "
-            f"iterations, {first.seconds:.0f} s")
+        say(
+            f"bound: {slope:g} rad (the file's climb): largest residual {first.worst:.2e}, {first.iterations} "
+            f"iterations, {first.seconds:.0f} s"
+        )
         if first.worst >= FEASIBLE:
-            raise jb.InputError(f"{path}: no plan fitted to its climb solves at {slope:g} rad (largest residual "
-                                f"{first.worst:.3g}); try more --iters or --knots")
-        frontier, next_step, start_worst = Frontier(slope, first.z, [(slope, first.worst, first.iterations,
-                                                                      first.seconds)]), step, first.worst
+            raise jb.InputError(
+                f"{path}: no plan fitted to its climb solves at {slope:g} rad (largest residual "
+                f"{first.worst:.3g}); try more --iters or --knots"
+            )
+        frontier, next_step, start_worst = (
+            Frontier(slope, first.z, [(slope, first.worst, first.iterations, first.seconds)]),
+            step,
+            first.worst,
+        )
         save(frontier, next_step, start_worst)
 
     def report_solve(at, s, ok):
-        say(f"bound: {at:g} rad: {'solved' if ok else 'no plan'} (largest residual {s.worst:.2e}, "
-            f"{s.iterations} iterations, {s.seconds:.0f} s)")
+        say(
+            f"bound: {at:g} rad: {'solved' if ok else 'no plan'} (largest residual {s.worst:.2e}, "
+            f"{s.iterations} iterations, {s.seconds:.0f} s)"
+        )
 
-    frontier = steepest(problem, frontier.z, frontier.slope, step=next_step, min_step=min_step, stop=stop,
-                        iters=iters, solves=frontier.solves, progress=report_solve,
-                        checkpoint=lambda f, s: save(f, s, start_worst))
+    frontier = steepest(
+        problem,
+        frontier.z,
+        frontier.slope,
+        step=next_step,
+        min_step=min_step,
+        stop=stop,
+        iters=iters,
+        solves=frontier.solves,
+        progress=report_solve,
+        checkpoint=lambda f, s: save(f, s, start_worst),
+    )
     report = {
         "params": path,
         "robot": "two-link" if problem.robot.tail is None else "tail",
-        "tail": None if sc.robot.tail is None else {f.name: float(getattr(sc.robot.tail, f.name))
-                                                    for f in dataclasses.fields(sc.robot.tail)},
+        "tail": None
+        if sc.robot.tail is None
+        else {f.name: float(getattr(sc.robot.tail, f.name)) for f in dataclasses.fields(sc.robot.tail)},
         "friction": bool(float(sc.robot.elbow_viscous) > 0 or float(sc.robot.elbow_coulomb) > 0),
         "u_max": [float(v) for v in problem.u_max],
         "strides": problem.strides,
         "start_slope": slope,
         "steepest": frontier.slope,
-        "refined": verify(problem, frontier.z, frontier.slope, refine=refine, iters=iters,
-                          save=os.path.join(out, "refined.npz"), source=source)._asdict(),
-        "solves": [dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1))
-                   for a, b, c, d in frontier.solves],
+        "refined": verify(
+            problem,
+            frontier.z,
+            frontier.slope,
+            refine=refine,
+            iters=iters,
+            save=os.path.join(out, "refined.npz"),
+            source=source,
+        )._asdict(),
+        "solves": [
+            dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in frontier.solves
+        ],
         "settings": settings,
         **describe(problem, frontier.z, frontier.slope),
     }
     if tails:
-        report["tails"] = [_tail_bound(problem, frontier, slope, tail_of(*tail), tail_u_max, fingerprint, source, out, say,
-                                       step=step, min_step=min_step, stop=stop, iters=iters, refine=refine)
-                           for tail in tails]
+        report["tails"] = [
+            _tail_bound(
+                problem,
+                frontier,
+                slope,
+                tail_of(*tail),
+                tail_u_max,
+                fingerprint,
+                source,
+                out,
+                say,
+                step=step,
+                min_step=min_step,
+                stop=stop,
+                iters=iters,
+                refine=refine,
+            )
+            for tail in tails
+        ]
     jb.write_text(os.path.join(out, "bound.json"), json.dumps(report, indent=1) + "\n")
     if tails:
         tail_figure(report, os.path.join(out, "tails.png"))
     return report
 
 
-def _tail_bound(two: Problem, walked: Frontier, slope, tail, u_max, fingerprint, source, out, say, *, step, min_step, stop,
-                iters, refine) -> dict:
+def _tail_bound(
+    two: Problem,
+    walked: Frontier,
+    slope,
+    tail,
+    u_max,
+    fingerprint,
+    source,
+    out,
+    say,
+    *,
+    step,
+    min_step,
+    stop,
+    iters,
+    refine,
+) -> dict:
     """One tail of :func:`bound`'s ``tails`` (``(mass, inertia, length, com)``): hung from the
     two-link ``walked.z`` turned back to ``slope`` and solved there, grown to its mass, walked
     up; its report entry."""
@@ -339,15 +471,32 @@ def _tail_bound(two: Problem, walked: Frontier, slope, tail, u_max, fingerprint,
 
     def save(grown: Grown, walk: Frontier | None, next_step: float):
         walked = walk or Frontier(float("nan"), grown.z, [])
-        _checkpoint.save(plan_path, fingerprint, dict(
-            share=grown.share, grown_z=grown.z, growth=np.asarray(grown.solves, float).reshape(-1, 4), factor=grown.factor,
-            walked=walk is not None, slope=walked.slope, z=walked.z, solves=np.asarray(walked.solves, float).reshape(-1, 4),
-            step=next_step))
+        _checkpoint.save(
+            plan_path,
+            fingerprint,
+            dict(
+                share=grown.share,
+                grown_z=grown.z,
+                growth=np.asarray(grown.solves, float).reshape(-1, 4),
+                factor=grown.factor,
+                walked=walk is not None,
+                slope=walked.slope,
+                z=walked.z,
+                solves=np.asarray(walked.solves, float).reshape(-1, 4),
+                step=next_step,
+            ),
+        )
 
     if os.path.exists(plan_path):
         saved, _ = _checkpoint.load(plan_path, fingerprint)
-        grown = Grown(float(saved["share"]), saved["grown_z"], [tuple(r) for r in saved["growth"]], float(saved["factor"]))
-        walk = Frontier(float(saved["slope"]), saved["z"], [tuple(r) for r in saved["solves"]]) if saved["walked"] else None
+        grown = Grown(
+            float(saved["share"]), saved["grown_z"], [tuple(r) for r in saved["growth"]], float(saved["factor"])
+        )
+        walk = (
+            Frontier(float(saved["slope"]), saved["z"], [tuple(r) for r in saved["solves"]])
+            if saved["walked"]
+            else None
+        )
         next_step = float(saved["step"])
         say(f"bound: {label}: resuming ({'walking' if walk else 'growing'})")
     else:
@@ -356,61 +505,119 @@ def _tail_bound(two: Problem, walked: Frontier, slope, tail, u_max, fingerprint,
         light = tail_scaled(tailed, HANG_SHARE)
         s = levenberg_marquardt(light, hang_tail(two, back.z, light), slope, iters=iters)
         hung = s.worst < FEASIBLE
-        say(f"bound: {label}: hung at {HANG_SHARE * mass:.3g} kg, {slope:g} rad: {'solved' if hung else 'no plan'} "
-            f"(largest residual {s.worst:.2e}, {s.iterations} iterations, {s.seconds:.0f} s)")
-        grown = Grown(HANG_SHARE if hung else 0.0, s.z, [(HANG_SHARE, s.worst, s.iterations, s.seconds)],
-                      2.0 if hung else 0.0)
+        say(
+            f"bound: {label}: hung at {HANG_SHARE * mass:.3g} kg, {slope:g} rad: {'solved' if hung else 'no plan'} "
+            f"(largest residual {s.worst:.2e}, {s.iterations} iterations, {s.seconds:.0f} s)"
+        )
+        grown = Grown(
+            HANG_SHARE if hung else 0.0, s.z, [(HANG_SHARE, s.worst, s.iterations, s.seconds)], 2.0 if hung else 0.0
+        )
         walk, next_step = None, step
         save(grown, walk, next_step)
     if walk is None and grown.share > 0:
-        grown = grow_tail(tailed, grown.z, slope, grown.share, factor=grown.factor, iters=iters, solves=grown.solves,
-                          progress=lambda m, s, ok: say(
-                              f"bound: {label}: {m * mass:.3g} kg at {slope:g} rad: {'solved' if ok else 'no plan'} "
-                              f"(largest residual {s.worst:.2e}, {s.iterations} iterations, {s.seconds:.0f} s)"),
-                          checkpoint=lambda g: save(g, None, step))
+        grown = grow_tail(
+            tailed,
+            grown.z,
+            slope,
+            grown.share,
+            factor=grown.factor,
+            iters=iters,
+            solves=grown.solves,
+            progress=lambda m, s, ok: say(
+                f"bound: {label}: {m * mass:.3g} kg at {slope:g} rad: {'solved' if ok else 'no plan'} "
+                f"(largest residual {s.worst:.2e}, {s.iterations} iterations, {s.seconds:.0f} s)"
+            ),
+            checkpoint=lambda g: save(g, None, step),
+        )
         if grown.share >= 1.0:
             walk = Frontier(slope, grown.z, [(slope, *grown.solves[-1][1:])])
             save(grown, walk, next_step)
-    entry = {"tail": dict(mass=mass, inertia=inertia, length=length, com=com), "u_max": [float(v) for v in tailed.u_max],
-             "mass_reached": grown.share * mass,
-             "growth": [dict(mass=a * mass, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in grown.solves]}
+    entry = {
+        "tail": dict(mass=mass, inertia=inertia, length=length, com=com),
+        "u_max": [float(v) for v in tailed.u_max],
+        "mass_reached": grown.share * mass,
+        "growth": [
+            dict(mass=a * mass, largest_residual=b, iterations=int(c), seconds=round(d, 1))
+            for a, b, c, d in grown.solves
+        ],
+    }
     if walk is None:
-        say(f"bound: {label}: the tail could not be carried to {mass:g} kg at {slope:g} rad (reached {grown.share * mass:.3g} kg)")
+        say(
+            f"bound: {label}: the tail could not be carried to {mass:g} kg at {slope:g} rad (reached {grown.share * mass:.3g} kg)"
+        )
         return {**entry, "steepest": None}
-    walk = steepest(tailed, walk.z, walk.slope, step=next_step, min_step=min_step, stop=stop, iters=iters,
-                    solves=walk.solves, progress=lambda a, s, ok: say(
-                        f"bound: {label}: {a:g} rad: {'solved' if ok else 'no plan'} (largest residual {s.worst:.2e}, "
-                        f"{s.iterations} iterations, {s.seconds:.0f} s)"),
-                    checkpoint=lambda f, s: save(grown, f, s))
-    return {**entry, "steepest": walk.slope, "refined": verify(tailed, walk.z, walk.slope, refine=refine, iters=iters,
-                                                                  save=os.path.join(folder, "refined.npz"),
-                                                                  source=source)._asdict(),
-            "solves": [dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in walk.solves],
-            **describe(tailed, walk.z, walk.slope)}
+    walk = steepest(
+        tailed,
+        walk.z,
+        walk.slope,
+        step=next_step,
+        min_step=min_step,
+        stop=stop,
+        iters=iters,
+        solves=walk.solves,
+        progress=lambda a, s, ok: say(
+            f"bound: {label}: {a:g} rad: {'solved' if ok else 'no plan'} (largest residual {s.worst:.2e}, "
+            f"{s.iterations} iterations, {s.seconds:.0f} s)"
+        ),
+        checkpoint=lambda f, s: save(grown, f, s),
+    )
+    return {
+        **entry,
+        "steepest": walk.slope,
+        "refined": verify(
+            tailed,
+            walk.z,
+            walk.slope,
+            refine=refine,
+            iters=iters,
+            save=os.path.join(folder, "refined.npz"),
+            source=source,
+        )._asdict(),
+        "solves": [
+            dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in walk.solves
+        ],
+        **describe(tailed, walk.z, walk.slope),
+    }
 
 
 def table(report: dict) -> str:
     """The report as Markdown: the steepest slope, and the plan's strides there."""
-    lines = [f"steepest slope with {report['strides']} single-swing strides from rest, any torque history within "
-             f"{report['u_max']} N m: **{report['steepest']:g} rad** (from {report['start_slope']:g} rad)",
-             "at {refine}x the steps: largest residual {residual_before:.1e}, solved again to {residual_after:.1e} in "
-             "{iterations} iterations, torques moved by {torque_change:.2g} N m".format(**report["refined"]), "",
-             "| stride | duration (s) | length (m) | peak torque (N m) | knots at the limit | clearance (m) |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"steepest slope with {report['strides']} single-swing strides from rest, any torque history within "
+        f"{report['u_max']} N m: **{report['steepest']:g} rad** (from {report['start_slope']:g} rad)",
+        "at {refine}x the steps: largest residual {residual_before:.1e}, solved again to {residual_after:.1e} in "
+        "{iterations} iterations, torques moved by {torque_change:.2g} N m".format(**report["refined"]),
+        "",
+        "| stride | duration (s) | length (m) | peak torque (N m) | knots at the limit | clearance (m) |",
+        "|---|---|---|---|---|---|",
+    ]
     for k, row in enumerate(report["per_stride"]):
-        lines.append(f"| {k + 1} | {row['duration']:.3f} | {row['stride']:.3f} | {row['peak_torque']} | "
-                     f"{row['at_limit']} | {row['clearance']:.4f} |")
+        lines.append(
+            f"| {k + 1} | {row['duration']:.3f} | {row['stride']:.3f} | {row['peak_torque']} | "
+            f"{row['at_limit']} | {row['clearance']:.4f} |"
+        )
     if report.get("tails"):
+
         def refined(r):
             return f"{r['residual_before']:.1e} -> {r['residual_after']:.1e}"
 
-        lines += ["", f"against tail mass, every tail hung from the two-link plan at {report['start_slope']:g} rad:", "",
-                  "| robot | carried to (kg) | steepest (rad) | at the finer steps: residual -> re-solved |",
-                  "|---|---|---|---|", f"| two-link | - | {report['steepest']:g} | {refined(report['refined'])} |"]
+        lines += [
+            "",
+            f"against tail mass, every tail hung from the two-link plan at {report['start_slope']:g} rad:",
+            "",
+            "| robot | carried to (kg) | steepest (rad) | at the finer steps: residual -> re-solved |",
+            "|---|---|---|---|",
+            f"| two-link | - | {report['steepest']:g} | {refined(report['refined'])} |",
+        ]
         for t in report["tails"]:
-            walk = (f"{t['steepest']:g} | {refined(t['refined'])}" if t["steepest"] is not None
-                    else "not carried to its mass | -")
-            lines.append(f"| tail {t['tail']['mass']:g} kg x {t['tail']['length']:g} m | {t['mass_reached']:g} | {walk} |")
+            walk = (
+                f"{t['steepest']:g} | {refined(t['refined'])}"
+                if t["steepest"] is not None
+                else "not carried to its mass | -"
+            )
+            lines.append(
+                f"| tail {t['tail']['mass']:g} kg x {t['tail']['length']:g} m | {t['mass_reached']:g} | {walk} |"
+            )
     return "\n".join(lines)
 
 
@@ -425,16 +632,19 @@ def tail_figure(report: dict, path: str) -> None:
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for length in sorted({t["tail"]["length"] for t in report["tails"]}):
         rows = sorted((t for t in report["tails"] if t["tail"]["length"] == length), key=lambda t: t["tail"]["mass"])
-        walked = [(0.0, report["steepest"])] + [(t["tail"]["mass"], t["steepest"]) for t in rows if t["steepest"] is not None]
-        line, = ax.plot(*zip(*walked), "o-", label=f"tail {length:g} m")
+        walked = [(0.0, report["steepest"])] + [
+            (t["tail"]["mass"], t["steepest"]) for t in rows if t["steepest"] is not None
+        ]
+        (line,) = ax.plot(*zip(*walked), "o-", label=f"tail {length:g} m")
         stuck = [t["tail"]["mass"] for t in rows if t["steepest"] is None]
         if stuck:
             ax.plot(stuck, [report["start_slope"]] * len(stuck), "o", mfc="none", color=line.get_color())
     ax.axhline(report["start_slope"], color="0.6", lw=0.8, ls=":", label="start slope")
     ax.set_xlabel("tail mass (kg)")
     ax.set_ylabel("steepest slope solved (rad)")
-    ax.set_title(f"law-free bound, {report['strides']} single-swing strides, |tau| <= {report['u_max'][0]:g} N m",
-                 fontsize=9)
+    ax.set_title(
+        f"law-free bound, {report['strides']} single-swing strides, |tau| <= {report['u_max'][0]:g} N m", fontsize=9
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
     jb.save_figure(fig, path, dpi=120)

@@ -69,7 +69,7 @@ def unpack(problem: Problem, z) -> Plan:
     _, n, m = body_and_size(problem)
     s, k = problem.strides, problem.knots
     nu = s * k * m
-    return Plan(z[:nu].reshape(s, k, m), z[nu:nu + s], z[nu + s:].reshape(s * problem.segments - 1, 2 * n))
+    return Plan(z[:nu].reshape(s, k, m), z[nu : nu + s], z[nu + s :].reshape(s * problem.segments - 1, 2 * n))
 
 
 def durations(plan: Plan):
@@ -133,8 +133,14 @@ def rules(problem: Problem, body, c, path, slope, stride) -> StrideRules:
         p, dp = jax.jvp(lambda qq: body.points(c, qq), (q,), (dq,))
         height = normal @ p.gripper + offset
         strikers = jnp.stack([normal @ p.elbow + offset] + [normal @ tip + offset for tip in body.strikers(p)])
-        return StrideRules(height + problem.capture_tol, normal @ dp.gripper, along_dir @ p.gripper, height, strikers,
-                           dq[0] + 0.5 * dq[1])
+        return StrideRules(
+            height + problem.capture_tol,
+            normal @ dp.gripper,
+            along_dir @ p.gripper,
+            height,
+            strikers,
+            dq[0] + 0.5 * dq[1],
+        )
 
     r = jax.vmap(one)(path)
     return r._replace(striker_heights=r.striker_heights.T)
@@ -152,12 +158,14 @@ def stride_residuals(problem: Problem, r: StrideRules, duration):
     struck = relu(r.striker_heights + MARGIN).ravel()
     swung = jax.lax.cummax(r.theta_rate) > SWING_RATE
     second = relu(-SWING_RATE + RATE_MARGIN - r.theta_rate) * swung
-    end = jnp.stack([
-        r.guard[-1] / MARGIN,  # in mm: the grasp
-        relu(RISE - r.guard_rate[-1]),
-        relu(problem.min_stride + ALONG_MARGIN - r.along[-1]),
-        relu(SWING_RATE + RATE_MARGIN - r.theta_rate[-1]),
-    ])
+    end = jnp.stack(
+        [
+            r.guard[-1] / MARGIN,  # in mm: the grasp
+            relu(RISE - r.guard_rate[-1]),
+            relu(problem.min_stride + ALONG_MARGIN - r.along[-1]),
+            relu(SWING_RATE + RATE_MARGIN - r.theta_rate[-1]),
+        ]
+    )
     return jnp.concatenate([end, early, ahead, struck, second])
 
 
@@ -168,8 +176,9 @@ def stride_columns(problem: Problem, k: int) -> np.ndarray:
     s, g, km = problem.strides, problem.segments, problem.knots * m
     nu = s * km
     rows = [r - 1 for r in range(k * g, (k + 1) * g) if r > 0] + ([(k + 1) * g - 1] if k + 1 < s else [])
-    return np.concatenate([np.arange(k * km, (k + 1) * km), [nu + k]]
-                          + [nu + s + 2 * n * r + np.arange(2 * n) for r in rows]).astype(int)
+    return np.concatenate(
+        [np.arange(k * km, (k + 1) * km), [nu + k]] + [nu + s + 2 * n * r + np.arange(2 * n) for r in rows]
+    ).astype(int)
 
 
 def stride_path(problem: Problem, k: int, v):
@@ -180,7 +189,7 @@ def stride_path(problem: Problem, k: int, v):
     g, km = problem.segments, problem.knots * m
     u_k = v[:km].reshape(problem.knots, m)
     duration = MIN_DURATION + jax.nn.softplus(v[km])
-    rows = v[km + 1:].reshape(-1, 2 * n)
+    rows = v[km + 1 :].reshape(-1, 2 * n)
     rest = jnp.concatenate([problem.q0, jnp.zeros_like(problem.q0)])[None]
     starts = jnp.concatenate([rest, rows]) if k == 0 else rows
     c, c_next = body.chain(problem.robot, k % 2), body.chain(problem.robot, (k + 1) % 2)
@@ -188,7 +197,8 @@ def stride_path(problem: Problem, k: int, v):
     edges = jnp.arange(g + 1, dtype=v.dtype) / g
     # the segments side by side: one integration to compile per stride
     pieces = jax.vmap(lambda x0, a, b: segment_path(body, c, x0, u_k, duration, per, a, b))(
-        starts[:g], edges[:-1], edges[1:])
+        starts[:g], edges[:-1], edges[1:]
+    )
     defects = [(starts[1:g] - pieces[:-1, -1]).ravel()]
     if k + 1 < problem.strides:
         q_post, dq_post = body.impact(c, c_next, pieces[-1, -1, :n], pieces[-1, -1, n:])

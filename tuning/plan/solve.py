@@ -33,7 +33,7 @@ def levenberg_marquardt(problem: Problem, z, slope, iters=800, mu=1e-3, tol=FEAS
     r, j = compiled_linearise(z, *args)
     cost = float(r @ r)
     it = 0
-    for it in range(1, iters + 1):
+    for it in range(1, iters + 1):  # noqa: B007 (the count is reported after the loop)
         if float(jnp.max(jnp.abs(r))) < tol:
             break
         jtj = j.T @ j

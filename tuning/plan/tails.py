@@ -18,8 +18,9 @@ def with_tail(problem: Problem, tail: jb.Link, u_max: float) -> Problem:
     """The two-link ``problem`` with ``tail`` at the elbow, its motor limited to ``u_max`` (N m),
     resting hanging straight down (``theta3 = 0``); the tail joint's friction is the robot's."""
     robot = jb.cast(dataclasses.replace(problem.robot, tail=tail), problem.q0.dtype)
-    return dataclasses.replace(problem, robot=robot, q0=jnp.append(problem.q0, 0.0),
-                               u_max=jnp.append(problem.u_max, u_max))
+    return dataclasses.replace(
+        problem, robot=robot, q0=jnp.append(problem.q0, 0.0), u_max=jnp.append(problem.u_max, u_max)
+    )
 
 
 def tail_scaled(problem: Problem, share: float) -> Problem:
@@ -29,8 +30,12 @@ def tail_scaled(problem: Problem, share: float) -> Problem:
     robot = problem.robot
     tail = robot.tail
     lighter = dataclasses.replace(tail, mass=tail.mass * share, inertia=tail.inertia * share)
-    return dataclasses.replace(problem, robot=dataclasses.replace(
-        robot, tail=lighter, tail_viscous=robot.tail_viscous * share, tail_coulomb=robot.tail_coulomb * share))
+    return dataclasses.replace(
+        problem,
+        robot=dataclasses.replace(
+            robot, tail=lighter, tail_viscous=robot.tail_viscous * share, tail_coulomb=robot.tail_coulomb * share
+        ),
+    )
 
 
 def hang_tail(two: Problem, z, tailed: Problem) -> np.ndarray:
@@ -66,12 +71,16 @@ def hang_tail(two: Problem, z, tailed: Problem) -> np.ndarray:
     u = jnp.asarray(np.asarray(u))
     for _ in range(len(x3)):
         z3 = pack(Plan(u, plan.t_raw, jnp.asarray(x3)))
-        defects = np.concatenate([np.asarray(stride_path(tailed, k, z3[stride_columns(tailed, k)])[3]).reshape(-1, 6)
-                                  for k in range(tailed.strides)])
+        defects = np.concatenate(
+            [
+                np.asarray(stride_path(tailed, k, z3[stride_columns(tailed, k)])[3]).reshape(-1, 6)
+                for k in range(tailed.strides)
+            ]
+        )
         off = np.flatnonzero(np.abs(defects[:, 2]) > np.pi)
         if not off.size:
             break
-        x3[off[0]:, 2] -= 2 * np.pi * np.round(defects[off[0], 2] / (2 * np.pi))
+        x3[off[0] :, 2] -= 2 * np.pi * np.round(defects[off[0], 2] / (2 * np.pi))
     return np.asarray(z3)
 
 
@@ -86,8 +95,19 @@ class Grown(NamedTuple):
     factor: float
 
 
-def grow_tail(tailed: Problem, z, slope, share, *, factor=2.0, min_factor=1.02, iters=800, solves=(),
-              progress=None, checkpoint=None) -> Grown:
+def grow_tail(
+    tailed: Problem,
+    z,
+    slope,
+    share,
+    *,
+    factor=2.0,
+    min_factor=1.02,
+    iters=800,
+    solves=(),
+    progress=None,
+    checkpoint=None,
+) -> Grown:
     """Carry plan ``z``, solved at ``slope`` (rad) for ``tailed``'s tail scaled by ``share``, up to
     the whole tail: each trial share ``min(1, share * factor)`` warm-started from the last
     solution, the factor's excess over 1 halved on a miss (and grown by half on a success, up to

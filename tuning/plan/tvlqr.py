@@ -43,8 +43,8 @@ ANGLE, RATE, TORQUE, TERMINAL, SAMPLES = 0.02, 0.2, 1.0, 1.0, 121
 def _weights(n: int, m: int, angle: float, rate: float, torque: float):
     """``Q = diag(angle^-2 ..., rate^-2 ...)``, ``R = torque^-2 I``: the errors (rad, rad/s) and
     the torque (N m) of equal cost (Bryson's rule)."""
-    q = jnp.diag(jnp.concatenate([jnp.full(n, angle ** -2.0), jnp.full(n, rate ** -2.0)]))
-    return q, jnp.eye(m) / torque ** 2
+    q = jnp.diag(jnp.concatenate([jnp.full(n, angle**-2.0), jnp.full(n, rate**-2.0)]))
+    return q, jnp.eye(m) / torque**2
 
 
 def _linearised(problem, k, z):
@@ -54,7 +54,7 @@ def _linearised(problem, k, z):
     body, n, m = body_and_size(problem)
     v = z[stride_columns(problem, k)]
     c, duration, path, _ = stride_path(problem, k, v)
-    u_k = v[:problem.knots * m].reshape(problem.knots, m)
+    u_k = v[: problem.knots * m].reshape(problem.knots, m)
     steps = problem.steps
     h, df = duration / steps, 1.0 / steps
 
@@ -108,8 +108,17 @@ def lqr_gains(a, b, q_cost, r_cost, terminal):
     return gains, start_cost
 
 
-def tracker(problem, z, slope, *, samples: int = SAMPLES, angle: float = ANGLE, rate: float = RATE,
-            torque: float = TORQUE, terminal: float = TERMINAL) -> jb.PlanTracking:
+def tracker(
+    problem,
+    z,
+    slope,
+    *,
+    samples: int = SAMPLES,
+    angle: float = ANGLE,
+    rate: float = RATE,
+    torque: float = TORQUE,
+    terminal: float = TERMINAL,
+) -> jb.PlanTracking:
     """The :class:`jaxbrach.PlanTracking` law of the plan ``z`` of ``problem`` solved on a member
     at ``slope`` (rad).
 
@@ -138,9 +147,12 @@ def tracker(problem, z, slope, *, samples: int = SAMPLES, angle: float = ANGLE, 
         g, start_cost = lqr_gains(a, b, q_cost, r_cost, end_cost)
         gains[k] = jnp.concatenate([g, g[-1:]])  # the last repeated at the grasp
     plan = unpack(problem, z)
-    return jb.PlanTracking(duration=durations(plan), torque=plan.u,
-                           reference=jnp.stack([paths[k][::every] for k in range(problem.strides)]),
-                           gain=jnp.stack([gains[k][::every] for k in range(problem.strides)]))
+    return jb.PlanTracking(
+        duration=durations(plan),
+        torque=plan.u,
+        reference=jnp.stack([paths[k][::every] for k in range(problem.strides)]),
+        gain=jnp.stack([gains[k][::every] for k in range(problem.strides)]),
+    )
 
 
 REPLAY_DTS = (5e-4, 1e-3, 2e-3)  # s: a replay that holds at one step only is not a result
@@ -149,13 +161,31 @@ REPLAY_DTS = (5e-4, 1e-3, 2e-3)  # s: a replay that holds at one step only is no
 def _row(s: jb.Summary, dt: float, law: str) -> dict:
     s = jax.tree.map(np.asarray, s)
     k = int(s.strides)
-    return {"law": law, "dt": dt, "strides": k, "success": bool(s.success), "failure": jb.FAILURES[int(s.failure)],
-            "end_time": float(s.end_time), "stride_lengths": [round(float(v), 4) for v in s.stride_lengths[:k]],
-            "swings": [int(v) for v in s.swings[:k]], **jb.torque_fields(s)}
+    return {
+        "law": law,
+        "dt": dt,
+        "strides": k,
+        "success": bool(s.success),
+        "failure": jb.FAILURES[int(s.failure)],
+        "end_time": float(s.end_time),
+        "stride_lengths": [round(float(v), 4) for v in s.stride_lengths[:k]],
+        "swings": [int(v) for v in s.swings[:k]],
+        **jb.torque_fields(s),
+    }
 
 
-def track(path: str, plan_path: str, *, out: str = "out/track", samples: int = SAMPLES, angle: float = ANGLE,
-          rate: float = RATE, torque: float = TORQUE, terminal: float = TERMINAL, progress: bool = True) -> dict:
+def track(
+    path: str,
+    plan_path: str,
+    *,
+    out: str = "out/track",
+    samples: int = SAMPLES,
+    angle: float = ANGLE,
+    rate: float = RATE,
+    torque: float = TORQUE,
+    terminal: float = TERMINAL,
+    progress: bool = True,
+) -> dict:
     """Turn the solved plan ``plan_path`` (a bound's ``refined.npz``, :func:`tuning.save_plan`)
     of the parameter file ``path`` into a :class:`jaxbrach.PlanTracking` law (:func:`tracker`), write
     it as the parameter file ``out/plan-tracking.json`` on the plan's slope, and replay that file
@@ -171,26 +201,48 @@ def track(path: str, plan_path: str, *, out: str = "out/track", samples: int = S
     try:
         saved, _ = _checkpoint.load(plan_path, source)
     except jb.InputError:
-        raise jb.InputError(f"{plan_path} is not a plan solved from {path} (a bound's refined.npz of that file)") from None
+        raise jb.InputError(
+            f"{plan_path} is not a plan solved from {path} (a bound's refined.npz of that file)"
+        ) from None
     if float(saved["largest_residual"]) >= FEASIBLE:
-        raise jb.InputError(f"{plan_path}: the plan does not climb (largest residual {float(saved['largest_residual']):.3g} "
-                            f">= {FEASIBLE:g})")
+        raise jb.InputError(
+            f"{plan_path}: the plan does not climb (largest residual {float(saved['largest_residual']):.3g} "
+            f">= {FEASIBLE:g})"
+        )
     problem = problem_of(sc, knots=int(saved["knots"]), segments=int(saved["segments"]), steps=int(saved["steps"]))
     if saved["tail"].size and sc.robot.tail is None:  # a tail the bound hung from the file's two-link robot
         problem = with_tail(problem, jb.Link(*(float(v) for v in saved["tail"])), float(saved["u_max"][-1]))
     slope = float(saved["slope"])
     say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
     law = tracker(problem, saved["z"], slope, samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal)
-    say(f"track: TVLQR gains of {problem.strides} strides x {problem.steps} steps, largest {float(jnp.max(jnp.abs(law.gain))):.3g}")
+    say(
+        f"track: TVLQR gains of {problem.strides} strides x {problem.steps} steps, largest {float(jnp.max(jnp.abs(law.gain))):.3g}"
+    )
     robot = problem.robot
     scenario = sc.replace(
-        name="plan-tracking", summary=f"a planned climb of {problem.strides} strides on a {slope:g} rad member, "
-                                      "tracked by TVLQR", seed_result="", notes="",
-        controller=law, robot=robot, q0=tuple(float(v) for v in problem.q0), world=dataclasses.replace(sc.world, slope=slope),
-        config=dataclasses.replace(sc.config, dt=1e-3), tail_controller=None,
+        name="plan-tracking",
+        summary=f"a planned climb of {problem.strides} strides on a {slope:g} rad member, tracked by TVLQR",
+        seed_result="",
+        notes="",
+        controller=law,
+        robot=robot,
+        q0=tuple(float(v) for v in problem.q0),
+        world=dataclasses.replace(sc.world, slope=slope),
+        config=dataclasses.replace(sc.config, dt=1e-3),
+        tail_controller=None,
         tail_u_max=float(problem.u_max[-1]) if robot.tail is not None else float("inf"),
-        provenance=jb.provenance_now("python -m tuning track", params=path, plan=plan_path, samples=samples, angle=angle,
-                                     rate=rate, torque=torque, terminal=terminal, plan_steps_per_stride=problem.steps))
+        provenance=jb.provenance_now(
+            "python -m tuning track",
+            params=path,
+            plan=plan_path,
+            samples=samples,
+            angle=angle,
+            rate=rate,
+            torque=torque,
+            terminal=terminal,
+            plan_steps_per_stride=problem.steps,
+        ),
+    )
     os.makedirs(out, exist_ok=True)
     file = os.path.join(out, "plan-tracking.json")
     jb.save_params(file, scenario)
@@ -199,28 +251,53 @@ def track(path: str, plan_path: str, *, out: str = "out/track", samples: int = S
         rows.append(_row(replay(f"{command(file)} --dt {dt:g}"), dt, "plan-tracking"))
         say(f"track: {file} at {dt * 1e3:g} ms: {rows[-1]['strides']} strides ({rows[-1]['failure']})")
     loaded = jb.load_params(file)
-    free = loaded.replace(controller=dataclasses.replace(loaded.controller, gain=jnp.zeros_like(loaded.controller.gain)))
-    rows.append(_row(jb.simulate(free.config, jb.cast(free.params(), jnp.float32), jnp.asarray(free.q0, jnp.float32)),
-                     1e-3, "plan torques alone"))
-    report = {"params": path, "plan": plan_path, "params_file": file, "replay": command(file), "slope": slope,
-              "strides": problem.strides, "robot": "two-link" if robot.tail is None else "tail",
-              "tail": None if robot.tail is None else {f.name: float(getattr(robot.tail, f.name))
-                                                       for f in dataclasses.fields(robot.tail)},
-              "u_max": [float(v) for v in problem.u_max], "planned_durations": [float(v) for v in law.duration],
-              "settings": dict(samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal),
-              "replays": rows}
+    free = loaded.replace(
+        controller=dataclasses.replace(loaded.controller, gain=jnp.zeros_like(loaded.controller.gain))
+    )
+    rows.append(
+        _row(
+            jb.simulate(free.config, jb.cast(free.params(), jnp.float32), jnp.asarray(free.q0, jnp.float32)),
+            1e-3,
+            "plan torques alone",
+        )
+    )
+    report = {
+        "params": path,
+        "plan": plan_path,
+        "params_file": file,
+        "replay": command(file),
+        "slope": slope,
+        "strides": problem.strides,
+        "robot": "two-link" if robot.tail is None else "tail",
+        "tail": None
+        if robot.tail is None
+        else {f.name: float(getattr(robot.tail, f.name)) for f in dataclasses.fields(robot.tail)},
+        "u_max": [float(v) for v in problem.u_max],
+        "planned_durations": [float(v) for v in law.duration],
+        "settings": dict(samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal),
+        "replays": rows,
+    }
     jb.write_text(os.path.join(out, "track.json"), json.dumps(report, indent=1) + "\n")
     return report
 
 
 def table(report: dict) -> str:
     """The replays as Markdown."""
-    lines = [f"{report['replay']} on {report['slope']:g} rad, {report['strides']} strides planned in "
-             f"{sum(report['planned_durations']):.3f} s", "",
-             "| law | dt (ms) | strides | failure | end (s) | stride lengths (m) | peak torque (N m) |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        f"{report['replay']} on {report['slope']:g} rad, {report['strides']} strides planned in "
+        f"{sum(report['planned_durations']):.3f} s",
+        "",
+        "| law | dt (ms) | strides | failure | end (s) | stride lengths (m) | peak torque (N m) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in report["replays"]:
-        peak = r["max_abs_torque"] if r.get("max_abs_tail_torque") is None else f"{r['max_abs_torque']:.2f}, {r['max_abs_tail_torque']:.2f}"
-        lines.append(f"| {r['law']} | {r['dt'] * 1e3:g} | {r['strides']} | {r['failure']} | {r['end_time']:.3f} | "
-                     f"{', '.join(f'{v:.3f}' for v in r['stride_lengths'])} | {peak} |")
+        peak = (
+            r["max_abs_torque"]
+            if r.get("max_abs_tail_torque") is None
+            else f"{r['max_abs_torque']:.2f}, {r['max_abs_tail_torque']:.2f}"
+        )
+        lines.append(
+            f"| {r['law']} | {r['dt'] * 1e3:g} | {r['strides']} | {r['failure']} | {r['end_time']:.3f} | "
+            f"{', '.join(f'{v:.3f}' for v in r['stride_lengths'])} | {peak} |"
+        )
     return "\n".join(lines)

@@ -12,15 +12,28 @@ import jax.numpy as jnp
 import numpy as np
 
 from ...core.numerics import wrap_angle
-from ...physics.body import body_of
-from ...sim.disturbance import Disturbance, Pulses
-from ...physics.robot import Link, Robot
-from ...sim.config import SimParams
 from ...io.scenarios import Scenario
+from ...physics.body import body_of
+from ...physics.robot import Link, Robot
 from ...physics.world import Member
-from .study import AXES, FRICTION_AXES, PULSES, PULSE_GAP, PULSE_WIDTH, Q0_CANDIDATES, Q0_MARGIN, Q2_LIMIT, Study, TAIL_STREAM, _DISTURBANCE_AXES, _MODEL_AXES, study_controllers, validate_study
-
-
+from ...sim.config import SimParams
+from ...sim.disturbance import Disturbance, Pulses
+from .study import (
+    _DISTURBANCE_AXES,
+    _MODEL_AXES,
+    AXES,
+    FRICTION_AXES,
+    PULSE_GAP,
+    PULSE_WIDTH,
+    PULSES,
+    Q0_CANDIDATES,
+    Q0_MARGIN,
+    Q2_LIMIT,
+    TAIL_STREAM,
+    Study,
+    study_controllers,
+    validate_study,
+)
 
 
 @jax.tree_util.register_dataclass
@@ -95,8 +108,12 @@ def draw(study: Study, key, sizes) -> Draw:
     fm, fi, fc = (factors(q, (f"{q}0", f"{q}1")) for q in ("mass", "inertia", "com"))
     ff = factors("friction", FRICTION_AXES)
     links = tuple(
-        Link(mass=link.mass * fm[k], inertia=link.inertia * fi[k], length=jnp.asarray(link.length, dtype),
-             com=link.com * fc[k])
+        Link(
+            mass=link.mass * fm[k],
+            inertia=link.inertia * fi[k],
+            length=jnp.asarray(link.length, dtype),
+            com=link.com * fc[k],
+        )
         for k, link in enumerate(nominal.links)
     )
     robot = dataclasses.replace(
@@ -112,8 +129,11 @@ def draw(study: Study, key, sizes) -> Draw:
         fm, fi, ff = (spread(a, shape, TAIL_STREAM) for a, shape in (("mass", ()), ("inertia", ()), ("friction", (2,))))
         # its centre of mass stays where it is: a tip mass has no room beyond its tip
         robot = dataclasses.replace(
-            robot, tail=dataclasses.replace(nominal.tail, mass=nominal.tail.mass * fm, inertia=nominal.tail.inertia * fi),
-            tail_viscous=nominal.tail_viscous * ff[0], tail_coulomb=nominal.tail_coulomb * ff[1])
+            robot,
+            tail=dataclasses.replace(nominal.tail, mass=nominal.tail.mass * fm, inertia=nominal.tail.inertia * fi),
+            tail_viscous=nominal.tail_viscous * ff[0],
+            tail_coulomb=nominal.tail_coulomb * ff[1],
+        )
         tail_u_max = jnp.asarray(sc.tail_u_max, dtype)
         if "torque" in active:
             tail_u_max = tail_u_max * (1.0 - magnitude("torque", stream=TAIL_STREAM)[0])
@@ -157,10 +177,18 @@ def draw(study: Study, key, sizes) -> Draw:
             impulse_dq=strength * jnp.stack([jnp.cos(angle), jnp.sin(angle)]),
             response=1.0 + signed("response") if "response" in study.active else None,
             pulses=_pulses(size("pulses"), uniform("pulses", (PULSES, 4)), config.duration)
-            if "pulses" in study.active else None,
+            if "pulses" in study.active
+            else None,
         )
-    return Draw(q0=q0, robot=robot, u_max=u_max, world=world, disturbance=disturbance,
-                model_error=bool(study.active & set(_MODEL_AXES)), tail_u_max=tail_u_max)
+    return Draw(
+        q0=q0,
+        robot=robot,
+        u_max=u_max,
+        world=world,
+        disturbance=disturbance,
+        model_error=bool(study.active & set(_MODEL_AXES)),
+        tail_u_max=tail_u_max,
+    )
 
 
 def _pulses(s, u, duration: float) -> Pulses:
@@ -172,8 +200,11 @@ def _pulses(s, u, duration: float) -> Pulses:
     lo, hi = PULSE_WIDTH
     slack = duration - (PULSES - 1) * PULSE_GAP - 6.0 * hi
     sign = jnp.where(u[:, 2] < 0.5, -1.0, 1.0)
-    return Pulses(start=jnp.sort(u[:, 3]) * slack + PULSE_GAP * jnp.arange(PULSES, dtype=u.dtype),
-                  width=lo + (hi - lo) * u[:, 0], amplitude=sign * s * (0.1 + 0.9 * u[:, 1]))
+    return Pulses(
+        start=jnp.sort(u[:, 3]) * slack + PULSE_GAP * jnp.arange(PULSES, dtype=u.dtype),
+        width=lo + (hi - lo) * u[:, 0],
+        amplitude=sign * s * (0.1 + 0.9 * u[:, 1]),
+    )
 
 
 def _start(study: Study, world: Member, s, u) -> jax.Array:
@@ -189,8 +220,11 @@ def _start(study: Study, world: Member, s, u) -> jax.Array:
     body = body_of(sc.robot)
     c = body.chain(sc.robot, 0)
     pts = jax.vmap(lambda q: body.points(c, q))(candidates)
-    below = jax.vmap(lambda p: functools.reduce(
-        jnp.logical_and, [world.height(x) <= -Q0_MARGIN for x in (p.elbow, p.gripper, *body.strikers(p))]))(pts)
+    below = jax.vmap(
+        lambda p: functools.reduce(
+            jnp.logical_and, [world.height(x) <= -Q0_MARGIN for x in (p.elbow, p.gripper, *body.strikers(p))]
+        )
+    )(pts)
     ok = below & (jnp.abs(candidates[:, 1]) <= Q2_LIMIT)
     return jnp.where(jnp.any(ok), candidates[jnp.argmax(ok)], nominal_q0)
 
@@ -246,9 +280,15 @@ def apply_draw(params: SimParams, d: Draw) -> SimParams:
     batch of draws, and ``params`` may hold tracers (gains being differentiated).
     """
     with_model = d.model_error and params.controller.uses_model
-    return dataclasses.replace(params, robot=d.robot, world=d.world, u_max=d.u_max, disturbance=d.disturbance,
-                               model=params.robot if with_model else params.model,
-                               tail_u_max=params.tail_u_max if d.tail_u_max is None else d.tail_u_max)
+    return dataclasses.replace(
+        params,
+        robot=d.robot,
+        world=d.world,
+        u_max=d.u_max,
+        disturbance=d.disturbance,
+        model=params.robot if with_model else params.model,
+        tail_u_max=params.tail_u_max if d.tail_u_max is None else d.tail_u_max,
+    )
 
 
 def sim_params(study: Study, kind: str, d: Draw) -> SimParams:

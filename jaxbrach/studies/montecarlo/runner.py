@@ -18,11 +18,9 @@ from jax.sharding import PartitionSpec
 from ...core.errors import InputError, check_integer
 from ...sim.config import RUNNING, elbow_peak
 from ...sim.stages import at_fixed_point, initial_state, step, summarize
-from .study import Study, study_controllers, validate_study
 from .draws import _point_of, draw, rollout_key, sim_params
 from .scores import StudyResult, Tally
-
-
+from .study import Study, study_controllers, validate_study
 
 
 class Record(NamedTuple):
@@ -42,8 +40,18 @@ class Record(NamedTuple):
 
 def _record(config, params, s, q0, settled) -> Record:
     sm = summarize(config, params, s)
-    return Record(sm.success, sm.failure, sm.strides, sm.end_time, sm.grasp_times[0], elbow_peak(sm.max_abs_torque),
-                  sm.stride_lengths, q0, s.step, settled)
+    return Record(
+        sm.success,
+        sm.failure,
+        sm.strides,
+        sm.end_time,
+        sm.grasp_times[0],
+        elbow_peak(sm.max_abs_torque),
+        sm.stride_lengths,
+        q0,
+        s.step,
+        settled,
+    )
 
 
 def _select(mask, a, b):
@@ -151,7 +159,9 @@ def _inputs(study: Study, kind: str) -> dict:
     (the parameter files of a tuning sweep: gains, schedules, slopes) share one compile."""
     controller, oscillator, feedback = study_controllers(study.scenario)[kind]
     numbers = {name: getattr(study.base, name) for name in _TRACED}
-    return jax.tree.map(np.asarray, numbers | {"controller": controller, "oscillator": oscillator, "feedback": feedback})
+    return jax.tree.map(
+        np.asarray, numbers | {"controller": controller, "oscillator": oscillator, "feedback": feedback}
+    )
 
 
 def _with_inputs(study: Study, inputs: dict) -> Study:
@@ -180,8 +190,15 @@ def _runner(study: Study, kind: str, devices: tuple, local: int, lanes: int, blo
             return _pool(_with_inputs(study, numbers) if shared else study, kind, table, base, local, lanes, block)
 
         # no collective inside: each device runs its slice to the end on its own
-        fn = jax.jit(jax.shard_map(per_device, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec(), PartitionSpec()),
-                                   out_specs=PartitionSpec("batch"), check_vma=False))
+        fn = jax.jit(
+            jax.shard_map(
+                per_device,
+                mesh=mesh,
+                in_specs=(PartitionSpec(), PartitionSpec(), PartitionSpec()),
+                out_specs=PartitionSpec("batch"),
+                check_vma=False,
+            )
+        )
 
         def gathered(table, start, numbers):
             out = fn(table, start, numbers)
@@ -207,8 +224,16 @@ def _progress(label: str, done: int, total: int, t0: float, stream) -> None:
     stream.flush()
 
 
-def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int = 100,
-              devices=None, progress=True, share_compile: bool = False) -> StudyResult:
+def run_study(
+    study: Study,
+    *,
+    chunk: int = 8192,
+    lanes: int = 512,
+    block: int = 100,
+    devices=None,
+    progress=True,
+    share_compile: bool = False,
+) -> StudyResult:
     """Run every controller of ``study`` on the same draws; return the exact statistics.
 
     A study without a perturbation (no axis of size > 0) runs its nominal rollout once per
@@ -249,12 +274,16 @@ def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int =
     config = study.config
     u_max = float(study.base.u_max)
     torque_top = 2 * u_max if math.isfinite(u_max) else 20.0
-    tallies = {k: [Tally(config.target_strides, config.duration, torque_top, float(study.base.world.slope))
-                   for _ in study.points] for k in study.controllers}
+    tallies = {
+        k: [
+            Tally(config.target_strides, config.duration, torque_top, float(study.base.world.slope))
+            for _ in study.points
+        ]
+        for k in study.controllers
+    }
     paired = [dict() for _ in study.points]
     fns = {k: _runner(study, k, devices, local, width, block, share_compile) for k in study.controllers}
-    timing = {k: {"wall_s": 0.0, "first_call_s": None, "rollout_steps": 0, "settled": 0}
-              for k in study.controllers}
+    timing = {k: {"wall_s": 0.0, "first_call_s": None, "rollout_steps": 0, "settled": 0} for k in study.controllers}
     t_all = time.perf_counter()
     for start in range(0, total, chunk):
         m = min(chunk, total - start)
@@ -281,7 +310,15 @@ def run_study(study: Study, *, chunk: int = 8192, lanes: int = 512, block: int =
     for info in timing.values():
         info["rollouts_per_s"] = total / info["wall_s"]
         info["rollout_steps_per_s"] = info["rollout_steps"] / info["wall_s"]
-    run = {"wall_s": time.perf_counter() - t_all, "devices": ndev, "processes": jax.process_count(),
-           "platform": devices[0].platform, "chunk": chunk, "lanes": width, "block": block,
-           "per_controller": timing, "jax": jax.__version__}
+    run = {
+        "wall_s": time.perf_counter() - t_all,
+        "devices": ndev,
+        "processes": jax.process_count(),
+        "platform": devices[0].platform,
+        "chunk": chunk,
+        "lanes": width,
+        "block": block,
+        "per_controller": timing,
+        "jax": jax.__version__,
+    }
     return StudyResult(study, tallies, paired, run, n_requested)

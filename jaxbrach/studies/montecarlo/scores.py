@@ -8,11 +8,9 @@ import math
 import numpy as np
 
 from ...io.params_file import document
-from ...sim.config import FAILURES
 from ...io.scenarios import Scenario
-from .study import Study, Z95, _field_record, study_controllers
-
-
+from ...sim.config import FAILURES
+from .study import Z95, Study, _field_record, study_controllers
 
 
 def wilson(successes, n, z: float = Z95) -> tuple[float, float]:
@@ -73,8 +71,10 @@ class Tally:
         return np.linspace(0.0, top, self.BINS + 1)
 
     def q0_edges(self):
-        return (np.linspace(self.slope - np.pi / 2, self.slope + np.pi / 2, Q0_BINS + 1),
-                np.linspace(-np.pi, np.pi, Q0_BINS + 1))
+        return (
+            np.linspace(self.slope - np.pi / 2, self.slope + np.pi / 2, Q0_BINS + 1),
+            np.linspace(-np.pi, np.pi, Q0_BINS + 1),
+        )
 
     def _hist(self, what, values):
         values = values[np.isfinite(values)]
@@ -122,13 +122,21 @@ class Tally:
         }
         if q0_map:
             e1, e2 = self.q0_edges()
-            out["q0_map"] = {"theta1_edges": e1.tolist(), "theta2_edges": e2.tolist(),
-                             "tries": self.q0_tries.tolist(), "successes": self.q0_wins.tolist()}
+            out["q0_map"] = {
+                "theta1_edges": e1.tolist(),
+                "theta2_edges": e2.tolist(),
+                "tries": self.q0_tries.tolist(),
+                "successes": self.q0_wins.tolist(),
+            }
         return out
 
     def _dist(self, what, hist):
-        return {"count": self.counts[what], "mean": self.mean(what), "edges": self.edges(what).tolist(),
-                "hist": [int(c) for c in hist]}
+        return {
+            "count": self.counts[what],
+            "mean": self.mean(what),
+            "edges": self.edges(what).tolist(),
+            "hist": [int(c) for c in hist],
+        }
 
 
 @dataclasses.dataclass
@@ -164,17 +172,26 @@ class StudyResult:
         s = self.study
         ctrls = study_controllers(s.scenario)
         study = {
-            "scenario": s.base.name, "n": s.n, "seed": s.seed, "design": s.design,
-            "axes": {a: list(sizes) for a, sizes in s.axes}, "controllers": list(s.controllers),
+            "scenario": s.base.name,
+            "n": s.n,
+            "seed": s.seed,
+            "design": s.design,
+            "axes": {a: list(sizes) for a, sizes in s.axes},
+            "controllers": list(s.controllers),
             **({"counts": list(s.counts)} if s.counts is not None else {}),
-            "duration_s": s.config.duration, "dt_s": s.config.dt, "target_strides": s.config.target_strides,
-            "controller_params": {k: {"type": type(ctrls[k][0]).__name__,
-                                      **{f.name: _field_record(getattr(ctrls[k][0], f.name))
-                                         for f in dataclasses.fields(ctrls[k][0])},
-                                      "alpha0": np.asarray(ctrls[k][1].alpha0).tolist(),
-                                      "nu0": np.asarray(ctrls[k][1].nu0).tolist(),
-                                      "omega": np.asarray(ctrls[k][1].omega).tolist()}
-                                  for k in s.controllers},
+            "duration_s": s.config.duration,
+            "dt_s": s.config.dt,
+            "target_strides": s.config.target_strides,
+            "controller_params": {
+                k: {
+                    "type": type(ctrls[k][0]).__name__,
+                    **{f.name: _field_record(getattr(ctrls[k][0], f.name)) for f in dataclasses.fields(ctrls[k][0])},
+                    "alpha0": np.asarray(ctrls[k][1].alpha0).tolist(),
+                    "nu0": np.asarray(ctrls[k][1].nu0).tolist(),
+                    "omega": np.asarray(ctrls[k][1].omega).tolist(),
+                }
+                for k in s.controllers
+            },
         }
         if self.n_requested is not None:
             study["n_requested"] = self.n_requested

@@ -9,19 +9,39 @@ import numpy as np
 
 from ...control.controllers import TargetDynamics, controller_kind
 from ...core.errors import InputError, check_integer
-from ...physics.robot import Link, Robot, validate_robot
 from ...io.params_file import canonical
-from ...sim.config import SimConfig
 from ...io.scenarios import SCENARIOS, Scenario, scenario
+from ...physics.robot import Link, Robot, validate_robot
 from ...physics.world import Member
-
-
+from ...sim.config import SimConfig
 
 AXES = (
-    "q0", "mass", "inertia", "com", "friction", "torque", "noise", "q_noise", "dq_noise",
-    "torque_noise", "delay", "impulse", "slope", "capture",
-    "mass0", "mass1", "inertia0", "inertia1", "com0", "com1",
-    "wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "response", "pulses",
+    "q0",
+    "mass",
+    "inertia",
+    "com",
+    "friction",
+    "torque",
+    "noise",
+    "q_noise",
+    "dq_noise",
+    "torque_noise",
+    "delay",
+    "impulse",
+    "slope",
+    "capture",
+    "mass0",
+    "mass1",
+    "inertia0",
+    "inertia1",
+    "com0",
+    "com1",
+    "wrist_viscous",
+    "wrist_coulomb",
+    "elbow_viscous",
+    "elbow_coulomb",
+    "response",
+    "pulses",
 )  # fixed order: axis k draws from fold_in(rollout key, k) whatever else the study perturbs
 LINK_AXES = ("mass0", "mass1", "inertia0", "inertia1", "com0", "com1")
 FRICTION_AXES = ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb")  # Robot's field names
@@ -31,11 +51,23 @@ _MODEL_AXES = ("mass", "inertia", "com", "friction") + LINK_AXES + FRICTION_AXES
 _DISTURBANCE_AXES = ("noise", "q_noise", "dq_noise", "torque_noise", "delay", "impulse", "response", "pulses")
 _MAGNITUDE_AXES = ("torque", "noise", "q_noise", "dq_noise", "torque_noise", "delay", "impulse", "capture")
 _UNITS = {
-    "q0": "of the range", "mass": "relative", "inertia": "relative", "com": "relative",
-    "friction": "relative", "torque": "relative", "noise": "rad, rad/s", "q_noise": "rad",
-    "dq_noise": "rad/s", "torque_noise": "N m", "delay": "s", "impulse": "rad/s",
-    "slope": "rad", "capture": "relative", **{a: "relative, signed" for a in LINK_AXES + FRICTION_AXES},
-    "response": "actuator gain - 1", "pulses": "N m",
+    "q0": "of the range",
+    "mass": "relative",
+    "inertia": "relative",
+    "com": "relative",
+    "friction": "relative",
+    "torque": "relative",
+    "noise": "rad, rad/s",
+    "q_noise": "rad",
+    "dq_noise": "rad/s",
+    "torque_noise": "N m",
+    "delay": "s",
+    "impulse": "rad/s",
+    "slope": "rad",
+    "capture": "relative",
+    **{a: "relative, signed" for a in LINK_AXES + FRICTION_AXES},
+    "response": "actuator gain - 1",
+    "pulses": "N m",
 }
 PULSES = 3  # torque pulses per rollout on the pulses axis
 PULSE_WIDTH = (0.05, 0.1)  # s, range of each pulse's std
@@ -84,7 +116,9 @@ class Study:
     def __post_init__(self):
         if self.controllers is None:  # the default comparison: every kind the scenario offers
             own = isinstance(self.scenario, Scenario)
-            object.__setattr__(self, "controllers", (controller_kind(self.scenario.controller),) if own else CONTROLLERS)
+            object.__setattr__(
+                self, "controllers", (controller_kind(self.scenario.controller),) if own else CONTROLLERS
+            )
 
     def _key(self) -> tuple:
         """The fields, a Scenario object as its canonical JSON (arrays are neither hashable nor ``==``-comparable)."""
@@ -153,7 +187,7 @@ class Study:
     def total(self) -> int:
         return self.n * len(self.points) if self.counts is None else int(sum(self.counts))
 
-    def validate(self) -> "Study":
+    def validate(self) -> Study:
         validate_study(self)
         return self
 
@@ -176,7 +210,9 @@ def parse_axes(spec: str, design: str = "random") -> tuple:
     for part in filter(None, (p.strip() for p in spec.split(","))):
         name, eq, values = part.partition("=")
         if not eq or not values:
-            raise InputError(f"{design} axes item {part!r} must look like axis=size" + ("[/size...]" if design == "grid" else ""))
+            raise InputError(
+                f"{design} axes item {part!r} must look like axis=size" + ("[/size...]" if design == "grid" else "")
+            )
         if name not in AXES:
             raise InputError(f"unknown axis {name!r}; choose from: {', '.join(AXES)}")
         try:
@@ -192,7 +228,9 @@ def parse_axes(spec: str, design: str = "random") -> tuple:
 def validate_study(study: Study) -> None:
     """Check a study eagerly (nothing is compiled); raise :class:`InputError` on the first fault."""
     if not isinstance(study.scenario, (str, Scenario)):
-        raise InputError(f"scenario must be a scenario name or a jaxbrach.Scenario, not {type(study.scenario).__name__}")
+        raise InputError(
+            f"scenario must be a scenario name or a jaxbrach.Scenario, not {type(study.scenario).__name__}"
+        )
     sc = study.base  # an unknown name raises with the list of names
     if isinstance(study.scenario, Scenario):
         sc.validate()
@@ -208,9 +246,11 @@ def validate_study(study: Study) -> None:
     if not ctrls or len(set(ctrls)) != len(ctrls) or any(c not in kinds for c in ctrls):
         raise InputError(f"controllers={','.join(ctrls) or '(none)'} must be distinct names from: {', '.join(kinds)}")
     if any(c not in offered for c in ctrls):
-        raise InputError(f"controllers={','.join(ctrls)}: scenario {sc.name}, given as a Scenario (or parameter file), "
-                         f"has a {type(sc.controller).__name__} controller; a study of it runs that controller only: "
-                         f"{', '.join(offered)}")
+        raise InputError(
+            f"controllers={','.join(ctrls)}: scenario {sc.name}, given as a Scenario (or parameter file), "
+            f"has a {type(sc.controller).__name__} controller; a study of it runs that controller only: "
+            f"{', '.join(offered)}"
+        )
     seen = set()
     for item in study.axes:
         if not (isinstance(item, tuple) and len(item) == 2 and isinstance(item[1], tuple)):
@@ -246,7 +286,9 @@ def validate_study(study: Study) -> None:
             raise InputError("counts must add up to at least one rollout")
     for p, row in enumerate(study.sizes_table()):
         if any(row[AXES.index(a)] != 0 for a in _MODEL_AXES):
-            validate_robot(_corner_robots(sc.robot, row, study.design == "grid"), f"plant at {study.points[p][0]} (worst case)")
+            validate_robot(
+                _corner_robots(sc.robot, row, study.design == "grid"), f"plant at {study.points[p][0]} (worst case)"
+            )
 
 
 def _check_size(study: Study, axis: str, s) -> None:
@@ -261,8 +303,10 @@ def _check_size(study: Study, axis: str, s) -> None:
     if axis == "pulses":
         span = (PULSES - 1) * PULSE_GAP + 6 * PULSE_WIDTH[1]
         if study.config.duration < span:
-            raise InputError(f"pulses={s:g}: {PULSES} pulses {PULSE_GAP:g} s apart need a horizon of at least "
-                             f"{span:g} s, not {study.config.duration:g} s")
+            raise InputError(
+                f"pulses={s:g}: {PULSES} pulses {PULSE_GAP:g} s apart need a horizon of at least "
+                f"{span:g} s, not {study.config.duration:g} s"
+            )
     limits = {"mass": 1.0, "inertia": 1.0, "torque": 1.0, "capture": 1.0}
     if axis in limits and s >= limits[axis]:
         raise InputError(f"{axis}={s:g} must be < 1 (a {s:.0%} error makes the value <= 0)")
@@ -288,7 +332,9 @@ def _check_size(study: Study, axis: str, s) -> None:
 def _check_signed(sc: Scenario, axis: str, e: float) -> None:
     """A one-parameter axis at signed relative error (or actuator gain - 1) ``e``."""
     if axis == "response" and not -1 < e <= 1:
-        raise InputError(f"response={e:g} gives the actuator gain k = {1 + e:g}; k must be in (0, 2], so response in (-1, 1]")
+        raise InputError(
+            f"response={e:g} gives the actuator gain k = {1 + e:g}; k must be in (0, 2], so response in (-1, 1]"
+        )
     if axis in FRICTION_AXES and e < -1:
         raise InputError(f"{axis}={e:g} must be >= -1 (-1 removes that friction; below, it would be negative)")
     if axis in LINK_AXES[:4] and e <= -1:
@@ -297,8 +343,10 @@ def _check_signed(sc: Scenario, axis: str, e: float) -> None:
         link = sc.robot.links[int(axis[-1])]
         top = float(link.com) * (1 + e)
         if not 0 < top <= float(link.length):
-            raise InputError(f"{axis}={e:g} puts link {axis[-1]}'s COM at {top:.4g} m, off the "
-                             f"{float(link.length):g} m link; use {axis} in (-1, {float(link.length) / float(link.com) - 1:.3g}]")
+            raise InputError(
+                f"{axis}={e:g} puts link {axis[-1]}'s COM at {top:.4g} m, off the "
+                f"{float(link.length):g} m link; use {axis} in (-1, {float(link.length) / float(link.com) - 1:.3g}]"
+            )
 
 
 def _corner_robots(robot: Robot, row: np.ndarray, grid_design: bool) -> Robot:
@@ -354,5 +402,9 @@ def study_controllers(sc: str | Scenario) -> dict:
     fl = named if controller_kind(named.controller) == "fl" else fl_ref
     smc = named if controller_kind(named.controller) == "smc" else smc_ref
     td = TargetDynamics(fl.controller.lam1, fl.controller.lam2)
-    return {"fl": (fl.controller, fl.oscillator, fl.feedback), "fl_exact": (fl.controller, fl.oscillator, fl.feedback),
-            "smc": (smc.controller, smc.oscillator, smc.feedback), "td": (td, fl.oscillator, fl.feedback)}
+    return {
+        "fl": (fl.controller, fl.oscillator, fl.feedback),
+        "fl_exact": (fl.controller, fl.oscillator, fl.feedback),
+        "smc": (smc.controller, smc.oscillator, smc.feedback),
+        "td": (td, fl.oscillator, fl.feedback),
+    }
