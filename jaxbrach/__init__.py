@@ -39,7 +39,7 @@ from .core.errors import InputError
 from .io.atomic import atomic_output, save_figure, write_json, write_text
 from .io.params_file import load_params, provenance_now, save_params
 from .io.records import summary_record, torque_fields
-from .io.scenarios import SCENARIOS, SEED_CHECKS, Scenario, scenario
+from .io.scenarios import SCENARIOS, SEED_CHECKS, SHIPPED_FOLDER, Scenario, scenario, scenario_names, shipped
 from .physics.body import Tailed, TailObservation, TwoLink, bias, body_of, energy, forward_dynamics, mass_matrix
 from .physics.dynamics import ModelTerms, acceleration, model_terms, plastic_impact, points, swap_coordinates
 from .physics.integrate import dense_state, rk4_stages
@@ -172,6 +172,9 @@ __all__ = [
     "torque_fields",
     "SCENARIOS",
     "SEED_CHECKS",
+    "SHIPPED_FOLDER",
+    "scenario_names",
+    "shipped",
     "Scenario",
     "scenario",
     # studies

@@ -164,7 +164,7 @@ BAD = [
     (("swing-up-fl", "--swap", "mirror"), "--swap='mirror'"),
     (("swing-up-fl", "--strides", "0"), "--strides='0'"),
     (("swing-up-fl", "--plot", "figure.pdf"), "--plot='figure.pdf'"),
-    (("swing-up-fl", "--animate", "/no/such/folder/a.gif"), "/no/such/folder"),
+    (("swing-up-fl", "--animate", "README.md/a.gif"), "is a file, so nothing can be written under it"),
 ]
 
 

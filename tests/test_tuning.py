@@ -21,8 +21,8 @@ import tuning
 from jaxbrach import cli
 from tuning.__main__ import main as tuning_main
 from tuning.__main__ import parse_slopes
-from tuning._curriculum import Beam, curriculum
-from tuning._optimize import per_row
+from tuning._curriculum import Beam, curriculum  # the curriculum's levels, tested alone
+from tuning._optimize import per_row  # the per-row optimiser step, tested alone
 
 TASK = tuning.Task(space=tuning.space("fl", 2), strides=2, duration=3.2, u_max=5.0, dt=0.004)
 SEED_Z = TASK.space.inverse(tuning.seed_values("fl", 2))
@@ -184,7 +184,7 @@ def test_cli_input_errors(capsys):
 
 
 def test_continuation_centres_come_from_the_best_result_just_below():
-    from tuning._sweep import centers
+    from tuning._sweep import centers  # noqa: PLC0415 (the sweep's start points, tested alone)
 
     sp = TASK.space
     seed = SEED_Z

@@ -15,7 +15,7 @@ import jaxbrach as jb
 import tuning
 from tuning import _frontier
 from tuning.__main__ import main as tuning_main
-from tuning._space import TAIL_LAW_SPACES, tail_robot
+from tuning._space import TAIL_LAW_SPACES, tail_robot  # the tail's search spaces, tested alone
 
 TAIL = _frontier.tail_of(0.6, 0.5)
 TASK = tuning.Task(space=tuning.space("fl", 2, tail=TAIL), strides=1, duration=2.4, u_max=5.0, dt=0.004)

@@ -14,6 +14,7 @@ import subprocess
 import sys
 
 from ..core.errors import InputError
+from ..io.atomic import check_output_path, make_parent
 
 DEVICES_FLAG = "--xla_force_host_platform_device_count"
 
@@ -24,13 +25,21 @@ def add_parser(subparsers) -> None:
         help="rollout throughput and memory against SciPy, NumPy and diffrax",
         description="Measure hybrid-rollout throughput (rollout-steps per second), compile time and peak memory of "
         "jaxbrach against peer implementations (SciPy solve_ivp, a NumPy RK4, diffrax) on climb-fl.",
-        epilog="examples:\n  jaxbrach bench --quick\n  jaxbrach bench --json > bench.json\n"
-        "  jaxbrach bench --plot out/throughput.png",
+        epilog="examples:\n  jaxbrach bench --quick\n  jaxbrach bench --json > out/bench.json\n"
+        "  jaxbrach bench --plot out/throughput.png\n\n"
+        "Needs the bench extra: pip install 'jaxbrach[bench]'. --plot: a missing folder is created; a path\n"
+        "under a file or in a folder that cannot be written is refused before the benchmark runs.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--json", action="store_true", help="print the report as one JSON object")
-    p.add_argument("--quick", action="store_true", help="a small run (under a minute on 2 cores)")
-    p.add_argument("--plot", metavar="FILE", help="write throughput against batch size to FILE (PNG)")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON object (default: a table)")
+    p.add_argument(
+        "--quick", action="store_true", help="a small run, under a minute on 2 cores (default: the full sweep)"
+    )
+    p.add_argument(
+        "--plot",
+        metavar="FILE",
+        help="write throughput against batch size to FILE (.png, .pdf or .svg; default: no figure)",
+    )
     p.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # the tests' smoke run
     p.set_defaults(func=_bench)
 
@@ -39,11 +48,10 @@ def _bench(args) -> int:
     for module in ("scipy", "diffrax"):
         if importlib.util.find_spec(module) is None:
             raise InputError(f"the benchmark needs {module}: pip install 'jaxbrach[bench]'")
-    if args.plot and not os.path.isdir(os.path.dirname(os.path.abspath(args.plot))):
-        raise InputError(f"--plot {args.plot}: directory does not exist")
+    check_output_path("--plot", args.plot, suffixes=(".png", ".pdf", ".svg"))
     flags = [f for f, on in (("--json", args.json), ("--quick", args.quick), ("--tiny", args.tiny)) if on]
     if args.plot:
-        flags += ["--plot", args.plot]
+        flags += ["--plot", make_parent(args.plot)]  # the benchmark writes into an existing folder
     env = dict(os.environ)
     if DEVICES_FLAG not in env.get("XLA_FLAGS", ""):
         env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {DEVICES_FLAG}={os.cpu_count() or 1}".strip()

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..io.atomic import write_text
+from ..io.atomic import check_output_path, write_text
 from ..io.records import summary_record
 from ..io.scenarios import SCENARIOS, SEED_CHECKS, scenario
 from ..plot import figures as _plot
@@ -186,15 +186,22 @@ def add_parser(subparsers) -> None:
         help="the seed's experiments: figures, a results table and a sensitivity study",
         description="Run every named scenario of the seed's experiments; write their figures, a results table "
         "(the seed's reported result beside ours, checked) and a sensitivity study over omega to OUT.",
-        epilog="examples:\n  jaxbrach demo\n  jaxbrach demo --out figures --no-sensitivity",
+        epilog="examples:\n  jaxbrach demo\n  jaxbrach demo --out out/demo --no-sensitivity\n\n"
+        "--out: a missing folder is created; a path under a file or a folder that cannot be written\n"
+        "is refused before anything runs.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--out", default="out", help="output folder, created if missing (default: out)")
-    p.add_argument("--no-sensitivity", action="store_true", help="skip the sensitivity study over omega")
+    p.add_argument("--out", default="out", help="output folder, created if missing (default: %(default)s)")
+    p.add_argument(
+        "--no-sensitivity",
+        action="store_true",
+        help="skip the sensitivity study over omega (default: run it)",
+    )
     p.set_defaults(func=demo)
 
 
 def demo(args) -> int:
+    check_output_path("--out", args.out, folder=True)
     os.makedirs(args.out, exist_ok=True)
     start = time.perf_counter()
 

@@ -17,13 +17,27 @@ _SUBCOMMANDS = ("jaxbrach.cli.run", "jaxbrach.cli.demo")
 _OPTIONAL = ("jaxbrach.cli.sensitivity", "jaxbrach.cli.montecarlo", "jaxbrach.cli.robustness", "jaxbrach.cli.bench")
 
 
+DESCRIPTION = "Simulate, study and benchmark a two-link brachiating robot climbing a sloped member."
+EPILOG = """examples:
+  jaxbrach list                                  # the scenarios, one line each
+  jaxbrach run climb-fl --plot out/climb.png     # simulate one and draw it
+  jaxbrach montecarlo --n 1000 --random q0=1,mass=0.25 --json out/mc.json
+
+`jaxbrach COMMAND --help` explains each command; docs/cli.md has the reference."""
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, no usage dump
         self.exit(2, f"jaxbrach: error: {message}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="jaxbrach", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="jaxbrach",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.set_defaults(argv=None)  # main() records the command line here
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in _SUBCOMMANDS:
@@ -40,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def dispatch(prog: str, args: argparse.Namespace, interrupted: str = "interrupted") -> int:
-    """Run ``args.func(args)``: bad input is one line and exit 2, Ctrl-C exit 130, no traceback."""
+    """Run ``args.func(args)``: bad input is one line and exit 2, a failed read or write one line
+    and exit 1, Ctrl-C exit 130, no traceback."""
     try:
         return int(args.func(args) or 0)
     except InputError as err:
@@ -52,6 +67,10 @@ def dispatch(prog: str, args: argparse.Namespace, interrupted: str = "interrupte
     except BrokenPipeError:  # e.g. `jaxbrach list | head`: stop quietly, as other tools do
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as err:  # a write that failed mid-run (disk full, permissions changed): one line
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"{prog}: error: {where}{err.strerror or err}", file=sys.stderr)
+        return 1
 
 
 def run_scenario(argv) -> Scenario:  # noqa: F821 (imported on call: the CLI starts fast)

@@ -17,18 +17,60 @@ without a perturbation runs one rollout per controller (:func:`~jaxbrach.run_stu
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
 
-from ..core.errors import InputError
-from ..io.atomic import atomic_output
+from ..core.errors import MAX_STEPS, InputError, check_integer, check_memory, check_positive, check_steps
+from ..io.atomic import atomic_output, check_output_path, write_fallback
 from ..io.params_file import load_params
 from ..plot.studies import study_plots
-from ..studies.montecarlo import CONTROLLERS, Study, parse_axes, run_study, validate_study
+from ..studies.montecarlo import AXES, CONTROLLERS, Study, parse_axes, run_study, validate_study
 
 _REEXEC = "JAXBRACH_MONTECARLO_DEVICES"
 DEFAULT_SCENARIO = "climb-fl"
+DESCRIPTION = (
+    "Run a Monte-Carlo robustness study of one scenario: success rates with 95 % intervals, failure "
+    "modes and grasp statistics per perturbation and controller, as a table, JSON or plots."
+)
+EXAMPLES = """examples:
+  jaxbrach montecarlo --n 1000 --grid mass=0.1/0.25,noise=0.02
+  jaxbrach montecarlo --scenario climb-fl --n 5000 --random q0=1,mass=0.25 --json out/mc.json
+  jaxbrach montecarlo --params out/climb.json --n 1000 --random mass=0.05,q0=0.016 --plot out/mc
+
+Output files: a missing folder is created; a path under a file or in a folder that cannot be
+written is refused before the study runs. If the final write fails anyway, the result is saved
+to a file in the current folder (or the system's temporary folder) that the message names."""
+RECORD_BYTES, RECORD_STRIDE_BYTES = 256, 16  # about: bytes of a rollout's record in a chunk, and per stride
+LANE_BYTES, LANE_STRIDE_BYTES = 4096, 1024  # about: bytes of a simulated lane's state, and per stride slot
+
+
+def check_output_options(args) -> None:
+    """``--json PATH`` (not ``-``: stdout) and ``--plot DIR``, before the study runs."""
+    if args.json != "-":
+        check_output_path("--json", args.json)
+    check_output_path("--plot", args.plot, folder=True)
+
+
+def check_study_size(study: Study, *, option: str, chunk: int = 1, lanes: int = 1) -> None:
+    """What a study of this size holds, before it compiles: the horizon's step count, the rollout
+    count (indexed in int32) and the memory of a chunk's records and of the simulated lanes."""
+    config = study.config
+    steps = check_steps("--duration", config.duration, config.dt)
+    if config.target_strides > steps:
+        raise InputError(f"--strides={config.target_strides} is more grasps than the horizon's {steps} steps can make")
+    if study.total > MAX_STEPS - chunk:
+        raise InputError(
+            f"{option}: {study.total:,} rollouts per controller; a study holds at most "
+            f"{MAX_STEPS - chunk:,} (with --chunk {chunk})"
+        )
+    strides = config.target_strides
+    records = min(chunk, study.total) * (RECORD_BYTES + RECORD_STRIDE_BYTES * strides)
+    state = min(lanes, study.total) * (LANE_BYTES + LANE_STRIDE_BYTES * strides)
+    check_memory(
+        "--chunk/--lanes", records + state, f"a chunk of {min(chunk, study.total):,} rollouts of {strides} strides"
+    )
 
 
 def study_from_args(args) -> Study:
@@ -36,6 +78,12 @@ def study_from_args(args) -> Study:
         raise InputError("give either --grid or --random, not both")
     if args.scenario is not None and args.params is not None:
         raise InputError("give either --scenario NAME or --params FILE.json, not both")
+    check_integer("--n", args.n, 1)
+    check_integer("--seed", args.seed, 0, 2**32)
+    if args.duration is not None:
+        check_positive("--duration", args.duration)
+    if args.strides is not None:
+        check_integer("--strides", args.strides, 1, MAX_STEPS + 1)
     design = "random" if args.random is not None else "grid"
     spec = args.random if design == "random" else args.grid
     controllers = None  # the default: fl,smc,td for a name, the file's own controller for --params
@@ -150,18 +198,47 @@ def table(doc: dict) -> str:
 
 
 def write_json(doc: dict, path: str) -> None:
-    """Write the study's JSON atomically (temporary file, then rename)."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    """Write the study's JSON atomically (temporary file, then rename; a missing folder is created)."""
     with atomic_output(path) as tmp, open(tmp, "w") as fh:
         json.dump(doc, fh, indent=1)
         fh.write("\n")
 
 
+def save_unwritten(doc: dict, path: str, err: OSError) -> str:
+    """The result ``doc`` that could not be written to ``path``: saved to a fallback file
+    (:func:`~jaxbrach.io.atomic.write_fallback`), with one line on stderr naming it; returns its path."""
+    fallback = write_fallback(path, json.dumps(doc, indent=1) + "\n")
+    print(
+        f"jaxbrach: cannot write {path} ({err.strerror or err}); the result is saved in {fallback}",
+        file=sys.stderr,
+    )
+    return fallback
+
+
+def write_plots(doc: dict, folder: str, draw, json_path: str | None) -> int:
+    """Draw the study's figures into ``folder`` with ``draw(doc, folder)`` (paths written) and
+    list them; if that fails with an :class:`OSError` the JSON, unless ``--json`` already wrote it
+    (``json_path`` not ``None``: stdout, the file or its fallback), is saved to a fallback
+    (:func:`save_unwritten`). Returns the exit status (0, or 1 on failure)."""
+    try:
+        written = draw(doc, folder)
+    except OSError as err:
+        if json_path is None or json_path == "-":
+            save_unwritten(doc, os.path.join(folder, "study.json"), err)
+        else:
+            print(f"jaxbrach: cannot write the plots in {folder} ({err.strerror or err})", file=sys.stderr)
+        return 1
+    for path in written:
+        print(f"wrote {path}", file=sys.stderr if json_path == "-" else sys.stdout)
+    return 0
+
+
 def run(args) -> int:
     study = study_from_args(args)  # every check before jax compiles anything
     for name in ("chunk", "lanes"):
-        if getattr(args, name) < 1:
-            raise InputError(f"--{name}={getattr(args, name)} must be >= 1")
+        check_integer(f"--{name}", getattr(args, name), 1, MAX_STEPS)
+    check_study_size(study, option=f"--n={args.n}", chunk=args.chunk, lanes=args.lanes)
+    check_output_options(args)
     devices = _devices(args.devices)
     if isinstance(devices, int):
         _reexec(args, devices)
@@ -176,7 +253,7 @@ def run(args) -> int:
     if args.params is not None:
         doc["study"]["params_file"] = os.path.abspath(args.params)
     run_info = doc["run"]
-    report(
+    status = report(
         doc,
         args.json,
         table(doc),
@@ -184,46 +261,78 @@ def run(args) -> int:
         f"on {run_info['devices']} {run_info['platform']} device(s), chunk {run_info['chunk']}",
     )
     if args.plot is not None:
-        for path in study_plots(doc, args.plot):
-            print(f"wrote {path}", file=sys.stderr if args.json == "-" else sys.stdout)
-    return 0
+        status = max(status, write_plots(doc, args.plot, study_plots, args.json))
+    return status
 
 
-def report(doc: dict, json_path: str | None, text: str, summary: str) -> None:
-    """``json_path`` ``"-"``: the JSON on stdout; else ``text``, the JSON written to ``json_path`` (if any), ``summary``."""
+def report(doc: dict, json_path: str | None, text: str, summary: str) -> int:
+    """``json_path`` ``"-"``: the JSON on stdout; else ``text``, the JSON written to ``json_path`` (if any), ``summary``.
+
+    If writing ``json_path`` fails (disk full, permissions changed during the run), the JSON goes
+    to a fallback file named on stderr (:func:`save_unwritten`) and the exit status is 1, else 0.
+    """
     if json_path == "-":
         json.dump(doc, sys.stdout, indent=1)
         sys.stdout.write("\n")
-        return
+        return 0
     print(text)
+    status = 0
     if json_path is not None:
-        write_json(doc, json_path)
-        print(f"wrote {json_path}")
+        try:
+            write_json(doc, json_path)
+        except OSError as err:
+            save_unwritten(doc, json_path, err)
+            status = 1
+        else:
+            print(f"wrote {json_path}")
     print(summary)
+    return status
 
 
 def add_parser(subparsers) -> None:
+    axes = ", ".join(AXES)
     p = subparsers.add_parser(
         "montecarlo",
         help="Monte-Carlo robustness study (success rates, CIs, plots)",
-        description=__doc__.splitlines()[0],
+        description=DESCRIPTION,
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--scenario", help=f"scenario name (default {DEFAULT_SCENARIO})")
+    p.add_argument("--scenario", help=f"scenario name, see `jaxbrach list` (default {DEFAULT_SCENARIO})")
     p.add_argument(
         "--params",
         metavar="FILE.json",
-        help="study the scenario of this parameter file (its controller only; docs/params.md)",
+        help="study the scenario of this parameter file instead, its controller only (docs/params.md; default: none)",
     )
-    p.add_argument("--n", type=int, default=1000, help="rollouts per grid point, or in all with --random")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--grid", metavar="SPEC", help="one-at-a-time grid, e.g. mass=0.1/0.25,noise=0.02")
-    p.add_argument("--random", metavar="SPEC", help="joint random sampling, e.g. q0=1,mass=0.25")
+    p.add_argument(
+        "--n",
+        type=int,
+        default=1000,
+        help="rollouts per grid point, or in all with --random (default %(default)s)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="random seed of the perturbation draws, an integer in [0, 2^32) (default %(default)s)",
+    )
+    p.add_argument(
+        "--grid",
+        metavar="SPEC",
+        help=f"one-at-a-time grid axis=size[/size...], e.g. mass=0.1/0.25,noise=0.02; axes: {axes} "
+        "(units: docs/montecarlo.md; default: no perturbation)",
+    )
+    p.add_argument(
+        "--random",
+        metavar="SPEC",
+        help=f"joint random sampling axis=size, e.g. q0=1,mass=0.25; axes: {axes} (default: no perturbation)",
+    )
     p.add_argument(
         "--controllers",
         help=f"subset of fl,smc,td (and fl_exact: FL with the exact plant model); default "
         f"{','.join(CONTROLLERS)}, with --params the file's controller",
     )
-    p.add_argument("--duration", type=float, help="horizon in s (default: the scenario's)")
+    p.add_argument("--duration", type=float, help="s, horizon (default: the scenario's)")
     p.add_argument("--strides", type=int, help="grasps that make a success (default: the scenario's)")
     p.add_argument(
         "--devices",
@@ -231,9 +340,17 @@ def add_parser(subparsers) -> None:
         help="JAX devices to shard over (default: every local core on CPU, "
         "forcing that many host devices, or every accelerator); --devices 1: one device",
     )
-    p.add_argument("--chunk", type=int, default=8192, help="rollouts per device call (memory bound)")
-    p.add_argument("--lanes", type=int, default=512, help="rollouts simulated at once per device")
-    p.add_argument("--json", nargs="?", const="-", metavar="PATH", help="write JSON (stdout without PATH)")
-    p.add_argument("--plot", metavar="DIR", help="write PNG plots into DIR")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--chunk", type=int, default=8192, help="rollouts per device call, bounds memory (default %(default)s)"
+    )
+    p.add_argument("--lanes", type=int, default=512, help="rollouts simulated at once per device (default %(default)s)")
+    p.add_argument(
+        "--json",
+        nargs="?",
+        const="-",
+        metavar="PATH",
+        help="write the result as JSON to PATH, or to stdout without PATH (default: a table only)",
+    )
+    p.add_argument("--plot", metavar="DIR", help="write PNG plots into the folder DIR (default: none)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (default: a bar on stderr)")
     p.set_defaults(func=run)

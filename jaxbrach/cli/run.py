@@ -12,7 +12,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import re
 import shlex
 import sys
@@ -22,10 +21,21 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..control.oscillator import oscillator
-from ..core.errors import InputError, check_choice, check_finite, check_interval, check_positive
+from ..core.errors import (
+    MAX_STEPS,
+    InputError,
+    check_choice,
+    check_finite,
+    check_integer,
+    check_interval,
+    check_memory,
+    check_positive,
+    check_steps,
+)
+from ..io.atomic import check_output_path, make_parent
 from ..io.params_file import load_params, provenance_now, save_params
 from ..io.records import summary_record
-from ..io.scenarios import SCENARIOS, Scenario, scenario
+from ..io.scenarios import SCENARIOS, Scenario, scenario, scenario_names
 from ..sim.config import cast
 from ..sim.rollout import simulate
 
@@ -47,56 +57,90 @@ OVERRIDES = (
     ("--nu0", "rad/s, oscillator alpha'(0); per-stride list allowed"),
     ("--omega", "rad/s, oscillator frequency; per-stride list allowed"),
     ("--q0", "rad, initial configuration"),
-    ("--impact", "plastic | arrest"),
-    ("--swap", "physical | relabel"),
-    ("--strides", "grasps that count as success"),
-    ("--max-swings", "forward swings allowed per stride (1: single-swing strides; default no limit)"),
+    ("--impact", "impact model: plastic | arrest"),
+    ("--swap", "role swap at a grasp: physical | relabel"),
+    ("--strides", "grasps that count as success, an integer >= 1"),
+    ("--max-swings", "forward swings allowed per stride (1: single-swing strides; the seed's scenarios: no limit)"),
 )
+STRIDE_BYTES = 1024  # about: bytes per stride slot of a rollout (grasp times, points, lengths, starts, copies)
+SAMPLE_BYTES = 1024  # about: bytes per trace sample drawn (the trace, its NumPy copies, the figure's lines)
+FRAME_BYTES = 4 * 600 * 280  # an RGBA frame of the GIF (at most 8.5 x 4 in at 70 dpi); the writer keeps them all
+GIF_FPS = 20  # frames per second of simulated time (plot.figures.animate_rollout's default)
+RUN_EXAMPLES = """examples:
+  jaxbrach run climb-fl
+  jaxbrach run climb-fl --omega 3.25 --strides 10 --duration 15 --plot out/climb.png
+  jaxbrach run --params out/climb.json --umax 4 --json"""
 
 
 def add_source(p, verb: str) -> None:
     """The scenario source of ``run`` and ``grad``: a positional NAME or ``--params FILE`` (one of them)."""
     p.add_argument("name", nargs="?", help="scenario name (see `jaxbrach list`); or give --params")
-    p.add_argument("--params", metavar="FILE.json", help=f"{verb} the scenario in this parameter file (docs/params.md)")
+    p.add_argument(
+        "--params",
+        metavar="FILE.json",
+        help=f"{verb} the scenario in this parameter file instead of NAME (docs/params.md; default: none)",
+    )
 
 
 def add_overrides(p) -> None:
     g = p.add_argument_group("overrides (default: the scenario's or the file's value)")
     for option, text in OVERRIDES:
-        g.add_argument(option, metavar="TH1,TH2" if option == "--q0" else None, help=text)
+        g.add_argument(
+            option,
+            metavar="TH1,TH2" if option == "--q0" else None,
+            help=f"{text} (default: the scenario's or the file's)",
+        )
 
 
 def add_parser(subparsers) -> None:
     """Register ``list`` and ``run`` on the ``jaxbrach`` command."""
-    p = subparsers.add_parser("list", help="the seed's experiments, one line each")
+    p = subparsers.add_parser(
+        "list",
+        help="the scenarios, one line each",
+        description="List the scenarios that `jaxbrach run NAME` takes, one line each, with the result "
+        "their source reports.",
+        epilog="examples:\n  jaxbrach list\n  jaxbrach list | grep climb",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.set_defaults(func=_list)
 
     p = subparsers.add_parser(
         "run",
         help="simulate one scenario (with overrides) and report it",
-        description="Simulate one named scenario, or the one in a parameter file (--params). Values "
-        "that start with '-' (q0, schedules) may be written --q0=-0.6,-1.2 or --q0 -0.6,-1.2.",
+        description="Simulate one named scenario, or the one in a parameter file (--params), with the "
+        "options below overriding its values, and report the rollout. Values that start with '-' "
+        "(q0, schedules) may be written --q0=-0.6,-1.2 or --q0 -0.6,-1.2. Output files: a missing "
+        "folder is created; a path under a file or in a folder that cannot be written is refused.",
+        epilog=RUN_EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     # let "-0.6,-1.2" be a value rather than an unknown option
     p._negative_number_matcher = re.compile(r"^-\.?\d")
     add_source(p, "simulate")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", metavar="FILE.png", help="write the panel figure and, next to it, FILE-configurations.png")
-    p.add_argument("--animate", metavar="FILE.gif", help="write a GIF animation")
+    p.add_argument("--json", action="store_true", help="print one JSON object (default: a text report)")
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png",
+        help="write the panel figure and, next to it, FILE-configurations.png (default: no figure)",
+    )
+    p.add_argument("--animate", metavar="FILE.gif", help="write a GIF animation (default: none)")
     p.add_argument(
         "--save-params",
         metavar="FILE.json",
-        help="write the scenario that ran (with the overrides) as a parameter file",
+        help="write the scenario that ran (with the overrides) as a parameter file (default: none)",
     )
-    p.add_argument("--x64", action="store_true", help="simulate in float64 (default float32)")
+    p.add_argument("--x64", action="store_true", help="simulate in float64 (default: float32)")
     add_overrides(p)
     p.set_defaults(func=_run)
 
 
 def _list(args) -> int:
-    width = max(len(n) for n in SCENARIOS)
-    for name, sc in SCENARIOS.items():
-        print(f"{name:<{width}}  {sc.summary}  [seed: {sc.seed_result}]")
+    names = scenario_names()
+    width = max(len(n) for n in names)
+    for name in names:
+        sc = scenario(name)
+        origin = "seed" if name in SCENARIOS else "result"
+        print(f"{name:<{width}}  {sc.summary}  [{origin}: {sc.seed_result}]")
     return 0
 
 
@@ -132,14 +176,24 @@ def _pad(values: list[float], length: int) -> list[float]:
     return values + [values[-1]] * (length - len(values))
 
 
-def _check_output(option: str, path: str | None, suffixes: tuple[str, ...]) -> None:
-    if path is None:
-        return
-    if not path.lower().endswith(suffixes):
-        raise InputError(f"{option}={path!r} must end in {' or '.join(suffixes)}")
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise InputError(f"{option}={path!r}: folder {folder!r} does not exist")
+def check_size(args: argparse.Namespace, config) -> None:
+    """The sizes of what ``args`` asks for, before anything compiles: the horizon's step count
+    (what a rollout holds), the strides (a rollout makes at most one grasp per step; its stride
+    slots must fit in memory) and, when drawing, the trace and the GIF's frames (in memory)."""
+    origin = f"{args.params}: sim." if args.params is not None else ""  # a file's field, or the scenario's value
+    horizon = "--duration" if args.duration is not None else f"{origin}duration"
+    step = "--dt" if args.dt is not None else f"{origin}dt"
+    steps = check_steps(horizon, config.duration, config.dt, dt_name=step)
+    strides = "--strides" if args.strides is not None else f"{origin}target_strides"
+    if config.target_strides > steps:
+        raise InputError(f"{strides}={config.target_strides} is more grasps than the horizon's {steps} steps can make")
+    check_memory(strides, config.target_strides * STRIDE_BYTES, f"a rollout of {config.target_strides} strides")
+    samples = math.ceil(config.duration / PLOT_STEP)
+    if getattr(args, "plot", None) is not None:
+        check_memory("--plot", samples * SAMPLE_BYTES, f"a figure of {samples:,} samples ({config.duration:g} s)")
+    if getattr(args, "animate", None) is not None:
+        frames = math.ceil(config.duration * GIF_FPS)
+        check_memory("--animate", frames * FRAME_BYTES, f"a GIF of {frames:,} frames ({config.duration:g} s)")
 
 
 def source(args: argparse.Namespace) -> Scenario:
@@ -185,7 +239,8 @@ def build_run(args: argparse.Namespace) -> Scenario:
     for option, field in (("strides", "target_strides"), ("max_swings", "max_swings")):
         text = getattr(args, option)
         if text is not None:
-            changes[field] = _count(f"--{option.replace('_', '-')}", text)
+            name = f"--{option.replace('_', '-')}"
+            changes[field] = check_integer(name, _count(name, text), 1, MAX_STEPS + 1)
     for option in ("impact", "swap"):
         text = getattr(args, option)
         if text is not None:
@@ -215,9 +270,10 @@ def build_run(args: argparse.Namespace) -> Scenario:
         q0 = tuple(float(v) for v in check_finite("--q0", np.asarray(values)))
 
     config.validate()  # the remaining rules (dt not too coarse, duration >= dt)
-    _check_output("--plot", args.plot, (".png",))
-    _check_output("--animate", args.animate, (".gif",))
-    _check_output("--save-params", args.save_params, (".json",))
+    check_size(args, config)
+    check_output_path("--plot", args.plot, suffixes=(".png",))
+    check_output_path("--animate", args.animate, suffixes=(".gif",))
+    check_output_path("--save-params", args.save_params, suffixes=(".json",))
     return sc.replace(controller=controller, oscillator=osc, config=config, world=world, u_max=u_max, q0=q0)
 
 
@@ -226,9 +282,10 @@ def _report(sc: Scenario, rec: dict) -> str:
     outcome = "success" if rec["success"] else f"FAILED ({rec['failure']} at {rec['end_time']:.3f} s)"
     lines = [
         f"{sc.name}: {rec['strides']} of {sc.config.target_strides} strides, {outcome}",
-        f"  seed reports: {sc.seed_result}",
         f"  peak |tau| {rec['max_abs_torque']:.2f} N m (limit {limit}); climbed {rec['climb']:.3f} m",
     ]
+    if sc.seed_result:  # a named scenario's reported result (a parameter file usually has none)
+        lines.insert(1, f"  seed reports: {sc.seed_result}")
     if "max_abs_tail_torque" in rec:
         tail_limit = "none" if math.isinf(sc.tail_u_max) else f"+-{sc.tail_u_max:g} N m"
         lines.append(f"  tail: peak |tau| {rec['max_abs_tail_torque']:.2f} N m (limit {tail_limit})")
@@ -257,7 +314,7 @@ def _run(args) -> int:
     rec = summary_record(sc.name, summary)
     if args.save_params:
         command = shlex.join(["jaxbrach", *args.argv]) if args.argv is not None else None
-        save_params(args.save_params, sc, provenance_now(command, source=args.params or args.name))
+        save_params(make_parent(args.save_params), sc, provenance_now(command, source=args.params or args.name))
     if drawing:
         from ..plot import figures as _plot
 

@@ -7,6 +7,7 @@ JSON object whose rows are the strides made and whose columns follow ``--wrt``.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import re
@@ -15,9 +16,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..core.errors import check_memory
 from ..sim.config import cast
 from ..studies.sensitivity import check_names, jacobian
 from . import run as _cli_run
+
+CHECKPOINT_BYTES = 4096  # about: bytes of the rollout state kept per checkpointed chunk in reverse mode
 
 
 def add_parser(subparsers) -> None:
@@ -25,10 +29,14 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "grad",
         help="Jacobian of stride lengths and grasp times w.r.t. gains and oscillator parameters",
-        description="Derivatives of each stride length (m) and grasp time (s) with respect to the "
-        "--wrt parameters (each shifted by the same amount on every stride), exact for the simulator "
-        "(grasps located inside the step). Overrides as for `jaxbrach run`; values that start with "
-        "'-' may be written --q0=-0.6,-1.2.",
+        description="Compute the derivatives of each stride length (m) and grasp time (s) with respect "
+        "to the --wrt parameters (each shifted by the same amount on every stride), exact for the "
+        "simulator (grasps located inside the step). Overrides as for `jaxbrach run`; values that "
+        "start with '-' may be written --q0=-0.6,-1.2.",
+        epilog="examples:\n  jaxbrach grad climb-fl --wrt lam1,omega\n"
+        "  jaxbrach grad climb-fl --wrt lam1,lam2,alpha0,nu0,omega --x64 --json\n"
+        "  jaxbrach grad --params out/climb.json --wrt nu0 --mode reverse",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p._negative_number_matcher = re.compile(r"^-\.?\d")  # "-0.6,-1.2" is a value, as for run
     _cli_run.add_source(p, "differentiate")
@@ -36,15 +44,16 @@ def add_parser(subparsers) -> None:
         "--wrt",
         required=True,
         metavar="NAMES",
-        help="comma-separated: the controller's gains (lam1, lam2 | lam1, k0, c2, eps) and alpha0, nu0, omega",
+        help="required, comma-separated: the controller's gains (lam1, lam2 | lam1, k0, c2, eps) and "
+        "alpha0, nu0, omega (no default)",
     )
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--x64", action="store_true", help="differentiate in float64 (default float32)")
+    p.add_argument("--json", action="store_true", help="print one JSON object (default: a text table)")
+    p.add_argument("--x64", action="store_true", help="differentiate in float64 (default: float32)")
     p.add_argument(
         "--mode",
         choices=("forward", "reverse"),
         default="forward",
-        help="forward (jax.jacfwd, default) or reverse (jax.jacrev over checkpointed chunks)",
+        help="forward (jax.jacfwd) or reverse (jax.jacrev over checkpointed chunks); default %(default)s",
     )
     _cli_run.add_overrides(p)
     p.set_defaults(func=_grad, plot=None, animate=None, save_params=None)  # build_run also checks run's outputs
@@ -99,6 +108,8 @@ def _grad(args) -> int:
     config = sc.config
     if args.mode == "reverse":
         config = dataclasses.replace(config, checkpoint=True)
+        chunks = config.n_chunks  # reverse mode keeps a state per checkpointed chunk
+        check_memory("--mode reverse", chunks * CHECKPOINT_BYTES, f"{chunks:,} checkpointed chunks of the horizon")
     sens = jacobian(config, cast(params, dtype), jnp.asarray(sc.q0, dtype), wrt, mode=args.mode)
     rec = grad_record(sc.name, sens)
     print(json.dumps(rec) if args.json else _report(rec))

@@ -6,6 +6,8 @@ Every check runs eagerly on concrete values, before anything is traced or compil
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 
@@ -66,3 +68,37 @@ def check_integer(name, value, low, high=None):
         span = f"in [{low}, {high})" if high is not None else f">= {low}"
         raise InputError(f"{name}={value!r} must be an integer {span}")
     return int(value)
+
+
+MAX_STEPS = 2**31 - 1  # a rollout counts its steps (and a study its rollouts) in int32
+
+
+def check_steps(name: str, duration: float, dt: float, *, dt_name: str = "dt") -> int:
+    """The step count ``round(duration / dt)`` of a horizon, if a rollout can hold it (at most
+    :data:`MAX_STEPS`); else :class:`InputError` naming ``name`` (the horizon) and ``dt_name``."""
+    steps = round(float(duration) / float(dt))
+    if steps > MAX_STEPS:
+        raise InputError(
+            f"{name}={float(duration):g} s is {steps:.3g} steps of {dt_name}={float(dt):g} s; a rollout "
+            f"holds at most {MAX_STEPS:,} steps: shorten the horizon or take a larger step"
+        )
+    return int(steps)
+
+
+def memory_bytes() -> int:
+    """This machine's physical memory in bytes (64 GiB where the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, OSError, ValueError):
+        return 64 * 2**30
+
+
+def check_memory(name: str, nbytes: float, what: str) -> None:
+    """Refuse a size whose arrays (``nbytes``, an estimate) would take more than half this
+    machine's memory: :class:`InputError` naming ``name`` and ``what`` needs it."""
+    have = memory_bytes()
+    if nbytes > have / 2:
+        raise InputError(
+            f"{name}: {what} would need about {nbytes / 2**30:,.3g} GiB of memory, more than half of "
+            f"this machine's {have / 2**30:,.3g} GiB; choose a smaller size"
+        )

@@ -17,6 +17,7 @@ import importlib.metadata
 import json
 import math
 import os
+import subprocess
 
 import jax.numpy as jnp
 import numpy as np
@@ -162,10 +163,36 @@ def package_version() -> str | None:
         return None
 
 
+def source_commit() -> str | None:
+    """The git commit of the source tree jaxbrach runs from (``None`` outside a git checkout);
+    ``+dirty`` is appended when the tree has uncommitted changes."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    try:
+        head = subprocess.run(["git", "-C", root, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return None
+        status = subprocess.run(
+            ["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head.stdout.strip() + ("+dirty" if status.stdout.strip() else "")
+
+
 def provenance_now(command: str, **extra) -> dict:
-    """A provenance record: ``command``, ``package_version``, ``created`` (UTC, ISO 8601), ``extra``."""
+    """A provenance record: ``command``, ``package_version``, ``commit`` (of the source tree, where
+    known), ``created`` (UTC, ISO 8601), ``extra``."""
     created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-    return {"command": command, "package_version": package_version(), "created": created, **extra}
+    return {
+        "command": command,
+        "package_version": package_version(),
+        "commit": source_commit(),
+        "created": created,
+        **extra,
+    }
 
 
 def _dumps(value, indent: str = "") -> str:
@@ -413,8 +440,63 @@ def _check_version(doc) -> None:
             )
 
 
+class _NonFinite(float):
+    """A ``NaN`` or ``Infinity`` as the file spells it (``spelled``), kept while parsing so that the
+    refusal can name its field (:func:`_non_finite`)."""
+
+
 def _bad_constant(name):
-    raise InputError(f"{name} is not JSON; write null for no limit or an unbounded member (see docs/params.md)")
+    value = _NonFinite(name)  # float() reads "NaN", "Infinity" and "-Infinity"
+    value.spelled = name
+    return value
+
+
+def _non_finite(value, where=""):
+    """``(field path, spelling)`` of the first NaN or infinity in a parsed document, or ``None``."""
+    if isinstance(value, _NonFinite):
+        return where, value.spelled
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        found = _non_finite(item, f"{where}[{key}]" if isinstance(key, int) else f"{where}.{key}" if where else key)
+        if found:
+            return found
+    return None
+
+
+# what null means in the fields where it means something (others take a finite number only)
+_NULL_MEANS = {
+    "u_max": "no limit",
+    "tail_u_max": "no limit",
+    "sim.max_swings": "no limit",
+    "sim.max_strides": "none (the stride target)",
+    "world.start": "a member that runs both ways",
+}
+_KINDED = {"controller": CONTROLLER_TYPES, "world": WORLDS, "tail_controller": TAIL_LAWS}
+
+
+def _non_finite_hint(doc, where: str) -> str:
+    """What to write instead of a NaN or infinity at ``where``: the null hint only where null means something."""
+    meaning = _NULL_MEANS.get(where)
+    section, _, name = where.partition(".")
+    record = doc.get(section) if isinstance(doc, dict) else None
+    if meaning is None and section in _KINDED and isinstance(record, dict):  # a field whose default is infinite
+        cls = _KINDED[section].get(record.get("kind"))
+        for f in dataclasses.fields(cls) if cls is not None else ():
+            if f.name == name and _infinite_default(f):
+                meaning = "its default, no bound"
+    integer = where in ("sim.max_swings", "sim.max_strides")
+    number = "an integer" if integer else "a finite number"
+    return f"write {number}, or null for {meaning}" if meaning else f"write {number}"
+
+
+def _refuse_non_finite(doc) -> None:
+    found = _non_finite(doc)
+    if found:
+        where, spelled = found
+        raise InputError(
+            f"{where or '(top level)'}: {spelled} is not JSON (it allows finite numbers only); "
+            f"{_non_finite_hint(doc, where)} (see docs/params.md)"
+        )
 
 
 def scenario_of(doc) -> Scenario:
@@ -463,6 +545,7 @@ def load_params(path) -> Scenario:
     except InputError as err:
         raise InputError(f"{path}: {err}") from None
     try:
+        _refuse_non_finite(doc)
         return scenario_of(doc)
     except InputError as err:
         raise InputError(f"{path}: {err}") from None

@@ -10,7 +10,9 @@ experiment 2 for swing-up and the +-5 N m of experiment 6 for climbing) and the 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import pathlib
 
 from ..control.controllers import FeedbackLinearization, SlidingMode, TargetDynamics
 from ..control.feedback import StrideFeedback
@@ -215,8 +217,34 @@ SEED_CHECKS = {
 }
 
 
+# results shipped with the package: parameter files (docs/params.md), each named by its file
+SHIPPED_FOLDER = pathlib.Path(__file__).resolve().parent.parent / "data" / "scenarios"
+
+
+def shipped() -> dict[str, pathlib.Path]:
+    """``{name: path}`` of the results shipped as parameter files with the package (their names
+    are the files' names without ``.json``), sorted by name."""
+    return {p.stem: p for p in sorted(SHIPPED_FOLDER.glob("*.json"))}
+
+
+def scenario_names() -> list[str]:
+    """Every name :func:`scenario` takes: the seed's experiments, then the shipped results."""
+    return [*SCENARIOS, *shipped()]
+
+
+@functools.cache
+def _load_shipped(path: pathlib.Path) -> Scenario:
+    from .params_file import load_params  # noqa: PLC0415 (params_file reads Scenario from this module)
+
+    return load_params(path)
+
+
 def scenario(name: str) -> Scenario:
-    """The named scenario; :class:`InputError` lists the names if ``name`` is unknown."""
-    if name not in SCENARIOS:
-        raise InputError(f"unknown scenario {name!r}; choose one of: {', '.join(SCENARIOS)}")
-    return SCENARIOS[name]
+    """The named scenario: one of :data:`SCENARIOS` or a shipped result (:func:`shipped`);
+    :class:`InputError` lists the names if ``name`` is unknown."""
+    if name in SCENARIOS:
+        return SCENARIOS[name]
+    files = shipped()
+    if name not in files:
+        raise InputError(f"unknown scenario {name!r}; choose one of: {', '.join(scenario_names())}")
+    return _load_shipped(files[name])

@@ -168,28 +168,47 @@ def steepest(
 
 class Refined(NamedTuple):
     """A plan solved again at ``refine`` times the steps: the largest residual of the original plan
-    there, after the re-solve, its iterations and how far its torque knots moved (N m)."""
+    there, after the re-solve, its iterations, how far its torque knots moved (N m), and the slope
+    (rad) it was solved at (below the walk's where the re-solve there failed and it was turned down)."""
 
     refine: int
     residual_before: float
     residual_after: float
     iterations: int
     torque_change: float
+    slope: float
 
 
-def verify(problem: Problem, z, slope, refine=4, iters=800, save: str | None = None, source: str = "") -> Refined:
+def verify(
+    problem: Problem,
+    z,
+    slope,
+    refine=4,
+    iters=800,
+    save: str | None = None,
+    source: str = "",
+    descend=0,
+    down_step=0.00625,
+) -> Refined:
     """Integrate plan ``z`` at ``slope`` with ``refine`` times the steps and solve it again from
     there: a solution that is not an artefact of the step size solves again in a few iterations
-    with its torques nearly unchanged. ``save``: write the re-solved plan there
+    with its torques nearly unchanged. Where it does not, ``descend`` more tries turn the plan down
+    ``down_step`` rad at a time (:func:`tilt`) and solve it there at the finer step, so the slope
+    reported is the steepest one the finer step confirms. ``save``: write the re-solved plan there
     (:func:`save_plan`, ``source`` the sha256 of the parameter file it came from)."""
     finer = dataclasses.replace(problem, steps=problem.steps * refine)
     z = jnp.asarray(z)
     before = float(jnp.max(jnp.abs(compiled_residual(z, jnp.asarray(slope, z.dtype), finer))))
-    s = levenberg_marquardt(finer, z, slope, iters=iters)
+    at, s = float(slope), levenberg_marquardt(finer, z, slope, iters=iters)
+    for k in range(1, descend + 1):
+        if s.worst < FEASIBLE:
+            break
+        at = round(float(slope) - k * down_step, 6)
+        s = levenberg_marquardt(finer, tilt(finer, z, at - float(slope)), at, iters=iters)
     change = float(jnp.max(jnp.abs(unpack(problem, jnp.asarray(s.z)).u - unpack(problem, z).u)))
     if save:
-        save_plan(save, finer, s.z, slope, s.worst, source)
-    return Refined(refine, before, s.worst, s.iterations, change)
+        save_plan(save, finer, s.z, at, s.worst, source)
+    return Refined(refine, before, s.worst, s.iterations, change, at)
 
 
 def save_plan(path: str, problem: Problem, z, slope, worst, source: str) -> None:
@@ -273,6 +292,8 @@ def bound(
     segments=4,
     steps=300,
     refine=4,
+    descend=0,
+    refine_iters=None,
     tails=(),
     tail_u_max=None,
     out="out/bound",
@@ -294,7 +315,12 @@ def bound(
     ``HANG_SHARE`` of its mass), grown to its mass there (:func:`grow_tail`) and walked up the slope as the
     two-link robot was, its motor limited to ``tail_u_max`` (N m, default the elbow's): the bound
     against tail mass from one start. Each writes ``out/tail-MxL/plan.npz`` (its checkpoint) and
-    ``out/tail-MxL/refined.npz``."""
+    ``out/tail-MxL/refined.npz``.
+
+    ``descend``: where the steepest plan does not solve again at the finer step, turn it down by
+    ``min_step`` up to ``descend`` times and solve there (:func:`verify`), so ``refined.npz`` holds
+    the steepest slope the finer step confirms; each re-solve runs ``refine_iters`` iterations
+    (default ``iters``)."""
     if not jax.config.jax_enable_x64:
         raise jb.InputError("the bound needs float64: jax.config.update('jax_enable_x64', True) first")
     for name, value, low in (
@@ -302,6 +328,8 @@ def bound(
         ("min_step", min_step, 0.0),
         ("iters", iters, 0),
         ("refine", refine, 0),
+        ("descend", descend + 1, 0),
+        ("refine_iters", iters if refine_iters is None else refine_iters, 0),
     ):
         if not value > low:
             raise jb.InputError(f"{name}={value} must be > {low}")
@@ -318,7 +346,10 @@ def bound(
     )
     with open(path, "rb") as fh:
         source = hashlib.sha256(fh.read()).hexdigest()
-    fingerprint = json.dumps({"file": source, **settings}, sort_keys=True)
+    fingerprint = json.dumps({"file": source, **settings}, sort_keys=True)  # what the walks' checkpoints depend on
+    check = dict(
+        refine=refine, iters=iters if refine_iters is None else refine_iters, descend=descend, down_step=min_step
+    )
     os.makedirs(out, exist_ok=True)
     plan_path = os.path.join(out, "plan.npz")
     say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
@@ -401,18 +432,12 @@ def bound(
         "start_slope": slope,
         "steepest": frontier.slope,
         "refined": verify(
-            problem,
-            frontier.z,
-            frontier.slope,
-            refine=refine,
-            iters=iters,
-            save=os.path.join(out, "refined.npz"),
-            source=source,
+            problem, frontier.z, frontier.slope, save=os.path.join(out, "refined.npz"), source=source, **check
         )._asdict(),
         "solves": [
             dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in frontier.solves
         ],
-        "settings": settings,
+        "settings": {**settings, "descend": descend, "refine_iters": check["iters"]},
         **describe(problem, frontier.z, frontier.slope),
     }
     if tails:
@@ -431,7 +456,7 @@ def bound(
                 min_step=min_step,
                 stop=stop,
                 iters=iters,
-                refine=refine,
+                check=check,
             )
             for tail in tails
         ]
@@ -456,7 +481,7 @@ def _tail_bound(
     min_step,
     stop,
     iters,
-    refine,
+    check,
 ) -> dict:
     """One tail of :func:`bound`'s ``tails`` (``(mass, inertia, length, com)``): hung from the
     two-link ``walked.z`` turned back to ``slope`` and solved there, grown to its mass, walked
@@ -565,13 +590,7 @@ def _tail_bound(
         **entry,
         "steepest": walk.slope,
         "refined": verify(
-            tailed,
-            walk.z,
-            walk.slope,
-            refine=refine,
-            iters=iters,
-            save=os.path.join(folder, "refined.npz"),
-            source=source,
+            tailed, walk.z, walk.slope, save=os.path.join(folder, "refined.npz"), source=source, **check
         )._asdict(),
         "solves": [
             dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in walk.solves
@@ -585,8 +604,10 @@ def table(report: dict) -> str:
     lines = [
         f"steepest slope with {report['strides']} single-swing strides from rest, any torque history within "
         f"{report['u_max']} N m: **{report['steepest']:g} rad** (from {report['start_slope']:g} rad)",
-        "at {refine}x the steps: largest residual {residual_before:.1e}, solved again to {residual_after:.1e} in "
-        "{iterations} iterations, torques moved by {torque_change:.2g} N m".format(**report["refined"]),
+        "at {refine}x the steps: largest residual {residual_before:.1e}; at {slope:g} rad solved again to "
+        "{residual_after:.1e} in {iterations} iterations, torques moved by {torque_change:.2g} N m".format(
+            **{"slope": report["steepest"], **report["refined"]}
+        ),
         "",
         "| stride | duration (s) | length (m) | peak torque (N m) | knots at the limit | clearance (m) |",
         "|---|---|---|---|---|---|",
@@ -599,13 +620,13 @@ def table(report: dict) -> str:
     if report.get("tails"):
 
         def refined(r):
-            return f"{r['residual_before']:.1e} -> {r['residual_after']:.1e}"
+            return f"{r['residual_before']:.1e} -> {r['residual_after']:.1e} at {r.get('slope', 0):g} rad"
 
         lines += [
             "",
             f"against tail mass, every tail hung from the two-link plan at {report['start_slope']:g} rad:",
             "",
-            "| robot | carried to (kg) | steepest (rad) | at the finer steps: residual -> re-solved |",
+            "| robot | carried to (kg) | steepest (rad) | at the finer steps: residual -> re-solved, at |",
             "|---|---|---|---|",
             f"| two-link | - | {report['steepest']:g} | {refined(report['refined'])} |",
         ]

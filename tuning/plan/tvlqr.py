@@ -174,6 +174,39 @@ def _row(s: jb.Summary, dt: float, law: str) -> dict:
     }
 
 
+# a plan file's entries (save_plan's), how many values each holds (None: any), and whether integer
+_PLAN_FIELDS = {
+    "z": (None, False),
+    "slope": (1, False),
+    "largest_residual": (1, False),
+    "knots": (1, True),
+    "segments": (1, True),
+    "steps": (1, True),
+    "tail": (None, False),
+    "u_max": (None, False),
+}
+
+
+def _plan_fields(plan_path: str, saved: dict) -> dict:
+    """The plan's entries, checked: present, numeric, finite, of the right size; else
+    :class:`jaxbrach.InputError` naming the file and the entry."""
+    for name, (count, integer) in _PLAN_FIELDS.items():
+        if name not in saved:
+            raise jb.InputError(f"{plan_path}: {name}: missing (not a plan written by `python -m tuning bound`)")
+        value = saved[name]
+        kind = "iu" if integer else "iuf"
+        if value.dtype.kind not in kind or (count is not None and value.size != count):
+            what = "an integer" if integer else "a number" if count == 1 else "numbers"
+            raise jb.InputError(f"{plan_path}: {name}: expected {what}, got {value.dtype} of shape {value.shape}")
+        if not np.all(np.isfinite(value)):
+            raise jb.InputError(f"{plan_path}: {name}: holds NaN or infinity; the plan is damaged")
+        if integer and int(value) < 1:
+            raise jb.InputError(f"{plan_path}: {name}={int(value)} must be >= 1")
+    if saved["z"].ndim != 1 or saved["tail"].size not in (0, 4) or saved["u_max"].size < 1:
+        raise jb.InputError(f"{plan_path}: z, tail or u_max has the wrong shape; the plan is damaged")
+    return saved
+
+
 def track(
     path: str,
     plan_path: str,
@@ -199,11 +232,12 @@ def track(
     with open(path, "rb") as fh:
         source = hashlib.sha256(fh.read()).hexdigest()
     try:
-        saved, _ = _checkpoint.load(plan_path, source)
-    except jb.InputError:
+        saved, _ = _checkpoint.load(plan_path, source)  # a missing, junk, truncated or pickled file: InputError
+    except _checkpoint.Mismatch:
         raise jb.InputError(
             f"{plan_path} is not a plan solved from {path} (a bound's refined.npz of that file)"
         ) from None
+    saved = _plan_fields(plan_path, saved)
     if float(saved["largest_residual"]) >= FEASIBLE:
         raise jb.InputError(
             f"{plan_path}: the plan does not climb (largest residual {float(saved['largest_residual']):.3g} "
@@ -212,6 +246,13 @@ def track(
     problem = problem_of(sc, knots=int(saved["knots"]), segments=int(saved["segments"]), steps=int(saved["steps"]))
     if saved["tail"].size and sc.robot.tail is None:  # a tail the bound hung from the file's two-link robot
         problem = with_tail(problem, jb.Link(*(float(v) for v in saved["tail"])), float(saved["u_max"][-1]))
+    _, n, m = body_and_size(problem)
+    size = problem.strides * (problem.knots * m + 1) + (problem.strides * problem.segments - 1) * 2 * n
+    if saved["z"].shape != (size,):
+        raise jb.InputError(
+            f"{plan_path}: z: shape {saved['z'].shape}, expected ({size},) for {problem.strides} strides of "
+            f"{problem.knots} knots and {problem.segments} segments"
+        )
     slope = float(saved["slope"])
     say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
     law = tracker(problem, saved["z"], slope, samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal)

@@ -390,9 +390,12 @@ def _field_record(value):
 def study_controllers(sc: str | Scenario) -> dict:
     """``{kind: (controller, oscillator, feedback)}`` for a study of ``sc`` (see module doc).
 
-    ``sc`` a name: every kind, from the scenario's family where it is not the scenario's own.
-    ``sc`` a :class:`Scenario` object: its own controller's kind only (and ``fl_exact`` beside ``fl``).
+    ``sc`` the name of one of the seed's experiments (:data:`~jaxbrach.SCENARIOS`): every kind, from
+    the scenario's family where it is not the scenario's own. ``sc`` a :class:`Scenario` object or
+    a shipped result's name: its own controller's kind only (and ``fl_exact`` beside ``fl``).
     """
+    if not isinstance(sc, Scenario) and sc not in SCENARIOS:
+        sc = scenario(sc)
     if isinstance(sc, Scenario):
         kind, own = controller_kind(sc.controller), (sc.controller, sc.oscillator, sc.feedback)
         return {kind: own, **({"fl_exact": own} if kind == "fl" else {})}
