@@ -179,8 +179,9 @@ def test_cli_input_errors(capsys):
     assert len(parse_slopes("0.1:0.6:0.05")) == 11
     assert tuning_main(["sweep", "--slopes", "0.1:x:0.1"]) == 2
     assert "tuning: error: --slopes" in capsys.readouterr().err
-    assert tuning_main(["sweep", "--slopes", "0.1", "--controller", "pid"]) == 2
-    assert "controller='pid'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse's own one-line message names the choices
+        tuning_main(["sweep", "--slopes", "0.1", "--controller", "pid"])
+    assert "invalid choice: 'pid' (choose from 'fl', 'smc')" in capsys.readouterr().err
 
 
 def test_continuation_centres_come_from_the_best_result_just_below():

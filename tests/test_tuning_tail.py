@@ -132,7 +132,9 @@ def test_frontier_table_and_figure(tmp_path):
 
 def test_tail_cli_errors(capsys):
     assert tuning_main(["sweep", "--robot", "tail", "--tail-mass", "-1"]) == 2
-    assert "tail robot.tail.mass=-1" in capsys.readouterr().err
+    assert "--tail-mass=-1 must be a positive finite number" in capsys.readouterr().err
+    assert tuning_main(["sweep", "--robot", "tail", "--tail-com", "2"]) == 2
+    assert "tail robot.tail.com=2" in capsys.readouterr().err
     assert tuning_main(["sweep", "--equal-mass"]) == 2
     assert "--equal-mass needs --robot tail" in capsys.readouterr().err
     assert tuning_main(["sweep", "--robot", "tail", "--feedback"]) == 2
@@ -143,8 +145,9 @@ def test_tail_cli_errors(capsys):
     assert "MASSxLENGTH" in capsys.readouterr().err
     assert tuning_main(["frontier", "--tails", "6x0.5"]) == 2
     assert "below the links' 4.731 kg" in capsys.readouterr().err
-    assert tuning_main(["sweep", "--robot", "three-link"]) == 2
-    assert "--robot='three-link' is not one of" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        tuning_main(["sweep", "--robot", "three-link"])
+    assert "invalid choice: 'three-link' (choose from 'two-link', 'tail')" in capsys.readouterr().err
     assert tuning_main(["sweep", "--tail-law", "energy-pumping"]) == 2
     assert "--tail-law=energy-pumping needs --robot tail" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # argparse's own message names the choices

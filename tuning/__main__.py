@@ -1,6 +1,7 @@
-"""``python -m tuning sweep|frontier|bound|track|stride``: gradient-based tuning from the command line.
+"""``python -m tuning sweep|frontier|bound|track|stride|steep|ship``: gradient-based tuning from the command line.
 
-Errors in user input print one line (``tuning: error: ...``) and exit with status 2.
+Every value and the output folder are checked before anything compiles; errors in user input
+print one line (``tuning: error: ...``) and exit with status 2.
 """
 
 from __future__ import annotations
@@ -13,20 +14,30 @@ import sys
 import jaxbrach as jb
 from jaxbrach import InputError
 from jaxbrach.cli import dispatch
-from jaxbrach.core.errors import check_integer
+from jaxbrach.cli.main import HelpFormatter, Parser
+from jaxbrach.core.errors import (
+    MAX_STEPS,
+    check_integer,
+    check_interval,
+    check_memory,
+    check_positive,
+    check_steps,
+    lanes_bytes,
+)
+from jaxbrach.io.atomic import check_output_path
 
 from . import _frontier, _ship, _steep
 from ._frontier import GYRATION, frontier, parse_tails, tail_of
-from ._space import TAIL_LAW_SPACES, tail_robot
+from ._space import CONTROLLERS, TAIL_LAW_SPACES, tail_robot
 from ._steep import steep
-from ._stride import stride_control, stride_table
-from ._sweep import DEFAULT_ROBUST, HOLDOUT_OFFSET, sweep, table
+from ._stride import BUDGET_PER_STRIDE as STRIDE_BUDGET
+from ._stride import check_tuned, stride_control, stride_table
+from ._sweep import BUDGET_PER_STRIDE, DEFAULT_ROBUST, DT, FILE_DT, HOLDOUT_OFFSET, sweep, table
 from .plan.tvlqr import ANGLE, RATE, SAMPLES, TERMINAL, TORQUE
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        self.exit(2, f"tuning: error: {message}\n")
+class _Parser(Parser):
+    name = "tuning"
 
 
 def _float(text: str, name: str) -> float:
@@ -36,23 +47,130 @@ def _float(text: str, name: str) -> float:
         raise InputError(f"{name}={text!r} is not a number") from None
 
 
-def parse_slopes(text: str) -> list[float]:
+SLOPE_LIMIT = 1.5  # rad: slopes are inside (-SLOPE_LIMIT, SLOPE_LIMIT)
+SLOPE_DECIMALS = 6  # slopes are kept to 1e-6 rad
+
+
+def _check_slope(option: str, value: float) -> None:
+    if not -SLOPE_LIMIT < value < SLOPE_LIMIT:
+        raise InputError(f"{option}: slope {value:g} rad must be inside (-{SLOPE_LIMIT:g}, {SLOPE_LIMIT:g})")
+
+
+def parse_slopes(text: str, option: str = "--slopes") -> list[float]:
     """``A:B:STEP`` (inclusive of B, within rounding) or ``A,B,C`` (rad)."""
     if ":" in text:
         parts = text.split(":")
         if len(parts) != 3:
-            raise InputError(f"--slopes={text!r} must be START:STOP:STEP or comma-separated values")
-        a, b, step = (_float(p, "--slopes") for p in parts)
-        if step <= 0 or b < a:
-            raise InputError(f"--slopes={text!r} needs STEP > 0 and STOP >= START")
+            raise InputError(f"{option}={text!r} must be START:STOP:STEP or comma-separated values")
+        a, b, step = (_float(p, option) for p in parts)
+        if not (step > 0 and b >= a):
+            raise InputError(f"{option}={text!r} needs STEP > 0 and STOP >= START")
+        _check_slope(option, a)
+        _check_slope(option, b)
+        if step < 10.0**-SLOPE_DECIMALS:  # finer steps would repeat slopes (and list millions)
+            raise InputError(f"{option}={text!r}: STEP must be >= 1e-{SLOPE_DECIMALS} rad, the slopes' precision")
         n = int(round((b - a) / step)) + 1
         values = [a + i * step for i in range(n) if a + i * step <= b + 1e-9]
     else:
-        values = [_float(p, "--slopes") for p in text.split(",")]
+        values = [_float(p, option) for p in text.split(",")]
     for v in values:
-        if not -1.5 < v < 1.5:
-            raise InputError(f"slope {v:g} rad must be inside (-1.5, 1.5)")
-    return [round(v, 6) for v in values]
+        _check_slope(option, v)
+    return [round(v, SLOPE_DECIMALS) for v in values]
+
+
+# ----------------------------------------------------------------------------- checks before any work
+
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def _check_counts(args, **lowest: int) -> None:
+    """Each option given (``dest=lowest``) an integer from ``lowest`` to ``MAX_STEPS`` (counts
+    index int32 arrays)."""
+    for dest, low in lowest.items():
+        value = getattr(args, dest)
+        if value is not None:
+            check_integer(_flag(dest), value, low, MAX_STEPS + 1)
+
+
+def _check_positive(args, *dests: str) -> None:
+    """Each option given a positive finite number."""
+    for dest in dests:
+        value = getattr(args, dest)
+        if value is not None:
+            check_positive(_flag(dest), value)
+
+
+def _check_seeds(args, *dests: str) -> None:
+    for dest in dests:
+        value = getattr(args, dest)
+        if value is not None:
+            check_integer(_flag(dest), value, 0, 2**32)
+
+
+def _check_horizon(args, per_stride: float, steps: dict[str, float]) -> None:
+    """The horizon, ``--duration`` (where the command has it and it is given) or ``per_stride`` s
+    per stride, in steps of each step size (its name -> s) must fit a rollout."""
+    duration, spelled = getattr(args, "duration", None), None
+    if duration is None:
+        duration = per_stride * args.strides
+        which = "the default --duration" if hasattr(args, "duration") else "the horizon"
+        spelled = f"{which} ({per_stride:g} s x --strides={args.strides} = {duration:g} s)"
+    for dt_name, dt in steps.items():
+        check_steps("--duration", duration, dt, dt_name=dt_name, spelled=spelled)
+
+
+def _check_batch(option: str, lanes: int, strides: int) -> None:
+    """``lanes`` rollouts of ``strides`` strides simulated at once must fit in memory."""
+    check_memory(option, lanes_bytes(lanes, strides), f"{lanes:,} rollouts of {strides:,} strides at once")
+
+
+def _check_out(args) -> None:
+    check_output_path("--out", args.out, folder=True)
+
+
+def _check_walk(args) -> None:
+    """The law-free walk's settings, for ``steep``, whose walk starts after hours of climb search
+    (``bound`` checks them itself first thing)."""
+    _check_counts(args, iters=1, refine=1, descend=0, refine_iters=1)
+    _check_positive(args, "step", "min_step")
+
+
+def _check_plan(args, strides: int, tail: bool) -> None:
+    """The law-free walk's sizes (``bound``, ``steep``): ``--steps`` a multiple of
+    ``--segments``, the re-solve's steps in a rollout, and the Levenberg-Marquardt system (about
+    three square matrices of the plan's unknowns) with a stride's forward-mode path in memory."""
+    _check_counts(args, knots=2, segments=1, steps=1)
+    check_interval(
+        "--stop",
+        args.stop,
+        -SLOPE_LIMIT,
+        SLOPE_LIMIT,
+        text=f"inside (-{SLOPE_LIMIT:g}, {SLOPE_LIMIT:g}] rad",
+        closed_high=True,
+    )
+    if args.steps % args.segments:
+        raise InputError(f"--steps={args.steps} must be a multiple of --segments={args.segments}")
+    fine = args.steps * args.refine
+    if fine > MAX_STEPS:
+        raise InputError(f"--steps x --refine = {fine:,} steps per stride; a rollout holds at most {MAX_STEPS:,}")
+    coordinates, motors = (3, 2) if tail else (2, 1)
+    unknowns = strides * (args.knots * motors + 1) + (strides * args.segments - 1) * 2 * coordinates
+    columns = args.knots * motors + 1 + 2 * args.segments * 2 * coordinates  # a stride's block
+    nbytes = 8 * (3 * unknowns**2 + fine * 2 * coordinates * columns)
+    check_memory(
+        "--knots/--segments/--steps/--refine",
+        nbytes,
+        f"a plan of {unknowns:,} unknowns re-solved at {fine:,} steps per stride",
+    )
+
+
+def _check_tracking(option: str, samples: int, steps: int) -> None:
+    """Tracking samples: ``samples - 1`` divides the plan's ``steps`` per stride."""
+    check_integer(option, samples, 2, MAX_STEPS + 1)
+    if steps % (samples - 1):
+        raise InputError(f"{option}={samples}: samples - 1 must divide the re-solved plan's {steps:,} steps per stride")
 
 
 SWEEP_EXAMPLES = """examples:
@@ -80,9 +198,11 @@ TRACK_EXAMPLES = """examples:
   python -m tuning track out/climb.json out/bound-tails/tail-1x0.5/refined.npz --out out/track-tail
   python -m tuning track out/climb.json out/bound/refined.npz --samples 61 --json"""
 OUTPUT_RULE = (
-    "\n\n--out: a missing folder is created; a path under a file or a folder that cannot be written is\n"
-    "refused before anything runs. An interrupted run resumes from the checkpoints in --out."
+    "\n\n--out: a missing folder is created; a path under a file or a folder that cannot be written is "
+    "refused before anything runs."
 )
+RESUMABLE = frozenset({"sweep", "frontier", "bound", "steep"})  # the commands that keep checkpoints in --out
+RESUME = "rerun the same command to resume from the checkpoints in --out"
 
 
 def _outputs(p, folder: str, quiet: str, what: str):
@@ -98,7 +218,7 @@ def _outputs(p, folder: str, quiet: str, what: str):
 # the options sweep and stride share, described per command: (default, help)
 _SHARED = {
     "sweep": {
-        "dt": (4e-3, "s, RK4 step of the tuning rollouts (default %(default)s)"),
+        "dt": (DT, "s, RK4 step of the tuning rollouts (default %(default)s)"),
         "duration": (
             None,
             "s, time budget for the strides (default: 2 s per stride; 1.5 s per stride with --search global)",
@@ -132,6 +252,7 @@ def _common(p, command: str):
     p.add_argument(
         "--controller",
         default="fl",
+        choices=tuple(CONTROLLERS),
         help="fl (feedback linearization) or smc (sliding mode); default %(default)s",
     )
     p.add_argument("--umax", type=float, default=5.0, help="N m, elbow torque limit (default %(default)s)")
@@ -151,7 +272,7 @@ def _common(p, command: str):
     p.add_argument("--max-swings", type=int, default=default, help=text)
 
 
-def _bound_options(p, stop: float = 1.5, descend: int = 0):
+def _bound_options(p, stop: float = 1.5, descend: int = 0, refine_iters: int | None = None):
     """The law-free walk's options (``bound`` and ``steep``)."""
     p.add_argument(
         "--step", type=float, default=0.025, help="rad, first slope step (halved on a miss; default %(default)s)"
@@ -180,8 +301,9 @@ def _bound_options(p, stop: float = 1.5, descend: int = 0):
     p.add_argument(
         "--refine-iters",
         type=int,
-        default=None,
-        help="Levenberg-Marquardt iterations per re-solve at the finer step (default: --iters)",
+        default=refine_iters,
+        help="Levenberg-Marquardt iterations per re-solve at the finer step (default: "
+        + ("--iters)" if refine_iters is None else "%(default)s)"),
     )
 
 
@@ -201,13 +323,12 @@ def _bound_settings(args) -> dict:
 
 
 def _sub(sub, name: str, help: str, description: str, epilog: str):
-    return sub.add_parser(
-        name,
-        help=help,
-        description=description,
-        epilog=epilog + OUTPUT_RULE,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    resumes = (
+        " An interrupted run, or one whose final write failed, resumes from the checkpoints in --out."
+        if name in RESUMABLE
+        else ""
     )
+    return sub.add_parser(name, help=help, description=description, epilog=epilog + OUTPUT_RULE + resumes)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -218,7 +339,6 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="examples:\n  python -m tuning sweep --slopes 0.1,0.2 --robust none\n"
         "  python -m tuning stride --slope 0.1 --target 0.5\n\n"
         "`python -m tuning COMMAND --help` explains each command; docs/cli.md has the reference.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = _sub(
@@ -235,6 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--search",
         default="curriculum",
+        choices=tuple(BUDGET_PER_STRIDE),
         help="curriculum (per-stride schedule, stride by stride) or global (all at once); default %(default)s",
     )
     p.add_argument(
@@ -297,19 +418,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--file-dt",
         type=float,
-        default=1e-3,
-        help="s, step written into the parameter files and used for selection and held-out evaluation (default 0.001)",
+        default=FILE_DT,
+        help="s, step written into the parameter files and used for selection and held-out evaluation "
+        "(default %(default)s)",
     )
     p.add_argument("--devices", type=int, default=None, help="devices for the held-out Monte Carlo (default: all)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument(
         "--init",
         metavar="SWEEP.json",
-        help="global search: continue from a previous sweep, exploring around its results",
+        help="global search: continue from a previous sweep, exploring around its results (default: none, "
+        "from the seed's parameters)",
     )
     p.add_argument(
         "--robot",
         default="two-link",
+        choices=("two-link", "tail"),
         help="two-link (the seed's robot, default) or tail (with a tail "
         "at the elbow and its own motor, limited to --umax too; its law is tuned with the rest)",
     )
@@ -489,10 +613,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=SAMPLES,
         help="tracking: reference and gain samples per stride (default %(default)s)",
     )
-    _bound_options(p, stop=1.0, descend=8)
+    _bound_options(p, stop=1.0, descend=8, refine_iters=200)  # re-solves that hold take 9-89 iterations
     _outputs(p, "steep", "no progress lines", "steep.json and each stage's folder: climb/, bound/, track/")
     p.set_defaults(func=_steep_command)
     _ship.add_parser(sub)
+    ship = sub.choices["ship"]
+    ship.formatter_class = HelpFormatter  # prose wrapped to the terminal, as every command's
+    for action in ship._actions:  # a required argument has no default to show
+        if action.required:
+            action.help += " (required)"
+    ship.set_defaults(func=_ship_command)
     return parser
 
 
@@ -501,10 +631,8 @@ def _print(report: dict, text: str, as_json: bool) -> None:
 
 
 def _swings(value: int | None, default: int) -> int | None:
-    """``--max-swings``: ``None`` (no limit) for 0, the command's default when not given."""
+    """``--max-swings`` (checked >= 0): ``None`` (no limit) for 0, the command's default when not given."""
     value = default if value is None else value
-    if value < 0:
-        raise InputError(f"--max-swings={value} must be an integer >= 0 (0: no limit)")
     return value or None
 
 
@@ -519,7 +647,36 @@ def _devices(count: int | None):
     return jax.local_devices()[:count]
 
 
+HOLDOUT_CHUNK = 8192  # rollouts per device call of the held-out Monte Carlo (jaxbrach.run_study's default)
+
+
+def _check_sweep(args, slopes: list[float]) -> None:
+    _check_counts(
+        args,
+        strides=1,
+        stages=1,
+        beam=1,
+        fan=1,
+        samples=0,
+        generations=0,
+        population=1,
+        restarts=1,
+        iterations=1,
+        max_swings=0,
+    )
+    check_integer("--holdout", args.holdout, 0, MAX_STEPS - HOLDOUT_CHUNK)
+    _check_seeds(args, "seed", "holdout_seed")
+    _check_positive(args, "umax", "dt", "duration", "lr", "file_dt")
+    check_interval("--cvar", args.cvar, 0.0, 1.0, text="in (0, 1] (1: the mean over the batch)", closed_high=True)
+    _check_horizon(args, BUDGET_PER_STRIDE[args.search], {"--dt": args.dt, "--file-dt": args.file_dt})
+    widest = max(args.beam * args.fan, max(args.population, args.beam, args.restarts) * max(args.samples, 1))
+    _check_batch("--beam/--fan/--samples/--population/--restarts", len(slopes) * widest, args.strides)
+    _check_out(args)
+
+
 def _sweep(args) -> int:
+    slopes = parse_slopes(args.slopes)
+    _check_sweep(args, slopes)
     init = None
     if args.init is not None:
         try:
@@ -530,7 +687,7 @@ def _sweep(args) -> int:
     robust = jb.parse_axes(args.robust)  # checked before anything compiles
     tail = _tail(args)
     report = sweep(
-        parse_slopes(args.slopes),
+        slopes,
         controller=args.controller,
         u_max=args.umax,
         strides=args.strides,
@@ -551,7 +708,7 @@ def _sweep(args) -> int:
         holdout_seed=args.holdout_seed,
         file_dt=args.file_dt,
         seed=args.seed,
-        out=args.out or os.path.join("out", "tuning"),
+        out=args.out,
         init=init,
         max_swings=_swings(args.max_swings, 1),
         search=args.search,
@@ -569,14 +726,13 @@ def _sweep(args) -> int:
 
 def _tail(args):
     """``(mass, inertia, length, com)`` of ``--robot tail`` (validated), or ``None``."""
-    if args.robot not in ("two-link", "tail"):
-        raise InputError(f"--robot={args.robot!r} is not one of: two-link, tail")
     if args.robot == "two-link":
         if args.equal_mass:
             raise InputError("--equal-mass needs --robot tail")
         if args.tail_law != "phase-locked":
             raise InputError(f"--tail-law={args.tail_law} needs --robot tail")
         return None
+    _check_positive(args, "tail_mass", "tail_length")
     mass, inertia, length, com = tail_of(args.tail_mass, args.tail_length)
     tail = (
         mass,
@@ -588,15 +744,34 @@ def _tail(args):
     return tail
 
 
+def _check_climb_search(args, slopes: int) -> None:
+    """The nominal curriculum of ``frontier`` and ``steep``: its counts, seed and sizes (at the
+    sweep's default steps and time budget)."""
+    _check_counts(args, strides=1, beam=1, fan=1)
+    _check_seeds(args, "seed")
+    _check_horizon(args, BUDGET_PER_STRIDE["curriculum"], {"the tuning rollouts' dt": DT, "the files' dt": FILE_DT})
+    _check_batch("--beam/--fan", slopes * args.beam * args.fan, args.strides)
+
+
 def _frontier_command(args) -> int:
+    slopes = parse_slopes(args.slopes)
+    _check_climb_search(args, len(slopes))
+    _check_positive(args, "umax")
+    _check_out(args)
     tails = parse_tails(args.tails)
-    equal = tails if args.equal_mass is None else [] if args.equal_mass == "none" else parse_tails(args.equal_mass)
-    free = [] if args.frictionless == "none" else parse_tails(args.frictionless)
+    equal = (
+        tails
+        if args.equal_mass is None
+        else []
+        if args.equal_mass == "none"
+        else parse_tails(args.equal_mass, "--equal-mass")
+    )
+    free = [] if args.frictionless == "none" else parse_tails(args.frictionless, "--frictionless")
     for robot in [(t, False) for t in tails + free] + [(t, True) for t in equal]:  # checked before anything compiles
         (mass, length), taken = robot
         jb.validate_robot(tail_robot(tail_of(mass, length), taken), f"tail {mass:g}x{length:g}")
     report = frontier(
-        parse_slopes(args.slopes),
+        slopes,
         tails,
         equal_mass=equal,
         frictionless=free,
@@ -616,6 +791,10 @@ def _frontier_command(args) -> int:
 
 def _bound_command(args) -> int:
     tails = [] if args.tails == "none" else parse_tails(args.tails)
+    sc = jb.load_params(args.params)  # a missing, junk or NaN-holding file: refused naming the field
+    _check_plan(args, sc.config.target_strides, sc.robot.tail is not None or bool(tails))
+    _check_positive(args, "tail_umax")
+    _check_out(args)
     import jax  # noqa: PLC0415 (after argument checks)
 
     jax.config.update("jax_enable_x64", True)
@@ -634,6 +813,9 @@ def _bound_command(args) -> int:
 
 
 def _track_command(args) -> int:
+    _check_counts(args, samples=2)
+    _check_positive(args, "angle", "rate", "torque", "terminal")
+    _check_out(args)
     import jax  # noqa: PLC0415 (after argument checks)
 
     jax.config.update("jax_enable_x64", True)
@@ -655,7 +837,13 @@ def _track_command(args) -> int:
 
 
 def _stride(args) -> int:
-    slope = parse_slopes(repr(args.slope))[0]
+    slope = parse_slopes(repr(args.slope), "--slope")[0]
+    _check_counts(args, strides=1, restarts=1, iterations=1, max_swings=0)
+    _check_positive(args, "target", "tol", "umax", "dt", "duration")
+    _check_horizon(args, STRIDE_BUDGET, {"--dt": args.dt})
+    tuned = check_tuned(tuple(name.strip() for name in args.tune.split(",")), "--tune")
+    _check_batch("--restarts/--strides", args.restarts * len(tuned), args.strides)  # one tangent per tuned name
+    _check_out(args)
     report = stride_control(
         slope,
         args.target,
@@ -667,7 +855,7 @@ def _stride(args) -> int:
         dt=args.dt,
         restarts=args.restarts,
         iterations=args.iterations,
-        tuned=tuple(args.tune.split(",")),
+        tuned=tuned,
         out=args.out,
         max_swings=_swings(args.max_swings, 0),
         progress=not args.quiet,
@@ -677,13 +865,18 @@ def _stride(args) -> int:
 
 
 def _steep_command(args) -> int:
+    slope = parse_slopes(repr(args.slope), "--slope")[0]
     tails = [] if args.tails == "none" else parse_tails(args.tails)
-    check_integer("--seed", args.seed, 0, 2**32)
+    _check_climb_search(args, 1)
+    _check_walk(args)  # the bound and the tracking run after hours of climb search
+    _check_plan(args, args.strides, bool(tails))
+    _check_tracking("--samples", args.samples, args.steps * args.refine)
+    _check_out(args)
     import jax  # noqa: PLC0415 (after argument checks)
 
     jax.config.update("jax_enable_x64", True)
     report = steep(
-        parse_slopes(repr(args.slope))[0],
+        slope,
         tails,
         strides=args.strides,
         beam=args.beam,
@@ -698,11 +891,19 @@ def _steep_command(args) -> int:
     return 0
 
 
+def _ship_command(args) -> int:
+    check_output_path("--into", args.into, folder=True)  # the output rule of every command
+    return _ship._ship_command(args)
+
+
 def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    resumable = args.command in RESUMABLE
     return dispatch(
         "tuning",
-        build_parser().parse_args(argv),
-        interrupted="interrupted (rerun the same command to resume from the checkpoint)",
+        args,
+        interrupted=f"interrupted ({RESUME})" if resumable else "interrupted",
+        unwritten=f"the work so far is kept: {RESUME}" if resumable else "",
     )
 
 

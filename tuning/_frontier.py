@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 
@@ -28,17 +29,17 @@ from ._sweep import sweep
 GYRATION = 0.05  # m, a tail's radius of gyration about its centre of mass (a compact tip mass)
 
 
-def parse_tails(text: str) -> list[tuple[float, float]]:
-    """``"0.3x0.5,0.6x0.5"`` -> ``[(0.3, 0.5), (0.6, 0.5)]`` (kg, m), each positive."""
+def parse_tails(text: str, option: str = "--tails") -> list[tuple[float, float]]:
+    """``"0.3x0.5,0.6x0.5"`` -> ``[(0.3, 0.5), (0.6, 0.5)]`` (kg, m), each positive and finite."""
     out = []
     for item in text.split(","):
         parts = item.strip().split("x")
         try:
             mass, length = (float(p) for p in parts)
         except ValueError:
-            raise InputError(f"--tails item {item!r} must be MASSxLENGTH (kg x m), e.g. 0.6x0.5") from None
-        if not (mass > 0 and length > 0):
-            raise InputError(f"--tails item {item!r}: mass and length must be > 0")
+            raise InputError(f"{option} item {item!r} must be MASSxLENGTH (kg x m), e.g. 0.6x0.5") from None
+        if not (0 < mass < math.inf and 0 < length < math.inf):
+            raise InputError(f"{option} item {item!r}: mass and length must be positive finite numbers")
         out.append((mass, length))
     return out
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -32,6 +31,15 @@ from ._space import seed_values, space
 _COMPILED: dict = {}
 MAX_STEP = 0.5  # largest Newton step in z
 RANGES = {"alpha0": (-2.4, -1.2), "nu0": (-2.0, 6.0), "omega": (2.5, 5.0)}  # rad, rad/s, rad/s: start spread
+BUDGET_PER_STRIDE = 2.0  # s, the default time budget per stride
+
+
+def check_tuned(tuned: tuple[str, ...], option: str = "tuned") -> tuple[str, ...]:
+    """``tuned``, if every name can be set per stride (one of :data:`RANGES`); else :class:`InputError`."""
+    for name in tuned:
+        if name not in RANGES:
+            raise jb.InputError(f"{option}: cannot set {name!r} per stride; choose from: {', '.join(RANGES)}")
+    return tuned
 
 
 def _length_fn(task: Task):
@@ -67,7 +75,7 @@ def stride_control(
     restarts=12,
     iterations=8,
     tuned=("alpha0", "nu0", "omega"),
-    out=None,
+    out="out/stride",
     max_swings=None,
     progress=True,
 ) -> dict:
@@ -76,14 +84,12 @@ def stride_control(
     ``restarts`` Gauss-Newton candidates per stride start spread over :data:`RANGES` (a
     stratified design over the names in ``tuned``) and take ``iterations`` steps each. Returns the JSON-ready report: the replayed result
     (``stride_lengths``, ``max_error`` m, ``within_tol``), the schedule and its ``replay``
-    command (``jaxbrach run --params``; the file is written in ``OUT/params``, or a temporary
-    folder without ``out``), the rollouts used and the wall time. ``max_swings``: forward swings allowed per
+    command (``jaxbrach run --params``; the file is written in ``out/params``), the rollouts used
+    and the wall time; the report is also written to ``out/stride.json``. ``max_swings``: forward swings allowed per
     stride (``None``: any number; 1: single-swing strides).
     """
-    duration = float(2.0 * strides if duration is None else duration)
-    for name in tuned:
-        if name not in RANGES:
-            raise jb.InputError(f"cannot set {name!r} per stride; choose from: {', '.join(RANGES)}")
+    duration = float(BUDGET_PER_STRIDE * strides if duration is None else duration)
+    check_tuned(tuned)
     sp = space(controller, stages=strides, tuned=tuned)
     task = Task(
         space=sp,
@@ -131,7 +137,7 @@ def stride_control(
         z[:, k:] = best_zk[pick][:, None]
     z = z.reshape(-1)
     wall = bar.close()
-    folder = os.path.join(tempfile.mkdtemp(prefix="jaxbrach-stride-") if out is None else out, "params")
+    folder = os.path.join(out, "params")
     os.makedirs(folder, exist_ok=True)
     rec = record(
         task,
@@ -158,8 +164,7 @@ def stride_control(
             "wall_s": wall,
         }
     )
-    if out is not None:
-        jb.write_text(os.path.join(out, "stride.json"), json.dumps(rec, indent=1) + "\n")
+    jb.write_text(os.path.join(out, "stride.json"), json.dumps(rec, indent=1) + "\n")
     return rec
 
 

@@ -28,7 +28,6 @@ import json
 import os
 import shlex
 import sys
-import tempfile
 import time
 
 import jax
@@ -48,6 +47,9 @@ from ._space import open_loop, space, with_feedback
 REACH = 0.1  # rad, how far down the slope a continuation looks for a starting point
 DEFAULT_ROBUST = "mass=0.05,inertia=0.05,com=0.05,q0=0.016"  # +-5 % of each link's values, +-0.05 rad start
 HOLDOUT_OFFSET = 1_000_003  # the held-out seed's distance from the tuner's (which uses seed and seed + 1)
+BUDGET_PER_STRIDE = {"curriculum": 2.0, "global": 1.5}  # s, the default time budget per stride of each search
+DT = 4e-3  # s, the default RK4 step of the tuning rollouts
+FILE_DT = 1e-3  # s, the default step of the parameter files (the simulator's own)
 FIELDS = (
     "slope",
     "strides",
@@ -106,7 +108,7 @@ def sweep(
     u_max=5.0,
     strides=5,
     duration=None,
-    dt=4e-3,
+    dt=DT,
     stages=None,
     restarts=4,
     iterations=25,
@@ -121,9 +123,9 @@ def sweep(
     compare=True,
     holdout=1000,
     holdout_seed=None,
-    file_dt=1e-3,
+    file_dt=FILE_DT,
     seed=0,
-    out=None,
+    out="out/tuning",
     init=None,
     max_swings=1,
     search="curriculum",
@@ -139,8 +141,8 @@ def sweep(
 ) -> dict:
     """Tune ``controller`` on every slope (rad) of ``slopes``; returns the JSON-ready report.
 
-    ``duration`` (s) is the time budget for the ``strides`` strides (default ``1.5 s`` per
-    stride, 2 s with the curriculum); ``max_swings`` forward swings are allowed per stride (1: single-swing strides,
+    ``duration`` (s) is the time budget for the ``strides`` strides (default
+    :data:`BUDGET_PER_STRIDE`: 1.5 s per stride, 2 s with the curriculum); ``max_swings`` forward swings are allowed per stride (1: single-swing strides,
     ``None``: any number). ``search`` is ``"curriculum"`` (a per-stride schedule tuned stride by
     stride: :mod:`._curriculum`, with ``beam`` members x ``fan`` draws per level and Adam from
     ``restarts`` of them for ``iterations``) or ``"global"`` (all parameters at once, with
@@ -161,7 +163,7 @@ def sweep(
     through ``jaxbrach run --params``, and (``holdout`` > 0) run through the Monte-Carlo runner
     on ``holdout`` fresh draws of the same protocol (seed ``holdout_seed``, default
     ``seed + HOLDOUT_OFFSET``: never used by the tuner), as are the seed's parameters at 0.1 rad.
-    The optimiser state is checkpointed in ``out`` (default: a new temporary folder) and an
+    The optimiser state is checkpointed in ``out`` (default ``out/tuning``) and an
     interrupted sweep resumes; results are written as ``sweep.json``, ``.csv``, ``.md``, ``.png``.
 
     ``tail`` ``(mass, inertia, length, com)`` (kg, kg m^2, m, m from its pivot): tune the robot
@@ -182,7 +184,7 @@ def sweep(
     if int(holdout) != holdout or holdout < 0:
         raise InputError(f"holdout={holdout} must be an integer >= 0 (0: no held-out evaluation)")
     slopes = np.asarray(slopes, np.float32)
-    duration = float((2.0 * strides if search == "curriculum" else 1.5 * strides) if duration is None else duration)
+    duration = float(BUDGET_PER_STRIDE[search] * strides if duration is None else duration)
     stages = strides if search == "curriculum" else (2 if stages is None else stages)
     protocol = robust or jb.parse_axes(DEFAULT_ROBUST)  # what the held-out evaluation perturbs
     holdout_seed = seed + HOLDOUT_OFFSET if holdout_seed is None else int(holdout_seed)
@@ -211,7 +213,6 @@ def sweep(
         jb.Study(scenario=probe.scenario(float(slope)), n=1, design="random", axes=protocol).validate()
     settings = Settings(iterations=iterations, lr=lr)
     sizes = Polish(generations=generations, population=population).validate()
-    out = tempfile.mkdtemp(prefix="jaxbrach-sweep-") if out is None else out
     os.makedirs(os.path.join(out, "params"), exist_ok=True)
     arms = _arms(robust, feedback and search == "curriculum", compare and search == "curriculum")
     if tail is not None:

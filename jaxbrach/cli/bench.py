@@ -29,7 +29,6 @@ def add_parser(subparsers) -> None:
         "  jaxbrach bench --plot out/throughput.png\n\n"
         "Needs the bench extra: pip install 'jaxbrach[bench]'. --plot: a missing folder is created; a path\n"
         "under a file or in a folder that cannot be written is refused before the benchmark runs.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--json", action="store_true", help="print the report as one JSON object (default: a table)")
     p.add_argument(

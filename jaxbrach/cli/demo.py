@@ -13,7 +13,6 @@ Each sweep over omega is one ``vmap``-ed, compiled call.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import io
@@ -189,7 +188,6 @@ def add_parser(subparsers) -> None:
         epilog="examples:\n  jaxbrach demo\n  jaxbrach demo --out out/demo --no-sensitivity\n\n"
         "--out: a missing folder is created; a path under a file or a folder that cannot be written\n"
         "is refused before anything runs.",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", default="out", help="output folder, created if missing (default: %(default)s)")
     p.add_argument(

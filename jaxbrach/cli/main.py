@@ -9,6 +9,7 @@ import argparse
 import importlib
 import os
 import sys
+import textwrap
 
 from ..core.errors import InputError
 
@@ -26,20 +27,40 @@ EPILOG = """examples:
 `jaxbrach COMMAND --help` explains each command; docs/cli.md has the reference."""
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, no usage dump
-        self.exit(2, f"jaxbrach: error: {message}\n")
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Help text as a terminal shows it: prose paragraphs wrapped to its width; a paragraph with
+    indented lines or a heading line (``examples:``) kept as written."""
+
+    def _fill_text(self, text, width, indent):
+        paragraphs = []
+        for paragraph in text.split("\n\n"):
+            lines = paragraph.splitlines()
+            if lines and (lines[0].endswith(":") or any(line.startswith(" ") for line in lines)):
+                paragraphs.append("\n".join(indent + line for line in lines))
+            else:
+                paragraphs.append(
+                    textwrap.fill(" ".join(lines), width, initial_indent=indent, subsequent_indent=indent)
+                )
+        return "\n\n".join(paragraphs)
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, ``NAME: error: ...`` with exit status 2 (no
+    usage dump), and whose help is laid out by :class:`HelpFormatter`."""
+
+    name = "jaxbrach"
+
+    def __init__(self, *args, formatter_class=HelpFormatter, **kwargs):
+        super().__init__(*args, formatter_class=formatter_class, **kwargs)
+
+    def error(self, message):
+        self.exit(2, f"{self.name}: error: {message}\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="jaxbrach",
-        description=DESCRIPTION,
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    parser = Parser(prog="jaxbrach", description=DESCRIPTION, epilog=EPILOG)
     parser.set_defaults(argv=None)  # main() records the command line here
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     for name in _SUBCOMMANDS:
         importlib.import_module(name).add_parser(sub)
     for name in _OPTIONAL:
@@ -53,9 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def dispatch(prog: str, args: argparse.Namespace, interrupted: str = "interrupted") -> int:
+def dispatch(prog: str, args: argparse.Namespace, interrupted: str = "interrupted", unwritten: str = "") -> int:
     """Run ``args.func(args)``: bad input is one line and exit 2, a failed read or write one line
-    and exit 1, Ctrl-C exit 130, no traceback."""
+    (followed by ``unwritten``, e.g. where the work is kept) and exit 1, Ctrl-C exit 130, no traceback."""
     try:
         return int(args.func(args) or 0)
     except InputError as err:
@@ -69,7 +90,8 @@ def dispatch(prog: str, args: argparse.Namespace, interrupted: str = "interrupte
         return 141
     except OSError as err:  # a write that failed mid-run (disk full, permissions changed): one line
         where = f"{err.filename}: " if err.filename else ""
-        print(f"{prog}: error: {where}{err.strerror or err}", file=sys.stderr)
+        kept = f"; {unwritten}" if unwritten else ""
+        print(f"{prog}: error: {where}{err.strerror or err}{kept}", file=sys.stderr)
         return 1
 
 

@@ -17,12 +17,19 @@ without a perturbation runs one rollout per controller (:func:`~jaxbrach.run_stu
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
 
-from ..core.errors import MAX_STEPS, InputError, check_integer, check_memory, check_positive, check_steps
+from ..core.errors import (
+    MAX_STEPS,
+    InputError,
+    check_integer,
+    check_memory,
+    check_positive,
+    check_steps,
+    lanes_bytes,
+)
 from ..io.atomic import atomic_output, check_output_path, write_fallback
 from ..io.params_file import load_params
 from ..plot.studies import study_plots
@@ -43,7 +50,6 @@ Output files: a missing folder is created; a path under a file or in a folder th
 written is refused before the study runs. If the final write fails anyway, the result is saved
 to a file in the current folder (or the system's temporary folder) that the message names."""
 RECORD_BYTES, RECORD_STRIDE_BYTES = 256, 16  # about: bytes of a rollout's record in a chunk, and per stride
-LANE_BYTES, LANE_STRIDE_BYTES = 4096, 1024  # about: bytes of a simulated lane's state, and per stride slot
 
 
 def check_output_options(args) -> None:
@@ -61,13 +67,13 @@ def check_study_size(study: Study, *, option: str, chunk: int = 1, lanes: int = 
     if config.target_strides > steps:
         raise InputError(f"--strides={config.target_strides} is more grasps than the horizon's {steps} steps can make")
     if study.total > MAX_STEPS - chunk:
+        with_chunk = f" (with --chunk {chunk})" if chunk > 1 else ""  # robustness has no --chunk
         raise InputError(
-            f"{option}: {study.total:,} rollouts per controller; a study holds at most "
-            f"{MAX_STEPS - chunk:,} (with --chunk {chunk})"
+            f"{option}: {study.total:,} rollouts per controller; a study holds at most {MAX_STEPS - chunk:,}{with_chunk}"
         )
     strides = config.target_strides
     records = min(chunk, study.total) * (RECORD_BYTES + RECORD_STRIDE_BYTES * strides)
-    state = min(lanes, study.total) * (LANE_BYTES + LANE_STRIDE_BYTES * strides)
+    state = lanes_bytes(min(lanes, study.total), strides)
     check_memory(
         "--chunk/--lanes", records + state, f"a chunk of {min(chunk, study.total):,} rollouts of {strides} strides"
     )
@@ -296,7 +302,6 @@ def add_parser(subparsers) -> None:
         help="Monte-Carlo robustness study (success rates, CIs, plots)",
         description=DESCRIPTION,
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenario", help=f"scenario name, see `jaxbrach list` (default {DEFAULT_SCENARIO})")
     p.add_argument(

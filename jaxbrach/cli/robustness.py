@@ -10,7 +10,6 @@ Criteria and scoring: :mod:`jaxbrach.studies.robustness` and docs/robustness.md.
 
 from __future__ import annotations
 
-import argparse
 import os
 
 from ..core.errors import InputError, check_integer
@@ -95,7 +94,6 @@ def add_parser(subparsers) -> None:
         help="robustness scorecard (double_pendulum robustness_v2 protocol)",
         description=DESCRIPTION,
         epilog=EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenario", help=f"scenario name, see `jaxbrach list` (default {DEFAULT_SCENARIO})")
     p.add_argument(

@@ -74,7 +74,7 @@ RUN_EXAMPLES = """examples:
 
 def add_source(p, verb: str) -> None:
     """The scenario source of ``run`` and ``grad``: a positional NAME or ``--params FILE`` (one of them)."""
-    p.add_argument("name", nargs="?", help="scenario name (see `jaxbrach list`); or give --params")
+    p.add_argument("name", nargs="?", help="scenario name (see `jaxbrach list`); required unless --params is given")
     p.add_argument(
         "--params",
         metavar="FILE.json",
@@ -100,7 +100,6 @@ def add_parser(subparsers) -> None:
         description="List the scenarios that `jaxbrach run NAME` takes, one line each, with the result "
         "their source reports.",
         epilog="examples:\n  jaxbrach list\n  jaxbrach list | grep climb",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.set_defaults(func=_list)
 
@@ -112,7 +111,6 @@ def add_parser(subparsers) -> None:
         "(q0, schedules) may be written --q0=-0.6,-1.2 or --q0 -0.6,-1.2. Output files: a missing "
         "folder is created; a path under a file or in a folder that cannot be written is refused.",
         epilog=RUN_EXAMPLES,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     # let "-0.6,-1.2" be a value rather than an unknown option
     p._negative_number_matcher = re.compile(r"^-\.?\d")

@@ -7,7 +7,6 @@ JSON object whose rows are the strides made and whose columns follow ``--wrt``.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import re
@@ -36,7 +35,6 @@ def add_parser(subparsers) -> None:
         epilog="examples:\n  jaxbrach grad climb-fl --wrt lam1,omega\n"
         "  jaxbrach grad climb-fl --wrt lam1,lam2,alpha0,nu0,omega --x64 --json\n"
         "  jaxbrach grad --params out/climb.json --wrt nu0 --mode reverse",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p._negative_number_matcher = re.compile(r"^-\.?\d")  # "-0.6,-1.2" is a value, as for run
     _cli_run.add_source(p, "differentiate")

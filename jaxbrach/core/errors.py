@@ -73,13 +73,15 @@ def check_integer(name, value, low, high=None):
 MAX_STEPS = 2**31 - 1  # a rollout counts its steps (and a study its rollouts) in int32
 
 
-def check_steps(name: str, duration: float, dt: float, *, dt_name: str = "dt") -> int:
+def check_steps(name: str, duration: float, dt: float, *, dt_name: str = "dt", spelled: str | None = None) -> int:
     """The step count ``round(duration / dt)`` of a horizon, if a rollout can hold it (at most
-    :data:`MAX_STEPS`); else :class:`InputError` naming ``name`` (the horizon) and ``dt_name``."""
+    :data:`MAX_STEPS`); else :class:`InputError` naming ``name`` (the horizon; ``spelled``: the
+    message's words for it, default ``name=duration s``) and ``dt_name``."""
     steps = round(float(duration) / float(dt))
     if steps > MAX_STEPS:
+        horizon = spelled or f"{name}={float(duration):g} s"
         raise InputError(
-            f"{name}={float(duration):g} s is {steps:.3g} steps of {dt_name}={float(dt):g} s; a rollout "
+            f"{horizon} is {steps:.3g} steps of {dt_name}={float(dt):g} s; a rollout "
             f"holds at most {MAX_STEPS:,} steps: shorten the horizon or take a larger step"
         )
     return int(steps)
@@ -102,3 +104,11 @@ def check_memory(name: str, nbytes: float, what: str) -> None:
             f"{name}: {what} would need about {nbytes / 2**30:,.3g} GiB of memory, more than half of "
             f"this machine's {have / 2**30:,.3g} GiB; choose a smaller size"
         )
+
+
+LANE_BYTES, LANE_STRIDE_BYTES = 4096, 1024  # about: bytes of a simulated rollout's state, and per stride slot
+
+
+def lanes_bytes(lanes: int, strides: int) -> int:
+    """About the memory, in bytes, of ``lanes`` rollouts of ``strides`` strides simulated at once."""
+    return lanes * (LANE_BYTES + LANE_STRIDE_BYTES * strides)
