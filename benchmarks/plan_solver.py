@@ -26,17 +26,17 @@ import jax.numpy as jnp  # noqa: E402
 import optimistix as optx  # noqa: E402
 
 import jaxbrach as jb  # noqa: E402
-from tuning.plan import law_free, problem, solve  # noqa: E402
+from tuning.plan import problem, solve, walk  # noqa: E402 (the solver and its problem: internals, compared)
 
 
 def start(strides: int, steps: int):
     sc = jb.scenario("climb-tail-fl")
     sc = dataclasses.replace(sc, config=dataclasses.replace(sc.config, target_strides=strides))
-    pb = law_free.problem_of(sc, steps=steps)
+    pb = walk.problem_of(sc, steps=steps)
     params = jb.cast(sc.params(), jnp.float64)
     config = dataclasses.replace(sc.config, output="trace", decimate=1, dt=1e-3)
     _, trace = jb.simulate(config, params, jnp.asarray(sc.q0, jnp.float64))
-    return pb, jnp.asarray(law_free.from_trace(pb, trace)), float(sc.world.slope)
+    return pb, jnp.asarray(walk.from_trace(pb, trace)), float(sc.world.slope)
 
 
 def hand(pb, z0, slope, iters):
@@ -44,12 +44,19 @@ def hand(pb, z0, slope, iters):
     return s.worst, s.iterations
 
 
-def library(pb, z0, slope, iters):
-    fn = jax.jit(lambda z, args: problem.residual(z, args, pb))
-    solver = optx.LevenbergMarquardt(rtol=1e-12, atol=1e-12, norm=optx.max_norm)
-    sol = optx.least_squares(fn, solver, z0, args=jnp.asarray(slope), max_steps=iters, throw=False)
-    worst = float(jnp.max(jnp.abs(fn(sol.value, jnp.asarray(slope)))))
-    return worst, int(sol.stats["num_steps"])
+def library(solver):
+    compiled = {}  # one residual function per problem, so that the second run reuses the compiled solve
+
+    def run(pb, z0, slope, iters):
+        fn = compiled.setdefault(id(pb), jax.jit(lambda z, args: problem.residual(z, args, pb)))
+        sol = optx.least_squares(fn, solver, z0, args=jnp.asarray(slope), max_steps=iters, throw=False)
+        worst = float(jnp.max(jnp.abs(fn(sol.value, jnp.asarray(slope)))))
+        return worst, int(sol.stats["num_steps"])
+
+    return run
+
+
+TOL = dict(rtol=1e-12, atol=1e-12, norm=optx.max_norm)  # stop on the residual, as the bound does
 
 
 def main() -> None:
@@ -62,7 +69,13 @@ def main() -> None:
     pb, z0, slope = start(args.strides, args.steps)
     size = int(z0.shape[0])
     rows = []
-    for name, fn in (("hand-written LM", hand), ("optimistix LM", library)):
+    solvers = (
+        ("hand-written LM (Marquardt scaling)", hand),
+        ("optimistix LevenbergMarquardt", library(optx.LevenbergMarquardt(**TOL))),
+        ("optimistix Dogleg", library(optx.Dogleg(**TOL))),
+        ("optimistix GaussNewton", library(optx.GaussNewton(**TOL))),
+    )
+    for name, fn in solvers:
         t0 = time.perf_counter()
         fn(pb, z0, slope, args.iters)
         first = time.perf_counter() - t0

@@ -11,7 +11,7 @@ import pytest
 
 import jaxbrach as jb
 from tuning.__main__ import main as tuning_main
-from tuning.plan import law_free as bd  # the bound's stages (walk, tilt, tails), tested one by one
+from tuning.plan import bound, bound_table, tails, walk  # the walk's steps (tilt) and the hung tail, tested one by one
 from tuning.plan import problem as pb  # the plan's residuals and their Jacobian, tested alone
 
 SLOPE = 0.6
@@ -25,7 +25,7 @@ def tail_climb():
     config = dataclasses.replace(sc.config, output="trace", decimate=1, dt=1e-3)
     summary, trace = jb.simulate(config, params, jnp.asarray(sc.q0, jnp.float64))
     assert int(summary.strides) == 5
-    problem = bd.Problem(robot=params.robot, q0=jnp.asarray(sc.q0, jnp.float64), u_max=jnp.asarray([5.0, 5.0]))
+    problem = pb.Problem(robot=params.robot, q0=jnp.asarray(sc.q0, jnp.float64), u_max=jnp.asarray([5.0, 5.0]))
     return params, trace, problem
 
 
@@ -40,7 +40,7 @@ def test_rules_read_the_member_as_the_world_does(tail_climb):
         idx = np.flatnonzero(np.asarray(trace.stride) == k)
         c = body.chain(params.robot, int(np.asarray(trace.support)[idx[0]]))
         path = jnp.concatenate([trace.q[idx], trace.dq[idx]], axis=1)
-        r = bd.rules(problem, body, c, path, world.slope, k)
+        r = pb.rules(problem, body, c, path, world.slope, k)
         handhold = trace.handhold[idx[0]]
         p = jax.vmap(lambda q: body.points(c, q))(trace.q[idx])
         guard, _ = world.guard(handhold + p.gripper, handhold, k)
@@ -54,7 +54,7 @@ def test_rules_read_the_member_as_the_world_does(tail_climb):
 def test_single_swing_residual():
     """A second forward swing (rate up, down past -SWING_RATE, up) costs; one back-swing then one
     forward swing does not."""
-    problem = bd.Problem(robot=jb.paper_robot(), q0=jnp.zeros(2), u_max=jnp.asarray([5.0]), steps=4)
+    problem = pb.Problem(robot=jb.paper_robot(), q0=jnp.zeros(2), u_max=jnp.asarray([5.0]), steps=4)
 
     def second(rates):
         n = len(rates)
@@ -80,7 +80,7 @@ def one_stride(tmp_path_factory):
     path = str(tmp_path / "one-stride.json")
     jb.save_params(path, dataclasses.replace(sc, config=dataclasses.replace(sc.config, target_strides=1)))
     settings = dict(step=0.05, min_step=0.05, stop=0.65, refine=2, out=str(tmp_path / "bound"), progress=False)
-    return path, settings, bd.bound(path, **settings)
+    return path, settings, bound(path, **settings)
 
 
 @pytest.mark.slow
@@ -92,19 +92,19 @@ def test_bound_solves_the_climb_survives_finer_steps_and_resumes(one_stride):
     path, settings, report = one_stride
     out = settings["out"]
     assert report["start_slope"] == SLOPE and report["strides"] == 1 and report["robot"] == "tail"
-    assert report["solves"][0]["largest_residual"] < bd.FEASIBLE
+    assert report["solves"][0]["largest_residual"] < pb.FEASIBLE
     assert len(report["solves"]) == 2 and report["steepest"] in (SLOPE, 0.65)
     refined = report["refined"]
-    assert refined["residual_after"] < bd.FEASIBLE and refined["torque_change"] < 0.5
+    assert refined["residual_after"] < pb.FEASIBLE and refined["torque_change"] < 0.5
     assert all(max(row["peak_torque"]) <= 5.0 + 1e-6 for row in report["per_stride"])
     assert all(row["stride"] >= 0.1 and row["clearance"] >= pb.MARGIN - 1e-9 for row in report["per_stride"])
     saved = np.load(f"{out}/plan.npz")
     assert saved["a:u"].shape == (1, 40, 2) and float(saved["a:slope"]) == report["steepest"]
-    again = bd.bound(path, **settings)
+    again = bound(path, **settings)
     assert again["solves"] == report["solves"] and again["steepest"] == report["steepest"]
     with open(f"{out}/bound.json") as fh:
         assert json.load(fh) == again
-    text = bd.table(again)
+    text = bound_table(again)
     assert f"**{again['steepest']:g} rad**" in text and "at 2x the steps" in text and text.count("\n| 1 |") == 1
 
 
@@ -114,15 +114,15 @@ def test_bound_refuses_what_it_cannot_read(tmp_path):
     ladder = str(tmp_path / "ladder.json")
     jb.save_params(ladder, dataclasses.replace(sc, world=jb.ladder(0.4)))
     with pytest.raises(jb.InputError, match="member"):
-        bd.bound(ladder, out=str(tmp_path / "a"), progress=False)
+        bound(ladder, out=str(tmp_path / "a"), progress=False)
     free = str(tmp_path / "free.json")
     jb.save_params(free, dataclasses.replace(sc, tail_u_max=float("inf")))
     with pytest.raises(jb.InputError, match="finite motor limits"):
-        bd.bound(free, out=str(tmp_path / "b"), progress=False)
+        bound(free, out=str(tmp_path / "b"), progress=False)
     good = str(tmp_path / "good.json")
     jb.save_params(good, sc)
     with pytest.raises(jb.InputError, match="multiple of"):
-        bd.bound(good, steps=301, out=str(tmp_path / "c"), progress=False)
+        bound(good, steps=301, out=str(tmp_path / "c"), progress=False)
 
 
 @pytest.mark.slow
@@ -130,7 +130,7 @@ def test_block_jacobian_is_the_full_one():
     """The stride-by-stride Jacobian equals forward mode over every entry of the plan (tailed
     robot, three strides, so the first, a middle and the last stride's columns are all read)."""
     tail = jb.Link(mass=0.3, inertia=0.3 * 0.05**2, length=0.5, com=0.5)
-    problem = bd.Problem(
+    problem = pb.Problem(
         robot=jb.cast(jb.paper_robot(tail=tail), jnp.float64),
         q0=jnp.zeros(3),
         u_max=jnp.asarray([5.0, 5.0]),
@@ -145,7 +145,7 @@ def test_block_jacobian_is_the_full_one():
     np.testing.assert_array_equal(r, pb.residual(z, jnp.asarray(SLOPE), problem))
     np.testing.assert_allclose(j, jax.jacfwd(pb.residual)(z, jnp.asarray(SLOPE), problem), rtol=1e-12, atol=1e-12)
     # a tilt turns theta1 of every later stride's starts by the whole angle, the first stride's by its share
-    x = bd.unpack(problem, jnp.asarray(bd.tilt(problem, z, 0.1))).x - bd.unpack(problem, z).x
+    x = pb.unpack(problem, jnp.asarray(walk.tilt(problem, z, 0.1))).x - pb.unpack(problem, z).x
     np.testing.assert_allclose(x[:, 0], [0.05, 0.1, 0.1, 0.1, 0.1], atol=1e-15)
     np.testing.assert_array_equal(x[:, 1:], 0.0)
 
@@ -194,28 +194,28 @@ def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
         out=str(tmp_path / "b"),
         progress=False,
     )
-    report = bd.bound(path, **settings)
+    report = bound(path, **settings)
     (tail,) = report["tails"]
     assert tail["tail"] == dict(mass=0.04, inertia=0.04 * 0.05**2, length=0.5, com=0.5)
-    assert tail["mass_reached"] == 0.04 and tail["growth"][0]["mass"] == pytest.approx(0.04 * bd.HANG_SHARE)
-    solved = [g for g in tail["growth"] if g["largest_residual"] < bd.FEASIBLE]
+    assert tail["mass_reached"] == 0.04 and tail["growth"][0]["mass"] == pytest.approx(0.04 * pb.HANG_SHARE)
+    solved = [g for g in tail["growth"] if g["largest_residual"] < pb.FEASIBLE]
     assert [g["mass"] for g in solved][-1] == 0.04 and all(a["mass"] < b["mass"] for a, b in zip(solved, solved[1:]))
-    assert tail["steepest"] in (slope, slope + 0.05) and tail["refined"]["residual_after"] < bd.FEASIBLE
+    assert tail["steepest"] in (slope, slope + 0.05) and tail["refined"]["residual_after"] < pb.FEASIBLE
     assert all(
         row["clearance"] >= pb.MARGIN - 1e-9 and max(row["peak_torque"]) <= 5.0 + 1e-6 for row in tail["per_stride"]
     )
     # the hung start: the tail vertical below the elbow wherever a segment starts
-    two = bd.problem_of(jb.load_params(path))
-    tailed = bd.with_tail(two, jb.Link(mass=0.01, inertia=1e-5, length=0.5, com=0.5), 5.0)
+    two = walk.problem_of(jb.load_params(path))
+    tailed = tails.with_tail(two, jb.Link(mass=0.01, inertia=1e-5, length=0.5, com=0.5), 5.0)
     saved = np.load(tmp_path / "b" / "plan.npz")
-    x = bd.unpack(tailed, jnp.asarray(bd.hang_tail(two, saved["a:z"], tailed))).x
+    x = pb.unpack(tailed, jnp.asarray(tails.hang_tail(two, saved["a:z"], tailed))).x
     body = jb.body_of(tailed.robot)
     p = jax.vmap(lambda q: body.points(body.chain(tailed.robot, 0), q))(x[:, :3])  # one stride: link 0 holds
     np.testing.assert_allclose(p.tail_tip - p.elbow, np.broadcast_to([0.0, -0.5], p.elbow.shape), atol=1e-12)
-    again = bd.bound(path, **settings)
+    again = bound(path, **settings)
     assert again["tails"] == report["tails"]
     assert (tmp_path / "b" / "tails.png").stat().st_size > 0
-    assert "| tail 0.04 kg x 0.5 m | 0.04 |" in bd.table(again)
+    assert "| tail 0.04 kg x 0.5 m | 0.04 |" in bound_table(again)
 
 
 @pytest.mark.slow

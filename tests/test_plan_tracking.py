@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import jaxbrach as jb
-from tuning.plan import law_free as bd  # the plan's problem and its steps, to linearise by hand
+from tuning.plan import problem as pb  # the plan's problem and its steps, to linearise by hand
 from tuning.plan import tvlqr as _track  # the Riccati recursion and saltation matrix, tested alone
 
 S, K, R, M, N = 2, 5, 7, 2, 3  # strides, torque knots, samples, motors, coordinates
@@ -128,12 +128,12 @@ def test_saltation_is_the_grasp_linearised_with_its_time():
     back (at the next stride's first torque) to the planned grasp time; the difference from the
     planned post-impact state over ``eps`` is ``Xi dx``. Tailed body, slope 0.6 rad."""
     robot = jb.paper_robot(tail=jb.Link(1.0, 0.0025, 0.5, 0.5))
-    problem = bd.Problem(
+    problem = pb.Problem(
         robot=robot, q0=jnp.zeros(3), u_max=jnp.asarray([5.0, 5.0]), strides=2, knots=3, segments=1, steps=4
     )
     rng = np.random.default_rng(2)
     u = rng.uniform(-3, 3, size=(2, 3, 2))
-    z = bd.pack(bd.Plan(jnp.asarray(u), jnp.zeros(2), jnp.zeros((1, 6))))
+    z = pb.pack(pb.Plan(jnp.asarray(u), jnp.zeros(2), jnp.zeros((1, 6))))
     end = jnp.asarray([-0.7, 1.9, 0.4, 0.5, 1.5, -0.6])
     body = jb.body_of(robot)
     c, c_next = body.chain(robot, 0), body.chain(robot, 1)

@@ -8,10 +8,11 @@
   ``plan`` controller (:class:`jaxbrach.PlanTracking`) and replayed.
 """
 
-from .law_free import bound, problem_of, save_plan
+from .law_free import bound
 from .law_free import table as bound_table
 from .problem import Plan, Problem
 from .tvlqr import table as track_table
 from .tvlqr import track
+from .walk import problem_of, save_plan
 
 __all__ = ["Plan", "Problem", "bound", "bound_table", "problem_of", "save_plan", "track", "track_table"]

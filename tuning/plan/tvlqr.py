@@ -30,9 +30,9 @@ import jaxbrach as jb
 
 from .. import _checkpoint
 from .._replay import command, replay
-from .law_free import problem_of
 from .problem import FEASIBLE, body_and_size, durations, knot_field, plan_step, stride_columns, stride_path, unpack
 from .tails import with_tail
+from .walk import problem_of
 
 # Bryson's weights: the angle (rad), rate (rad/s) and torque (N m) of equal cost, the grasp's
 # state cost in running costs, and the samples per stride; chosen on the 1 kg tail's plans at
