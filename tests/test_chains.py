@@ -96,6 +96,11 @@ def test_ship_makes_a_named_scenario_with_its_provenance(tmp_path):
     sc = jb.load_params(folder / "climb-test-0.1.json")
     assert (sc.name, sc.summary, sc.seed_result) == ("climb-test-0.1", "a test climb", "6 strides")
     assert sc.provenance["command"] == "jaxbrach run climb-fl --save-params" and sc.provenance["commit"] == "abc123"
+    chain = ["--command", "python -m tuning steep --tails none", "--into", str(folder)]
+    assert tuning_main(["ship", src, "--name", "climb-test-chain", "--summary", "x", "--result", "y", *chain]) == 0
+    prov = jb.load_params(folder / "climb-test-chain.json").provenance
+    assert prov["command"] == "python -m tuning steep --tails none"
+    assert prov["step"] == "jaxbrach run climb-fl --save-params"  # the file's own command, one step of the chain
     assert (
         tuning_main(["ship", src, "--name", "Bad Name", "--summary", "x", "--result", "y", "--into", str(folder)]) == 2
     )

@@ -49,3 +49,13 @@ def test_shipped_climbs_replay_their_strides():
         assert bool(s.success) and int(s.strides) == sc.config.target_strides, (name, int(s.failure))
         peaks = np.atleast_1d(np.asarray(s.max_abs_torque))
         assert peaks[0] <= sc.u_max + 1e-4, name
+
+
+@pytest.mark.skipif(not SHIPPED, reason="no shipped results")
+def test_a_study_of_a_shipped_result_runs_its_own_controller():
+    """`jaxbrach montecarlo --scenario NAME` of a shipped result compares no other controllers:
+    by default the study runs the file's own law (the seed's names run fl, smc and td)."""
+    name = sorted(SHIPPED)[0]
+    study = jb.Study(scenario=name)
+    assert study.controllers == (jb.controller_kind(jb.scenario(name).controller),)
+    assert jb.Study(scenario="climb-fl").controllers == ("fl", "smc", "td")

@@ -26,6 +26,7 @@ def ship(
     result: str,
     *,
     commit: str | None = None,
+    command: str | None = None,
     folder: str | os.PathLike | None = None,
 ) -> str:
     """Write the parameter file ``path`` as the shipped scenario ``name`` (into ``folder``, default
@@ -33,7 +34,10 @@ def ship(
 
     ``summary``: one line on what it is; ``result``: what it achieves, as measured (shown by
     ``jaxbrach list``). ``commit``: the commit of the code that produced the file; default the
-    file's own ``provenance.commit``, else the current source tree's.
+    file's own ``provenance.commit``, else the current source tree's. ``command``: the public
+    command that regenerates the file from nothing, where the file's own ``provenance.command``
+    is one step of a chain (e.g. ``python -m tuning steep`` for a tracked plan); the file's own
+    command is kept as ``provenance.step``.
     """
     if not NAME.match(name):
         raise InputError(f"--name {name!r}: use lower-case letters, digits, '.' and '-' (e.g. climb-robust-0.3)")
@@ -46,6 +50,10 @@ def ship(
     provenance = dict(sc.provenance or {})
     provenance["commit"] = commit or provenance.get("commit") or jb.provenance_now("").get("commit")
     provenance["shipped_from"] = os.path.basename(path)
+    if command:
+        if not command.strip() or "\n" in command:
+            raise InputError("--command must be one non-empty line")
+        provenance["step"], provenance["command"] = provenance.get("command"), command
     folder = os.fspath(folder) if folder is not None else os.fspath(jb.SHIPPED_FOLDER)
     os.makedirs(folder, exist_ok=True)
     out = os.path.join(folder, f"{name}.json")
@@ -70,10 +78,25 @@ def add_parser(sub) -> None:
     p.add_argument("--summary", required=True, help="one line: what the scenario is")
     p.add_argument("--result", required=True, help="one line: what it achieves, as measured")
     p.add_argument("--commit", help="commit of the code that produced FILE (default: FILE's provenance, else HEAD)")
+    p.add_argument(
+        "--command",
+        help="the public command that regenerates FILE from nothing, where FILE's own is one step of a chain "
+        "(default: FILE's provenance command)",
+    )
     p.add_argument("--into", metavar="DIR", help="folder to write into (default: the package's shipped scenarios)")
     p.set_defaults(func=_ship_command)
 
 
 def _ship_command(args) -> int:
-    print(ship(args.params, args.name, args.summary, args.result, commit=args.commit, folder=args.into))
+    print(
+        ship(
+            args.params,
+            args.name,
+            args.summary,
+            args.result,
+            commit=args.commit,
+            command=args.command,
+            folder=args.into,
+        )
+    )
     return 0

@@ -283,7 +283,8 @@ def _report(sc: Scenario, rec: dict) -> str:
         f"  peak |tau| {rec['max_abs_torque']:.2f} N m (limit {limit}); climbed {rec['climb']:.3f} m",
     ]
     if sc.seed_result:  # a named scenario's reported result (a parameter file usually has none)
-        lines.insert(1, f"  seed reports: {sc.seed_result}")
+        source = "seed reports" if sc.name in SCENARIOS else "result, as measured"
+        lines.insert(1, f"  {source}: {sc.seed_result}")
     if "max_abs_tail_torque" in rec:
         tail_limit = "none" if math.isinf(sc.tail_u_max) else f"+-{sc.tail_u_max:g} N m"
         lines.append(f"  tail: peak |tau| {rec['max_abs_tail_torque']:.2f} N m (limit {tail_limit})")

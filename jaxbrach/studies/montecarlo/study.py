@@ -10,7 +10,7 @@ import numpy as np
 from ...control.controllers import TargetDynamics, controller_kind
 from ...core.errors import InputError, check_integer
 from ...io.params_file import canonical
-from ...io.scenarios import SCENARIOS, Scenario, scenario
+from ...io.scenarios import SCENARIOS, Scenario, scenario, shipped
 from ...physics.robot import Link, Robot, validate_robot
 from ...physics.world import Member
 from ...sim.config import SimConfig
@@ -115,10 +115,11 @@ class Study:
 
     def __post_init__(self):
         if self.controllers is None:  # the default comparison: every kind the scenario offers
-            own = isinstance(self.scenario, Scenario)
-            object.__setattr__(
-                self, "controllers", (controller_kind(self.scenario.controller),) if own else CONTROLLERS
-            )
+            sc = self.scenario
+            if isinstance(sc, str) and sc not in SCENARIOS and sc in shipped():  # a shipped result: its own law
+                sc = scenario(sc)
+            own = isinstance(sc, Scenario)
+            object.__setattr__(self, "controllers", (controller_kind(sc.controller),) if own else CONTROLLERS)
 
     def _key(self) -> tuple:
         """The fields, a Scenario object as its canonical JSON (arrays are neither hashable nor ``==``-comparable)."""
