@@ -37,7 +37,7 @@ from .core.errors import InputError
 
 # io
 from .io.atomic import atomic_output, save_figure, write_json, write_text
-from .io.params_file import load_params, provenance_now, save_params
+from .io.params_file import canonical, load_params, provenance_now, save_params
 from .io.records import summary_record, torque_fields
 from .io.scenarios import SCENARIOS, SEED_CHECKS, SHIPPED_FOLDER, Scenario, scenario, scenario_names, shipped
 from .physics.body import Tailed, TailObservation, TwoLink, bias, body_of, energy, forward_dynamics, mass_matrix
@@ -165,6 +165,7 @@ __all__ = [
     "save_figure",
     "write_json",
     "write_text",
+    "canonical",
     "load_params",
     "provenance_now",
     "save_params",

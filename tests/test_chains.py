@@ -8,6 +8,7 @@ import jax
 import pytest
 
 import jaxbrach as jb
+from tuning import steep_table
 from tuning.__main__ import main as tuning_main
 
 
@@ -55,13 +56,17 @@ def test_steep_chain_climbs_bounds_tracks_and_resumes(tmp_path, capsys):
     assert report["bound"]["steepest"] >= 0.3
     robots = {t["robot"]: t for t in report["tracked"]}
     assert set(robots) == {"two-link", "tail-0.04x0.5"}
+    assert robots["two-link"]["confirmed"]
     for t in robots.values():
-        if t["plan"] is None:  # a tail the bound could not carry: no plan to track, and said so
+        if not t["confirmed"]:  # a tail not carried to its mass, or not confirmed at the finer step: not tracked
+            assert "replays" not in t
             continue
         sc = jb.load_params(t["params_file"])
-        assert sc.controller.kind == "plan"
-        assert all(row["strides"] == 1 and row["failure"] is None for row in t["replays"])
-    assert robots["two-link"]["plan"] is not None
+        assert jb.controller_kind(sc.controller) == "plan"
+        tracked = [row for row in t["replays"] if row["law"] == "plan-tracking"]
+        assert [row["dt"] for row in tracked] == [5e-4, 1e-3, 2e-3]
+        assert all(row["success"] and row["strides"] == 1 and row["failure"] == "none" for row in tracked)
+    assert "| two-link |" in steep_table(report)
     with open(os.path.join(out, "steep.json")) as fh:
         assert json.load(fh) == report
     assert tuning_main(argv) == 0  # resumed: every stage from its checkpoint

@@ -14,6 +14,9 @@
   torque history within the motor limits climbs a file's strides (multiple shooting with
   Levenberg-Marquardt from the file's own climb, then up the slope; ``--tails``: tails hung
   from the two-link plan, grown to their mass and walked up too); :func:`bound_table`;
+* :func:`steep` (``python -m tuning steep``): the steep climbs from nothing, a two-link climb,
+  the law-free walk with tails, each plan confirmed at the finer step and tracked; :func:`steep_table`;
+* :func:`ship` (``python -m tuning ship``): a parameter file into the package's shipped scenarios;
 * :func:`sweep_table`, :func:`frontier_table`, :func:`frontier_energy_table`: their reports as
   Markdown tables; :func:`energy_budget`: where a parameter file's energy goes, stride by stride.
 """
@@ -25,7 +28,10 @@ from ._objective import MARGIN_SCALE, STRIDE_SCALE, Task, candidate_params, eval
 from ._optimize import Settings, gradient_tune, gradients, random_search, values
 from ._polish import Polish, polish
 from ._replay import command, record, replay, rounded
+from ._ship import ship
 from ._space import BOUNDS, CONTROLLERS, Space, seed_values, space
+from ._steep import steep
+from ._steep import table as steep_table
 from ._stride import stride_control
 from ._sweep import figure as sweep_figure
 from ._sweep import sweep
@@ -43,6 +49,9 @@ __all__ = [
     "Task",
     "bound",
     "bound_table",
+    "ship",
+    "steep",
+    "steep_table",
     "track",
     "track_table",
     "candidate_params",

@@ -5,7 +5,7 @@
 2. **bound**: the law-free walk up the slope from that climb (:func:`tuning.bound`), with each
    tail of ``tails`` hung from the two-link plan, grown to its mass and walked up too; every plan
    re-solved at ``refine`` times the steps (``refined.npz``);
-3. **track**: each re-solved plan (the two-link robot's and every tail's) turned into a
+3. **track**: each re-solved plan the finer step confirms (the two-link robot's and every tail's) turned into a
    :class:`jaxbrach.PlanTracking` law by hybrid TVLQR (:func:`tuning.track`), written as a
    parameter file and replayed at 0.5, 1 and 2 ms.
 
@@ -61,14 +61,18 @@ def steep(
         (f"tail-{m:g}x{length:g}", os.path.join(out, "bound", f"tail-{m:g}x{length:g}", "refined.npz"))
         for m, length in tails
     ]
+    walks = [bounds] + list(bounds.get("tails", []))
     tracked = []
-    for label, plan in plans:
-        if not os.path.exists(plan):  # a tail the bound could not carry to its mass has no plan
-            tracked.append({"robot": label, "plan": None})
+    for (label, plan), walk in zip(plans, walks):
+        if walk.get("steepest") is None:  # a tail the bound could not carry to its mass has no plan
+            tracked.append({"robot": label, "plan": None, "confirmed": False})
+            continue
+        if walk["refined"]["residual_after"] >= FEASIBLE:  # not confirmed at the finer step: nothing to track
+            tracked.append({"robot": label, "plan": plan, "confirmed": False})
             continue
         folder = os.path.join(out, "track", label)
         r = track(file, plan, out=folder, samples=samples, progress=progress)
-        tracked.append({"robot": label, **r})
+        tracked.append({"robot": label, "confirmed": True, **r})
     report = {
         "slope": slope,
         "tails": [list(t) for t in tails],

@@ -38,7 +38,6 @@ tail at the start slope (:func:`grow_tail`) and walked up the slope as the two-l
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import sys
@@ -60,7 +59,7 @@ from .problem import (
 )
 from .solve import levenberg_marquardt
 from .tails import Grown, grow_tail, hang_tail, tail_scaled, with_tail
-from .walk import Frontier, describe, from_trace, problem_of, steepest, tilt, verify
+from .walk import Frontier, describe, from_trace, problem_of, source_of, steepest, tilt, verify
 
 
 def bound(
@@ -126,8 +125,7 @@ def bound(
     settings = dict(
         step=step, min_step=min_step, stop=stop, iters=iters, knots=knots, segments=segments, steps=steps, refine=refine
     )
-    with open(path, "rb") as fh:
-        source = hashlib.sha256(fh.read()).hexdigest()
+    source = source_of(sc)
     fingerprint = json.dumps({"file": source, **settings}, sort_keys=True)  # what the walks' checkpoints depend on
     check = dict(
         refine=refine, iters=iters if refine_iters is None else refine_iters, descend=descend, down_step=min_step

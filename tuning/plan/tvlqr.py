@@ -17,7 +17,6 @@ parameter file with the torque knots, so a replay needs nothing but the file.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import sys
@@ -32,7 +31,7 @@ from .. import _checkpoint
 from .._replay import command, replay
 from .problem import FEASIBLE, body_and_size, durations, knot_field, plan_step, stride_columns, stride_path, unpack
 from .tails import with_tail
-from .walk import problem_of
+from .walk import problem_of, source_of
 
 # Bryson's weights: the angle (rad), rate (rad/s) and torque (N m) of equal cost, the grasp's
 # state cost in running costs, and the samples per stride; chosen on the 1 kg tail's plans at
@@ -229,8 +228,7 @@ def track(
     if not jax.config.jax_enable_x64:
         raise jb.InputError("track needs float64: jax.config.update('jax_enable_x64', True) first")
     sc = jb.load_params(path)
-    with open(path, "rb") as fh:
-        source = hashlib.sha256(fh.read()).hexdigest()
+    source = source_of(sc)
     try:
         saved, _ = _checkpoint.load(plan_path, source)  # a missing, junk, truncated or pickled file: InputError
     except _checkpoint.Mismatch:

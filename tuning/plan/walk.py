@@ -6,6 +6,7 @@ the member (:func:`tilt`), walked up the slope (:func:`steepest`), confirmed at 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -154,7 +155,7 @@ def verify(
     with its torques nearly unchanged. Where it does not, ``descend`` more tries turn the plan down
     ``down_step`` rad at a time (:func:`tilt`) and solve it there at the finer step, so the slope
     reported is the steepest one the finer step confirms. ``save``: write the re-solved plan there
-    (:func:`save_plan`, ``source`` the sha256 of the parameter file it came from)."""
+    (:func:`save_plan`, ``source``: :func:`source_of` the parameter file it came from)."""
     finer = dataclasses.replace(problem, steps=problem.steps * refine)
     z = jnp.asarray(z)
     before = float(jnp.max(jnp.abs(compiled_residual(z, jnp.asarray(slope, z.dtype), finer))))
@@ -170,10 +171,17 @@ def verify(
     return Refined(refine, before, s.worst, s.iterations, change, at)
 
 
+def source_of(sc: jb.Scenario) -> str:
+    """The sha256 of a scenario's canonical JSON, its provenance left out (:func:`jaxbrach.canonical`):
+    what a plan records of the file it was solved from, unchanged when a resumed run rewrites
+    the file with a new date."""
+    return hashlib.sha256(jb.canonical(sc).encode()).hexdigest()
+
+
 def save_plan(path: str, problem: Problem, z, slope, worst, source: str) -> None:
     """A solved plan as ``.npz`` (atomic; what ``python -m tuning track`` replays): ``z``, the
     slope (rad), its largest residual, the problem's knots, segments and steps, its tail
-    (mass, inertia, length, com; empty without) and motor limits, and ``source``, the sha256 of
+    (mass, inertia, length, com; empty without) and motor limits, and ``source`` (:func:`source_of`) of
     the parameter file whose robot, start and rules the problem took."""
     tail = problem.robot.tail
     _checkpoint.save(
