@@ -98,7 +98,7 @@ def test_bound_solves_the_climb_survives_finer_steps_and_resumes(one_stride):
     assert refined["residual_after"] < pb.FEASIBLE and refined["torque_change"] < 0.5
     assert all(max(row["peak_torque"]) <= 5.0 + 1e-6 for row in report["per_stride"])
     assert all(row["stride"] >= 0.1 and row["clearance"] >= pb.MARGIN - 1e-9 for row in report["per_stride"])
-    saved = np.load(f"{out}/plan.npz")
+    saved = np.load(f"{out}/plan.npz", allow_pickle=False)
     assert saved["a:u"].shape == (1, 40, 2) and float(saved["a:slope"]) == report["steepest"]
     again = bound(path, **settings)
     assert again["solves"] == report["solves"] and again["steepest"] == report["steepest"]
@@ -160,7 +160,7 @@ def test_bound_command_reports_bad_input_in_one_line(tmp_path, capsys):
     jb.save_params(good, jb.scenario("climb-tail-fl"))
     assert main(["bound", good, "--step", "0", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("tuning: error: step=0.0 must be > 0") and err.count("\n") == 1
+    assert err.startswith("tuning: error: --step=0 must be a positive") and err.count("\n") == 1
 
 
 @pytest.mark.slow
@@ -207,7 +207,7 @@ def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
     # the hung start: the tail vertical below the elbow wherever a segment starts
     two = walk.problem_of(jb.load_params(path))
     tailed = tails.with_tail(two, jb.Link(mass=0.01, inertia=1e-5, length=0.5, com=0.5), 5.0)
-    saved = np.load(tmp_path / "b" / "plan.npz")
+    saved = np.load(tmp_path / "b" / "plan.npz", allow_pickle=False)
     x = pb.unpack(tailed, jnp.asarray(tails.hang_tail(two, saved["a:z"], tailed))).x
     body = jb.body_of(tailed.robot)
     p = jax.vmap(lambda q: body.points(body.chain(tailed.robot, 0), q))(x[:, :3])  # one stride: link 0 holds

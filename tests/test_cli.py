@@ -67,8 +67,10 @@ def test_list_names_every_scenario_with_its_seed_result():
     code, out, _ = call("list")
     assert code == 0
     lines = out.strip().splitlines()
-    assert sorted(line.split()[0] for line in lines) == sorted(SEED_NAMES)
-    assert all("seed:" in line for line in lines)
+    seeds = [line for line in lines if line.split()[0] in SEED_NAMES]
+    assert sorted(line.split()[0] for line in seeds) == sorted(SEED_NAMES)
+    assert all("[seed:" in line for line in seeds)
+    assert all("[result:" in line for line in lines if line not in seeds)  # the shipped results
 
 
 def test_run_json_keys_types_and_seed_grasp_time(swing_up):

@@ -131,8 +131,8 @@ def _check_out(args) -> None:
 
 
 def _check_walk(args) -> None:
-    """The law-free walk's settings, for ``steep``, whose walk starts after hours of climb search
-    (``bound`` checks them itself first thing)."""
+    """The law-free walk's settings, named by their options (:func:`tuning.bound` checks them too,
+    by its parameters' names)."""
     _check_counts(args, iters=1, refine=1, descend=0, refine_iters=1)
     _check_positive(args, "step", "min_step")
 
@@ -792,6 +792,7 @@ def _frontier_command(args) -> int:
 def _bound_command(args) -> int:
     tails = [] if args.tails == "none" else parse_tails(args.tails)
     sc = jb.load_params(args.params)  # a missing, junk or NaN-holding file: refused naming the field
+    _check_walk(args)
     _check_plan(args, sc.config.target_strides, sc.robot.tail is not None or bool(tails))
     _check_positive(args, "tail_umax")
     _check_out(args)
@@ -868,7 +869,7 @@ def _steep_command(args) -> int:
     slope = parse_slopes(repr(args.slope), "--slope")[0]
     tails = [] if args.tails == "none" else parse_tails(args.tails)
     _check_climb_search(args, 1)
-    _check_walk(args)  # the bound and the tracking run after hours of climb search
+    _check_walk(args)  # the bound and the tracking run after hours of climb search: checked now
     _check_plan(args, args.strides, bool(tails))
     _check_tracking("--samples", args.samples, args.steps * args.refine)
     _check_out(args)
