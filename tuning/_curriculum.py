@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 import time
 
 import numpy as np
@@ -215,6 +216,7 @@ def curriculum(
             print(
                 f"{arm}: stride {k} of {task.strides}: best J median {np.median(pop_value[:, 0]):.3f}, "
                 f"{made:.0%} of slopes make {k} ({wall:.0f} s)",
+                file=sys.stderr,  # progress: stdout is the report (--json)
                 flush=True,
             )
         if path is not None:

@@ -15,6 +15,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import time
 
 import jax
@@ -122,7 +123,7 @@ def frontier(
     t0 = time.perf_counter()
     for label, tail, equal, friction in _robots(tails, equal_mass, frictionless):
         if progress:
-            print(f"frontier: {label}", flush=True)
+            print(f"frontier: {label}", file=sys.stderr, flush=True)  # progress: stdout is the report (--json)
         r = sweep(
             slopes,
             u_max=u_max,

@@ -423,7 +423,11 @@ def _tune(
     pert = perturbations(task, slopes, seed) if task.robust else None
     check = perturbations(task, slopes, seed + 1) if task.robust else nudges(task, slopes, seed)
     if progress:
-        print(f"{label}: tuning {n_slopes} slope(s), robust {_spec(task.robust)} x {max(task.samples, 1)}", flush=True)
+        print(
+            f"{label}: tuning {n_slopes} slope(s), robust {_spec(task.robust)} x {max(task.samples, 1)}",
+            file=sys.stderr,  # progress: stdout is the report (--json)
+            flush=True,
+        )
     if search == "curriculum":
         sizes = Beam(beam, fan, restarts).validate()
         nominal = dataclasses.replace(task, space=open_loop(task.space), robust=(), samples=0, cvar=1.0)
