@@ -91,8 +91,7 @@ def bound(
     Needs float64 (``jax_enable_x64``).
 
     ``tails``: ``[(mass, length)]`` (kg, m, tip-mass tails as the frontier's), for a two-link
-    file: the steepest two-link plan is turned back to the file's slope and solved there (in
-    ``step`` rad steps where one turn is too far, :func:`_turn_back`), each
+    file: the steepest two-link plan is turned back to the file's slope and solved there, each
     tail is hung from it (:func:`hang_tail`, at
     ``HANG_SHARE`` of its mass), grown to its mass there (:func:`grow_tail`) and walked up the slope as the
     two-link robot was, its motor limited to ``tail_u_max`` (N m, default the elbow's): the bound
@@ -247,23 +246,6 @@ def bound(
     return report
 
 
-def _turn_back(two: Problem, walked: Frontier, slope: float, step: float, iters: int):
-    """The steepest two-link plan ``walked`` solved again at the file's ``slope``: in one turn, or,
-    where a long walk makes that too far for a warm start, back down the slope ``step`` rad at a
-    time, each solve started from the last."""
-    back = levenberg_marquardt(two, tilt(two, walked.z, slope - walked.slope), slope, iters=iters)
-    if back.worst < FEASIBLE:
-        return back
-    z, at = walked.z, walked.slope
-    while at - step > slope + 1e-9:
-        down = round(at - step, 6)
-        s = levenberg_marquardt(two, tilt(two, z, down - at), down, iters=iters)
-        if s.worst >= FEASIBLE:
-            break
-        z, at = s.z, down
-    return levenberg_marquardt(two, tilt(two, z, slope - at), slope, iters=iters)
-
-
 def _tail_bound(
     two: Problem,
     walked: Frontier,
@@ -323,7 +305,7 @@ def _tail_bound(
         next_step = float(saved["step"])
         say(f"bound: {label}: resuming ({'walking' if walk else 'growing'})")
     else:
-        back = _turn_back(two, walked, slope, step, iters)
+        back = levenberg_marquardt(two, tilt(two, walked.z, slope - walked.slope), slope, iters=iters)
         say(f"bound: {label}: the two-link plan turned back to {slope:g} rad: largest residual {back.worst:.2e}")
         light = tail_scaled(tailed, HANG_SHARE)
         s = levenberg_marquardt(light, hang_tail(two, back.z, light), slope, iters=iters)
