@@ -36,7 +36,7 @@ def climb_fl_runs():
     """``get(impact, swap, dtype)``: one batched run, under climb-fl's config, of the swing-up-fl
     scenario and of climb-fl with each omega in ``CLIMB_OMEGAS``; a dict of per-run summaries
     (numpy) keyed ``"swing-up-fl"`` and by omega. Shared by test_rollout and test_scenarios so
-    each (impact, swap, dtype) compiles once per session."""
+    each (impact, swap, dtype) compiles once per test run."""
     cache = {}
     swing, climb = jb.scenario("swing-up-fl"), jb.scenario("climb-fl")
 
