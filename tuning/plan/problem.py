@@ -65,6 +65,13 @@ def pack(plan: Plan) -> jax.Array:
     return jnp.concatenate([plan.u.ravel(), plan.t_raw, plan.x.ravel()])
 
 
+def plan_size(problem: Problem) -> int:
+    """The length of a packed plan ``z`` (:func:`pack`): torque knots, durations, segment starts."""
+    _, n, m = body_and_size(problem)
+    s = problem.strides
+    return s * problem.knots * m + s + (s * problem.segments - 1) * 2 * n
+
+
 def unpack(problem: Problem, z) -> Plan:
     _, n, m = body_and_size(problem)
     s, k = problem.strides, problem.knots

@@ -29,7 +29,17 @@ import jaxbrach as jb
 
 from .. import _checkpoint
 from .._replay import command, replay
-from .problem import FEASIBLE, body_and_size, durations, knot_field, plan_step, stride_columns, stride_path, unpack
+from .problem import (
+    FEASIBLE,
+    body_and_size,
+    durations,
+    knot_field,
+    plan_size,
+    plan_step,
+    stride_columns,
+    stride_path,
+    unpack,
+)
 from .tails import with_tail
 from .walk import problem_of, source_of
 
@@ -244,8 +254,7 @@ def track(
     problem = problem_of(sc, knots=int(saved["knots"]), segments=int(saved["segments"]), steps=int(saved["steps"]))
     if saved["tail"].size and sc.robot.tail is None:  # a tail the bound hung from the file's two-link robot
         problem = with_tail(problem, jb.Link(*(float(v) for v in saved["tail"])), float(saved["u_max"][-1]))
-    _, n, m = body_and_size(problem)
-    size = problem.strides * (problem.knots * m + 1) + (problem.strides * problem.segments - 1) * 2 * n
+    size = plan_size(problem)
     if saved["z"].shape != (size,):
         raise jb.InputError(
             f"{plan_path}: z: shape {saved['z'].shape}, expected ({size},) for {problem.strides} strides of "
