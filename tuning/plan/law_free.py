@@ -59,7 +59,7 @@ from .problem import (
 )
 from .solve import levenberg_marquardt
 from .tails import Grown, grow_tail, hang_tail, tail_scaled, with_tail
-from .walk import Frontier, describe, from_trace, problem_of, source_of, steepest, tilt, verify
+from .walk import Frontier, describe, from_trace, problem_of, source_of, steepest, verify
 
 
 def bound(
@@ -91,8 +91,8 @@ def bound(
     Needs float64 (``jax_enable_x64``).
 
     ``tails``: ``[(mass, length)]`` (kg, m, tip-mass tails as the frontier's), for a two-link
-    file: the steepest two-link plan is turned back to the file's slope and solved there, each
-    tail is hung from it (:func:`hang_tail`, at
+    file: each tail is hung from the plan fitted to the file's climb at its slope, the walk's
+    first (:func:`hang_tail`, at
     ``HANG_SHARE`` of its mass), grown to its mass there (:func:`grow_tail`) and walked up the slope as the
     two-link robot was, its motor limited to ``tail_u_max`` (N m, default the elbow's): the bound
     against tail mass from one start. Each writes ``out/tail-MxL/plan.npz`` (its checkpoint) and
@@ -133,6 +133,13 @@ def bound(
     os.makedirs(out, exist_ok=True)
     plan_path = os.path.join(out, "plan.npz")
     say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
+    fitted = []
+
+    def start_plan():
+        """The plan fitted to the file's climb and solved at its slope (fitted once, on first use)."""
+        if not fitted:
+            fitted.append(_fit_climb(problem, sc, path, iters, say))
+        return fitted[0]
 
     def save(frontier: Frontier, next_step: float, start_worst: float):
         plan = unpack(problem, jnp.asarray(frontier.z))
@@ -157,24 +164,7 @@ def bound(
         next_step, start_worst = float(saved["step"]), float(saved["start_worst"])
         say(f"bound: resuming at {frontier.slope:g} rad (step {next_step:g})")
     else:
-        config = dataclasses.replace(sc.config, output="trace", decimate=1, dt=1e-3)
-        params = jb.cast(sc.params(), jnp.float64)
-        summary, trace = jb.simulate(config, params, jnp.asarray(sc.q0, jnp.float64))
-        if int(summary.strides) < problem.strides:
-            raise jb.InputError(
-                f"{path}: its rollout makes {int(summary.strides)} of {problem.strides} strides at "
-                "1 ms; the bound starts from a climb"
-            )
-        first = levenberg_marquardt(problem, from_trace(problem, trace), slope, iters=iters)
-        say(
-            f"bound: {slope:g} rad (the file's climb): largest residual {first.worst:.2e}, {first.iterations} "
-            f"iterations, {first.seconds:.0f} s"
-        )
-        if first.worst >= FEASIBLE:
-            raise jb.InputError(
-                f"{path}: no plan fitted to its climb solves at {slope:g} rad (largest residual "
-                f"{first.worst:.3g}); try more --iters or --knots"
-            )
+        first = start_plan()
         frontier, next_step, start_worst = (
             Frontier(slope, first.z, [(slope, first.worst, first.iterations, first.seconds)]),
             step,
@@ -224,7 +214,7 @@ def bound(
         report["tails"] = [
             _tail_bound(
                 problem,
-                frontier,
+                start_plan,
                 slope,
                 tail_of(*tail),
                 tail_u_max,
@@ -246,9 +236,34 @@ def bound(
     return report
 
 
+def _fit_climb(problem: Problem, sc, path, iters, say):
+    """The free torques fitted to the file's own climb (replayed at 1 ms, every step traced) and
+    solved at its slope: the walk's first plan and the one every tail is hung from."""
+    slope = float(sc.world.slope)
+    config = dataclasses.replace(sc.config, output="trace", decimate=1, dt=1e-3)
+    params = jb.cast(sc.params(), jnp.float64)
+    summary, trace = jb.simulate(config, params, jnp.asarray(sc.q0, jnp.float64))
+    if int(summary.strides) < problem.strides:
+        raise jb.InputError(
+            f"{path}: its rollout makes {int(summary.strides)} of {problem.strides} strides at "
+            "1 ms; the bound starts from a climb"
+        )
+    first = levenberg_marquardt(problem, from_trace(problem, trace), slope, iters=iters)
+    say(
+        f"bound: {slope:g} rad (the file's climb): largest residual {first.worst:.2e}, {first.iterations} "
+        f"iterations, {first.seconds:.0f} s"
+    )
+    if first.worst >= FEASIBLE:
+        raise jb.InputError(
+            f"{path}: no plan fitted to its climb solves at {slope:g} rad (largest residual "
+            f"{first.worst:.3g}); try more --iters or --knots"
+        )
+    return first
+
+
 def _tail_bound(
     two: Problem,
-    walked: Frontier,
+    start_plan,
     slope,
     tail,
     u_max,
@@ -264,15 +279,15 @@ def _tail_bound(
     check,
 ) -> dict:
     """One tail of :func:`bound`'s ``tails`` (``(mass, inertia, length, com)``): hung from the
-    two-link ``walked.z`` turned back to ``slope`` and solved there, grown to its mass, walked
-    up; its report entry."""
+    two-link plan ``start_plan()`` solved at ``slope``, grown to its mass, walked up; its report
+    entry."""
     mass, inertia, length, com = tail
     tailed = with_tail(two, jb.Link(mass=mass, inertia=inertia, length=length, com=com), u_max)
     label = f"tail {mass:g} kg x {length:g} m"
     folder = os.path.join(out, f"tail-{mass:g}x{length:g}")
     os.makedirs(folder, exist_ok=True)
     plan_path = os.path.join(folder, "plan.npz")
-    fingerprint = json.dumps({"two_link": fingerprint, "tail": list(tail), "u_max": u_max})
+    fingerprint = json.dumps({"two_link": fingerprint, "tail": list(tail), "u_max": u_max, "hung_from": "climb"})
 
     def save(grown: Grown, walk: Frontier | None, next_step: float):
         walked = walk or Frontier(float("nan"), grown.z, [])
@@ -305,10 +320,8 @@ def _tail_bound(
         next_step = float(saved["step"])
         say(f"bound: {label}: resuming ({'walking' if walk else 'growing'})")
     else:
-        back = levenberg_marquardt(two, tilt(two, walked.z, slope - walked.slope), slope, iters=iters)
-        say(f"bound: {label}: the two-link plan turned back to {slope:g} rad: largest residual {back.worst:.2e}")
         light = tail_scaled(tailed, HANG_SHARE)
-        s = levenberg_marquardt(light, hang_tail(two, back.z, light), slope, iters=iters)
+        s = levenberg_marquardt(light, hang_tail(two, start_plan().z, light), slope, iters=iters)
         hung = s.worst < FEASIBLE
         say(
             f"bound: {label}: hung at {HANG_SHARE * mass:.3g} kg, {slope:g} rad: {'solved' if hung else 'no plan'} "
