@@ -185,7 +185,7 @@ def test_cli_input_errors(capsys):
 
 
 def test_continuation_centres_come_from_the_best_result_just_below():
-    from tuning._sweep import centers  # noqa: PLC0415 (the sweep's start points, tested alone)
+    from tuning._arms import centers  # noqa: PLC0415 (the sweep's start points, tested alone)
 
     sp = TASK.space
     seed = SEED_Z

@@ -33,9 +33,9 @@ from ._space import BOUNDS, CONTROLLERS, Space, seed_values, space
 from ._steep import steep
 from ._steep import table as steep_table
 from ._stride import stride_control
-from ._sweep import figure as sweep_figure
 from ._sweep import sweep
-from ._sweep import table as sweep_table
+from ._sweep_report import figure as sweep_figure
+from ._sweep_report import table as sweep_table
 from .plan import bound, bound_table, track, track_table
 
 __all__ = [

@@ -21,76 +21,29 @@ The searches are compared on their own picks (``gradient_objective``, ``random_o
 
 from __future__ import annotations
 
-import csv
-import dataclasses
-import io
-import json
 import os
 import shlex
 import sys
 import time
 
-import jax
 import numpy as np
 
 import jaxbrach as jb
 from jaxbrach import InputError
 
-from . import _checkpoint
-from ._curriculum import Beam, curriculum, nudges
-from ._objective import Task, perturbations
-from ._optimize import Settings, fingerprint, gradient_tune, per_row, random_search, samples_of, values
-from ._polish import Polish, polish
+from ._arms import _select, _spec, _tune
+from ._objective import Task
+from ._optimize import Settings
+from ._polish import Polish
 from ._replay import plain, record, rounded
-from ._space import open_loop, space, with_feedback
+from ._space import space
+from ._sweep_report import write
 
-REACH = 0.1  # rad, how far down the slope a continuation looks for a starting point
 DEFAULT_ROBUST = "mass=0.05,inertia=0.05,com=0.05,q0=0.016"  # +-5 % of each link's values, +-0.05 rad start
 HOLDOUT_OFFSET = 1_000_003  # the held-out seed's distance from the tuner's (which uses seed and seed + 1)
 BUDGET_PER_STRIDE = {"curriculum": 2.0, "global": 1.5}  # s, the default time budget per stride of each search
 DT = 4e-3  # s, the default RK4 step of the tuning rollouts
 FILE_DT = 1e-3  # s, the default step of the parameter files (the simulator's own)
-FIELDS = (
-    "slope",
-    "strides",
-    "success",
-    "mean_stride",
-    "climb_rate",
-    "max_abs_torque",
-    "objective",
-    "search",
-    "gradient_objective",
-    "random_objective",
-    "seed_objective",
-    "success_rate",
-    "params_file",
-)
-
-
-def _cached_random(path, key, run):
-    """Run ``run()`` unless ``path`` holds its result for the same ``key`` (resume)."""
-    if os.path.exists(path):
-        arrays, _ = _checkpoint.load(path, key)
-        return arrays
-    result = run()
-    _checkpoint.save(path, key, result)
-    return result
-
-
-def centers(space, slopes, previous: dict | None, seed: np.ndarray) -> np.ndarray:
-    """Exploration centres (S, D): the seed's parameters, or with a ``previous`` sweep report
-    (continuation), per slope the previous result at a slope in ``[slope - reach, slope]``
-    (``reach`` = :data:`REACH` rad) with the highest objective (the steepest on ties); the seed
-    where there is none."""
-    out = np.tile(seed, (len(slopes), 1))
-    if previous is None:
-        return out
-    done = sorted(previous["results"], key=lambda r: (r["objective"], r["slope"]))
-    for i, slope in enumerate(slopes):
-        below = [r for r in done if slope - REACH - 1e-6 <= r["slope"] <= slope + 1e-6]
-        if below:
-            out[i] = space.inverse(below[-1]["params"])
-    return out
 
 
 def _arms(robust: tuple, feedback: bool, compare: bool) -> tuple[str, ...]:
@@ -389,191 +342,6 @@ def sweep(
     return report
 
 
-def _spec(axes: tuple) -> str:
-    """Axes back in ``--robust`` syntax (``none`` for none)."""
-    return ",".join(f"{a}={'/'.join(f'{v:g}' for v in sizes)}" for a, sizes in axes) or "none"
-
-
-def _tune(
-    task,
-    slopes,
-    settings,
-    *,
-    search,
-    searches,
-    beam,
-    fan,
-    restarts,
-    iterations,
-    sigma,
-    seed,
-    init,
-    folder,
-    shared,
-    polish_sizes,
-    progress,
-    label,
-) -> dict:
-    """Run one arm's searches; per slope the candidates (z rows) of each search, best first.
-
-    The curriculum is always the nominal one, run once in ``shared`` for every arm (resumed
-    from its checkpoints); a robust arm then polishes each search's beam (:mod:`._polish`)."""
-    n_slopes, dim = len(slopes), task.space.dim
-    seed_z = task.space.inverse(task.space.seed())
-    pert = perturbations(task, slopes, seed) if task.robust else None
-    check = perturbations(task, slopes, seed + 1) if task.robust else nudges(task, slopes, seed)
-    if progress:
-        print(
-            f"{label}: tuning {n_slopes} slope(s), robust {_spec(task.robust)} x {max(task.samples, 1)}",
-            file=sys.stderr,  # progress: stdout is the report (--json)
-            flush=True,
-        )
-    if search == "curriculum":
-        sizes = Beam(beam, fan, restarts).validate()
-        nominal = dataclasses.replace(task, space=open_loop(task.space), robust=(), samples=0, cvar=1.0)
-        key = fingerprint(
-            slopes=slopes.tolist(), task=repr(nominal), settings=repr(settings), beam=repr(sizes), seed=seed
-        )
-        os.makedirs(shared, exist_ok=True)
-        center = nominal.space.inverse(task.space.seed())
-        found = {
-            arm: curriculum(
-                nominal,
-                slopes,
-                center,
-                sizes,
-                settings,
-                arm=arm,
-                seed=seed,
-                folder=shared,
-                fingerprint=key,
-                progress=progress,
-            )
-            for arm in searches
-        }
-        out = {arm: found[arm]["beam_z"] for arm in searches}
-        out["value"] = {arm: found[arm]["beam_value"][:, 0] for arm in searches}
-        rollouts = int(found["gradient"]["rollouts"])
-        out["wall"] = {arm: float(r["wall"]) for arm, r in found.items()}
-        if task.robust:
-            pkey = fingerprint(curriculum=key, task=repr(task), polish=repr(polish_sizes), seed=seed)
-            for arm in searches:
-                start = with_feedback(task.space, out[arm])
-                res = polish(
-                    task,
-                    slopes,
-                    start,
-                    polish_sizes,
-                    pert,
-                    seed=seed,
-                    checkpoint=os.path.join(folder, f"polish-{arm}.npz"),
-                    fingerprint=pkey,
-                    progress=progress,
-                    label=f"{label} polish ({arm})",
-                )
-                out[arm] = res["elite_z"]
-                out["wall"][f"{arm}_polish"] = float(res["wall"])
-                out["value"][arm] = res["elite_value"][:, 0]
-                if arm == "gradient":
-                    rollouts += int(res["rollouts"])
-        out["budget"] = {
-            "rollouts_per_slope": rollouts,
-            "beam": beam,
-            "fan": fan,
-            "restarts": restarts,
-            "iterations": iterations,
-            "robust_samples": task.samples,
-            "polish_generations": polish_sizes.generations if task.robust else 0,
-            "polish_population": polish_sizes.population if task.robust else 0,
-        }
-    else:
-        center = centers(task.space, slopes, init, seed_z)
-        key = fingerprint(
-            slopes=slopes.tolist(),
-            task=repr(task),
-            settings=repr(settings),
-            sigma=sigma,
-            seed=seed,
-            center=center.tolist(),
-        )
-        paths = {k: os.path.join(folder, f"{k}.npz") for k in ("explore", "extra", "adam")}
-
-        def explore(name, rng_seed, include):
-            def run():
-                r = random_search(
-                    task,
-                    slopes,
-                    center,
-                    restarts * iterations,
-                    restarts,
-                    keep=restarts,
-                    sigma=sigma,
-                    seed=rng_seed,
-                    include_center=include,
-                    pert=pert,
-                    progress=progress,
-                    label=name,
-                )
-                return {k: np.asarray(v) for k, v in r.items()}
-
-            return _cached_random(paths[name], key, run)
-
-        first = explore("explore", seed, True)
-        extra = explore("extra", seed + 1, False)
-        z0 = first["top_z"].reshape(n_slopes * restarts, dim)
-        adam = gradient_tune(
-            task,
-            np.repeat(slopes, restarts),
-            z0,
-            settings,
-            pert=per_row(pert, restarts),
-            checkpoint=paths["adam"],
-            fingerprint=key,
-            progress=progress,
-        )
-        # each method keeps 2R candidates per slope, the best of each half of its budget
-        out = {
-            "gradient": np.concatenate([adam["best_z"].reshape(n_slopes, restarts, dim), first["top_z"]], axis=1),
-            "random": np.concatenate([first["top_z"], extra["top_z"]], axis=1),
-            "value": {
-                "gradient": adam["best_value"].reshape(n_slopes, restarts).max(axis=1),
-                "random": np.maximum(first["top_value"], extra["top_value"]).max(axis=1),
-            },
-        }
-        out["budget"] = {
-            "rollouts_per_slope": int(2 * restarts * iterations * max(task.samples, 1)),
-            "restarts": restarts,
-            "iterations": iterations,
-            "adam_iterations_run": int(adam["iterations"]),
-            "robust_samples": task.samples,
-        }
-        out["wall"] = {
-            "explore": float(first["wall"]),
-            "random_extra": float(extra["wall"]),
-            "adam": float(adam["wall"]),
-        }
-    out["task"], out["check"] = task, check
-    return out
-
-
-def _select(task: Task, candidates, slope: float, check, file_dt: float, row: int):
-    """The candidate (row of ``candidates`` (C, D)) to keep and its score: the best mean of its
-    nominal ``J`` and its check-batch ``J`` at the file's step ``file_dt``, so that a result tuned
-    at a coarse step is chosen for how it does at the simulator's own."""
-    at_file_dt = dataclasses.replace(task, dt=file_dt, samples=samples_of(check))
-    n = len(candidates)
-    nominal, _ = values(at_file_dt, candidates, np.full(n, slope, np.float32))
-    checked, _ = values(
-        at_file_dt,
-        candidates,
-        np.full(n, slope, np.float32),
-        pert=per_row(jax.tree.map(lambda x: x[row : row + 1], check), n),
-    )
-    value = 0.5 * (nominal + checked)
-    best = int(np.argmax(value))
-    return candidates[best], float(value[best])
-
-
 def _holdout(arm_results: dict, slopes, protocol: tuple, n: int, seed: int, devices, progress) -> dict:
     """Held-out success (Wilson 95 % interval) of every arm's file on ``n`` fresh Monte-Carlo draws."""
 
@@ -606,123 +374,3 @@ def _holdout(arm_results: dict, slopes, protocol: tuple, n: int, seed: int, devi
         jb.save_params(path, jb.scenario("climb-fl"))
         out["seed"] = study_of(path) | {"note": "the seed's climb-fl as the seed runs it (6 strides, no swing limit)"}
     return out
-
-
-def _rate(h) -> str:
-    return "-" if h is None else f"{h['success_rate']:.1%} [{h['ci_low']:.1%}, {h['ci_high']:.1%}]"
-
-
-def table(report: dict) -> str:
-    """Markdown tables of a sweep report: the main arm's results, then held-out success per arm."""
-    k = report["task"]["strides"]
-    lines = [
-        f"| slope (rad) | strides (of {k}) | mean stride (m) | climb rate (m/s) | peak torque (N m) "
-        "| J (search) | J gradient | J random | J seed | held-out success |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in report["results"]:
-        lines.append(
-            f"| {r['slope']:.3f} | {r['strides']} | {r['mean_stride']:.3f} | {r['climb_rate']:.3f} "
-            f"| {r['max_abs_torque']:.2f} | {r['objective']:.3f} ({r['search']}) "
-            f"| {r['gradient_objective']:.3f} | {r['random_objective']:.3f} "
-            f"| {r['seed_objective']:.3f} | {_rate(r.get('heldout'))} |"
-        )
-    best = report["highest_slope"]
-    g = report["gradient_beats_random"]
-    task = report["task"]
-    swings = task.get("max_swings")
-    kind = "single-swing strides" if swings == 1 else "strides" if swings is None else f"strides of <= {swings} swings"
-    lines += [
-        "",
-        f"Highest slope with {k} {kind} (nominal replay at dt = {task['file_dt'] * 1e3:g} ms): "
-        f"{'none' if best is None else f'{best:.3f} rad'}. Main arm: {task['main_arm']}. "
-        f"Gradient tuning beats random search on {g['wins']} of {g['slopes']} slopes "
-        f"({g['ties']} ties) at {report['budget']['rollouts_per_slope']} rollouts per slope.",
-    ]
-    if task.get("holdout"):
-        arms = list(report["arms"])
-        lines += [
-            "",
-            f"Held-out success (n = {task['holdout']}, seed {task['holdout_seed']}, "
-            f"{task['holdout_protocol']}, dt = {task['file_dt'] * 1e3:g} ms; 95 % Wilson interval; "
-            "nominal replay strides in parentheses):",
-            "",
-            "| slope (rad) | " + " | ".join(arms) + " |",
-            "|---|" + "---|" * len(arms),
-        ]
-        for i, r in enumerate(report["results"]):
-            cells = [f"{_rate(report['arms'][a][i].get('heldout'))} ({report['arms'][a][i]['strides']})" for a in arms]
-            lines.append(f"| {r['slope']:.3f} | " + " | ".join(cells) + " |")
-        if report.get("seed_heldout"):
-            lines += [
-                "",
-                f"The seed's climb-fl (0.1 rad, as the seed runs it: 6 strides, no swing limit), "
-                f"same protocol: {_rate(report['seed_heldout'])}.",
-            ]
-    return "\n".join(lines) + "\n"
-
-
-def write(report: dict, out: str) -> None:
-    """``sweep.json``, ``sweep.csv``, ``sweep.md`` and ``sweep.png`` in ``out`` (atomic writes)."""
-    jb.write_text(os.path.join(out, "sweep.json"), json.dumps(report, indent=1) + "\n")
-    buf = io.StringIO()
-    names = list(FIELDS) + [f"param_{k}" for k in report["results"][0]["params"] if k != "gain"] + ["replay"]
-    w = csv.writer(buf)
-    w.writerow(names)
-    for r in report["results"]:
-        row = [r.get(f, "") for f in FIELDS]
-        row += [";".join(map(str, v)) if isinstance(v, list) else v for k, v in r["params"].items() if k != "gain"]
-        w.writerow(row + [r["replay"]])
-    jb.write_text(os.path.join(out, "sweep.csv"), buf.getvalue())
-    jb.write_text(os.path.join(out, "sweep.md"), table(report))
-    figure(report, os.path.join(out, "sweep.png"))
-
-
-def figure(report: dict, path: str) -> None:
-    """Held-out success against slope per arm (95 % intervals; the seed's at 0.1 rad; without a
-    held-out evaluation the nominal climb rate), and the main arm's strides (nominal replay)
-    against the random-search baseline's own pick."""
-    import matplotlib  # noqa: PLC0415 (only when a figure is written)
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
-    res, rnd = report["results"], report["random_search"]
-    slopes = np.array([r["slope"] for r in res])
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10.5, 3.9))
-    if report["task"].get("holdout"):
-        width = 0.012 * (len(report["arms"]) - 1)
-        for j, (arm, recs) in enumerate(report["arms"].items()):
-            h = [r["heldout"] for r in recs]
-            rate = np.array([x["success_rate"] for x in h])
-            err = np.clip(
-                [[x["success_rate"] - x["ci_low"] for x in h], [x["ci_high"] - x["success_rate"] for x in h]], 0, 1
-            )
-            a.errorbar(slopes + (j * 0.012 - width / 2), rate, yerr=err, fmt="o-", capsize=2, label=arm)
-        if report.get("seed_heldout"):
-            x = report["seed_heldout"]
-            a.errorbar(
-                [0.1],
-                [x["success_rate"]],
-                yerr=np.clip([[x["success_rate"] - x["ci_low"]], [x["ci_high"] - x["success_rate"]]], 0, 1),
-                fmt="k*",
-                ms=9,
-                capsize=2,
-                label="seed's climb-fl",
-            )
-        a.set_ylim(-0.03, 1.03)
-        a.set_ylabel(f"held-out success (n = {report['task']['holdout']})")
-        a.set_title(report["task"]["holdout_protocol"], fontsize=8)
-        a.legend(fontsize=7, loc="lower left")
-    else:  # no held-out evaluation: the climb rate of the nominal successes
-        a.plot(slopes, [r["climb_rate"] if r["success"] else np.nan for r in res], "o-")
-        a.set_ylabel("climb rate (m/s), nominal successes")
-    a.set_xlabel("slope (rad)")
-    b.plot(slopes, [r["strides"] for r in res], "o-", label=f"{report['task']['main_arm']} (the better search's pick)")
-    b.plot(slopes, [r["strides"] for r in rnd], "s--", label="random search (same budget)")
-    b.set_xlabel("slope (rad)")
-    b.set_ylabel("strides made, nominal replay")
-    b.set_ylim(-0.2, report["task"]["strides"] + 0.2)
-    b.legend(loc="lower left", fontsize=8)
-    fig.tight_layout()
-    jb.save_figure(fig, path)
