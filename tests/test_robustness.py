@@ -124,31 +124,26 @@ def test_actuator_with_gain_one_is_the_ideal_sampled_data_actuator():
     assert not np.array_equal(runs[None].final_q, runs[0.5].final_q)  # a slow actuator does act
 
 
-def test_a_torque_pulse_acts_only_from_its_start():
-    config, sc = _short()
-    config = dataclasses.replace(config, output="trace", decimate=5)
-    start = 0.4
+def test_a_torque_pulse_is_an_untruncated_gaussian_about_its_centre():
+    from jaxbrach.sim.disturbance import pulse_torque
 
-    def trace(pulses):
-        d = jb.Disturbance(jax.random.PRNGKey(0), pulses=pulses)
-        return jb.simulate(config, dataclasses.replace(sc.params(), disturbance=d), jnp.asarray(sc.q0))[1]
-
-    pulse = jb.Pulses(start=jnp.array([start]), width=jnp.array([0.05]), amplitude=jnp.array([3.0]))
-    base, hit = trace(None), trace(pulse)
-    t = np.asarray(base.t)
-    before, after = t <= start, t > start + 0.02
-    np.testing.assert_array_equal(np.asarray(base.q)[before], np.asarray(hit.q)[before])
-    assert np.all(np.any(np.asarray(base.q)[after] != np.asarray(hit.q)[after], axis=1))
+    pulse = jb.Pulses(center=jnp.array([0.4]), width=jnp.array([0.05]), amplitude=jnp.array([3.0]))
+    for t, expected in ((0.4, 3.0), (0.45, 3.0 * np.exp(-0.5)), (0.3, 3.0 * np.exp(-2.0)), (0.9, 3.0 * np.exp(-50.0))):
+        np.testing.assert_allclose(float(pulse_torque(pulse, t)), expected, rtol=1e-6)  # no cut at 3 widths
 
 
 def test_drawn_pulses_follow_the_protocol():
     study, _ = rb.robustness_study("climb-fl", controllers=("fl",), criteria=("perturbation",), **SIZES)
     assert study.counts[-1] == 3 and sum(study.counts[:-1]) == 0  # only the perturbation runs have rollouts
     p = mc.draws(study, np.arange(3)).disturbance.pulses
-    start, width, amp = (np.asarray(x) for x in (p.start, p.width, p.amplitude))
-    assert start.shape == (3, mc.PULSES)
-    assert np.all(np.diff(start, axis=1) >= mc.PULSE_GAP - 1e-12) and np.all(start >= 0)
-    assert np.all(start + 6 * width <= study.config.duration + 1e-12)
+    center, width, amp = (np.asarray(x) for x in (p.center, p.width, p.amplitude))
+    assert center.shape == (3, mc.PULSES)
+    # three of double_pendulum's six times: each next one 1 .. 1 + wiggle after the last
+    # (a horizon under 7 s shrinks the 1 s gap so that the six times fit)
+    gap = min(mc.PULSE_GAP, study.config.duration / (2 * mc.PULSES + 1))
+    gaps = np.diff(np.sort(center, axis=1), axis=1)
+    assert np.all(gaps >= gap - 1e-6) and np.all(center >= gap - 1e-6)
+    assert np.all(center <= study.config.duration - gap + 1e-6)
     assert np.all((0.05 <= width) & (width <= 0.1))
     assert np.all((0.5 <= np.abs(amp)) & (np.abs(amp) <= 5.0))
 
@@ -163,7 +158,6 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
         (dict(repeats=0), "repeats=0"),
         (dict(perturbation_runs=-1), "perturbation_runs=-1"),
         (dict(levels=1), "levels=1"),
-        (dict(duration=2.0), "horizon of at least"),
     ):
         with pytest.raises(jb.InputError, match=text):
             jb.robustness("climb-fl", **{**SIZES, **change})

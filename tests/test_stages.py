@@ -56,6 +56,7 @@ def _integrated(q1, dq1):
         q1=jnp.asarray(q1, float),
         dq1=jnp.asarray(dq1, float),
         history=jnp.zeros((0, 4)),
+        mode=jnp.zeros((), jnp.int32),
     )
 
 

@@ -17,6 +17,8 @@ from ..io.atomic import atomic_output
 from ..io.params_file import load_params
 from ..plot.studies import robustness_figure
 from ..studies.montecarlo import CONTROLLERS
+from ..studies.realaigym import SCENARIOS as REALAIGYM
+from ..studies.realaigym import scorecard as realaigym_scorecard
 from ..studies.robustness import CRITERIA, leaderboard, robustness, robustness_study
 from .montecarlo import DEFAULT_SCENARIO, _devices, _reexec, check_output_options, check_study_size, report, write_plots
 
@@ -58,6 +60,20 @@ def run(args) -> int:
     check_integer("--seed", args.seed, 0, 2**32)
     check_integer("--repeats", args.repeats, 1)
     check_integer("--perturbation-runs", args.perturbation_runs, 1)
+    if args.scenario in REALAIGYM:  # their acrobot task, their protocol exactly
+        check_output_options(args)
+        doc = realaigym_scorecard(
+            args.scenario,
+            seed=args.seed,
+            repeats=args.repeats,
+            perturbation_runs=args.perturbation_runs,
+            criteria=_names(args.criteria),
+        )
+        table = leaderboard(doc)
+        status = report(doc, args.json, table, f"{doc['run']['rollouts']} rollouts in {doc['run']['wall_s']:.1f} s")
+        if args.plot is not None:
+            status = max(status, write_plots(doc, args.plot, _plots(table), args.json))
+        return status
     sc = load_params(args.params) if args.params is not None else args.scenario or DEFAULT_SCENARIO
     options = dict(
         controllers=_names(args.controllers),
@@ -95,7 +111,10 @@ def add_parser(subparsers) -> None:
         description=DESCRIPTION,
         epilog=EXAMPLES,
     )
-    p.add_argument("--scenario", help=f"scenario name, see `jaxbrach list` (default {DEFAULT_SCENARIO})")
+    p.add_argument(
+        "--scenario",
+        help=f"scenario name, see `jaxbrach list`, or RealAIGym's acrobot: {', '.join(REALAIGYM)} (default {DEFAULT_SCENARIO})",
+    )
     p.add_argument(
         "--params",
         metavar="FILE.json",

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 
 from . import dynamics as dyn
 from . import tail as _tail
+from .acrobot import Acrobot, AcrobotBody
 from .robot import Robot, chain
 
 
@@ -106,7 +107,10 @@ class Tailed:
 
 
 def body_of(robot: Robot):
-    """The body class of ``robot``: :class:`Tailed` when it has a tail, else :class:`TwoLink`."""
+    """The body class of ``robot``: :class:`~jaxbrach.physics.acrobot.AcrobotBody` for an
+    :class:`~jaxbrach.Acrobot`, :class:`Tailed` with a tail, else :class:`TwoLink`."""
+    if isinstance(robot, Acrobot):
+        return AcrobotBody
     return TwoLink if robot.tail is None else Tailed
 
 

@@ -17,6 +17,7 @@ from ..control.feedback import StrideFeedback, validate_feedback
 from ..control.oscillator import Oscillator, Stride, validate_oscillator
 from ..control.tail_laws import EnergyPumpingTail, PhaseLockedTail, validate_tail_law
 from ..core.errors import InputError, check_choice, check_finite, check_positive, is_concrete
+from ..physics.acrobot import Acrobot, validate_acrobot
 from ..physics.body import body_of
 from ..physics.robot import Robot, validate_robot
 from ..physics.world import World, validate_world
@@ -193,6 +194,7 @@ class State(NamedTuple):
     history: jax.Array  # (D, 2n) past (q, dq) for the sensing delay; D = 0 without one
     guard: jax.Array  # (2,) guard value (m) and rate (m/s) at this state: the next step's start
     starts: jax.Array | None  # (K + 1, 2n) (q, dq) each stride started from (record_starts), nan beyond
+    mode: jax.Array  # int, a switching controller's latched mode (0 at the start; see Controller.switch)
 
 
 class Summary(NamedTuple):
@@ -266,9 +268,10 @@ def cast(tree, dtype):
 def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
     """Check every user input eagerly (before compiling); raise :class:`InputError`."""
     config.validate()
-    validate_robot(params.robot, "robot")
+    check_robot = validate_acrobot if isinstance(params.robot, Acrobot) else validate_robot
+    check_robot(params.robot, "robot")
     if params.model is not None:
-        validate_robot(params.model, "model")
+        check_robot(params.model, "model")
     body = body_of(params.robot)
     tailed = params.robot.tail is not None
     if params.model is not None and (params.model.tail is not None) != tailed:
@@ -291,10 +294,6 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
         raise InputError(
             f"tail_controller: controller kind {params.controller.kind!r} drives the tail motor itself; "
             "set tail_controller to None"
-        )
-    if drives_all_motors(params.controller) and params.disturbance is not None:
-        raise InputError(
-            f"disturbance: controller kind {params.controller.kind!r} is not supported with a disturbance yet"
         )
     validate_world(params.world)
     validate_oscillator(params.oscillator)

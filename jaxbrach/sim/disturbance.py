@@ -2,9 +2,11 @@
 a first-order actuator and Gaussian torque pulses on the elbow.
 
 With a :class:`Disturbance` in :class:`~jaxbrach.SimParams` the controller becomes a sampled-data
-controller: once per step it reads a (noisy, delayed) measurement, computes the torque, adds
-torque noise, passes it through the actuator (``response``) and holds the result across the
-RK4 stages (zero-order hold at ``1/dt``); torque pulses act on the plant beside it. Without
+controller, in the order of ``double_pendulum``'s ``Simulator.controller_step``: once per step it
+reads a measurement (the true state ``delay_steps`` steps ago plus Gaussian noise), computes the
+limited torque, passes it through the actuator (``response``), adds the torque noise, limits it
+again and holds the result across the RK4 stages (zero-order hold at ``1/dt``); torque pulses
+act on the plant beside it. Without
 one, the controller is continuous-time and shares the plant's model evaluation at every stage.
 Noise is drawn from ``jax.random.fold_in(key, step)``, so a rollout is reproducible whatever the
 batch, chunk or device layout.
@@ -25,25 +27,24 @@ from ..core.errors import InputError, check_finite, check_interval, check_nonneg
 class Pulses:
     """Gaussian torque pulses on the elbow, external to the motor (all leaves shape (P,)).
 
-    Pulse ``j`` is ``amplitude[j] exp(-((t - start[j] - 3 width[j]) / width[j])**2 / 2)`` on
-    ``start[j] <= t <= start[j] + 6 width[j]`` and 0 elsewhere: it begins at ``start`` and is a
-    Gaussian of standard deviation ``width`` truncated at 3 widths each side.
+    Pulse ``j`` is ``amplitude[j] exp(-((t - center[j]) / width[j])**2 / 2)`` at every time, not
+    truncated: the pulse of ``double_pendulum``'s ``get_gaussian_perturbation_array``.
 
     Attributes:
-        start: s, when each pulse begins.
+        center: s, when each pulse peaks.
         width: s, > 0, the Gaussian's standard deviation.
         amplitude: N m, signed peak torque.
     """
 
-    start: jax.Array
+    center: jax.Array
     width: jax.Array
     amplitude: jax.Array
 
 
 def pulse_torque(p: Pulses, t):
     """N m, the pulses' elbow torque at time ``t`` (s), evaluated once per step and held."""
-    x = (t - p.start) / p.width - 3.0
-    return jnp.sum(jnp.where(jnp.abs(x) <= 3.0, p.amplitude * jnp.exp(-0.5 * x * x), 0.0))
+    x = (t - p.center) / p.width
+    return jnp.sum(p.amplitude * jnp.exp(-0.5 * x * x))
 
 
 @jax.tree_util.register_dataclass
@@ -60,9 +61,10 @@ class Disturbance:
         impulse_time: s, when a joint-velocity impulse hits (``inf``: never).
         impulse_dq: rad/s, shape (2,), the velocity jump added to ``dq`` then.
         response: first-order actuator gain k in (0, 2], per step: the applied torque becomes
-            ``(1 - k) tau_previous + k tau_commanded`` before the motor limit (``tau_previous``
-            the last step's applied torque, 0 at the start); ``None`` (or 1, the same torque
-            bit for bit): the ideal actuator.
+            ``tau_previous + k (tau_commanded - tau_previous)``, then the torque noise, then the
+            motor limit (``tau_previous`` the last step's applied torque, 0 at the start; the
+            command is the controller's limited torque); ``None`` (or 1, the same torque bit
+            for bit): the ideal actuator.
         pulses: :class:`Pulses` added to the elbow torque in the plant (the controller does
             not see them, the motor limit does not apply); ``None``: none.
     """
@@ -82,7 +84,7 @@ def actuate(d: Disturbance, previous, commanded):
     """N m, the actuator's torque this step from its ``previous`` one and the ``commanded`` one."""
     if d.response is None:
         return commanded
-    return (1.0 - d.response) * previous + d.response * commanded
+    return previous + d.response * (commanded - previous)
 
 
 def measure(d: Disturbance, step, q, dq):
@@ -123,7 +125,7 @@ def validate_disturbance(d: Disturbance | None, max_delay_steps: int, name: str 
             text="in (0, 2] (1: the ideal actuator; beyond 2 the actuator is unstable)",
         )
     if d.pulses is not None and all(is_concrete(x) for x in jax.tree.leaves(d.pulses)):
-        for field in ("start", "amplitude"):
+        for field in ("center", "amplitude"):
             check_finite(f"{name}.pulses.{field}", getattr(d.pulses, field))
         check_positive(f"{name}.pulses.width", d.pulses.width)
     if jnp.any(jnp.isnan(jnp.asarray(d.impulse_time))):

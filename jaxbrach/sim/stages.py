@@ -124,6 +124,7 @@ def initial_state(config: SimConfig, params: SimParams, q0, dq0) -> State:
             if config.record_starts
             else None
         ),
+        mode=izero,
     )
 
 
@@ -158,7 +159,7 @@ def _reset(config: SimConfig, ops: dict):
 class Integrated(NamedTuple):
     """What the *integrate* stage hands on: the step's size ``h`` (s), start ``y0 = (q, dq)``, RK4
     stage derivatives ``ks`` and torques ``taus`` (one per stage), the state ``q1, dq1`` at the
-    step's end and the sensing-delay ``history``."""
+    step's end, the sensing-delay ``history`` and the controller's latched ``mode``."""
 
     h: jax.Array
     y0: tuple
@@ -167,6 +168,7 @@ class Integrated(NamedTuple):
     q1: jax.Array
     dq1: jax.Array
     history: jax.Array
+    mode: jax.Array
 
 
 class Detected(NamedTuple):
@@ -236,12 +238,14 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
         alpha, dalpha, ddalpha = evaluate(s.setting, clock)
         return params.controller.torque(terms, q, dq, alpha, dalpha, ddalpha, tau_tail)
 
-    def motors(terms, q, dq, clock):
+    def motors(terms, q, dq, clock, mode=None):
         """The limited motor torques: the elbow's, or (elbow, tail) with the tail law first, so the
         elbow's feedback linearization compensates the tail torque the plant receives; or every
-        motor's from a controller that drives them all (:class:`~jaxbrach.PlanTracking`)."""
+        motor's from a controller that drives them all (:class:`~jaxbrach.PlanTracking`; one
+        that switches, ``Controller.switch``, is told its ``mode``)."""
         if whole_body:
-            tau = params.controller.motor_torques(q, dq, s.stride, clock)
+            extra = {} if mode is None else {"mode": mode}
+            tau = params.controller.motor_torques(q, dq, s.stride, clock, **extra)
             if body.motors == 1:
                 return limit_torque(tau[0], params.u_max, config.smooth_limit)
             return jnp.stack(
@@ -268,26 +272,32 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
         return jnp.stack([tau, tau_tail])
 
     history = s.history
+    switch = getattr(params.controller, "switch", None)
     if params.disturbance is None:
+        mode = s.mode if switch is None else switch(s.mode, s.q, s.dq)
 
         def field(y, frac):
             q, dq = y
             terms = body.terms(c, q, dq)
             model_terms = terms if c_model is None else body.terms(c_model, q, dq)
-            tau = motors(model_terms, q, dq, clock0 + frac * h)
+            tau = motors(model_terms, q, dq, clock0 + frac * h, None if switch is None else mode)
             return (dq, body.acceleration(terms, tau)), tau
 
-    else:  # sampled-data controller: one noisy, delayed measurement per step, torque held
+    else:  # sampled-data controller: one delayed, noisy measurement per step, torque held
         d = params.disturbance
-        q_m, dq_m, tau_noise = measure(d, s.step, s.q, s.dq)
-        if config.max_delay_steps > 0:
+        if config.max_delay_steps > 0:  # the delay acts on the true state, the noise after it
             size = config.delay_buffer
-            history = history.at[s.step % size].set(jnp.concatenate([q_m, dq_m]))
+            history = history.at[s.step % size].set(jnp.concatenate([s.q, s.dq]))
             delayed = history[(s.step - jnp.minimum(d.delay_steps, s.step)) % size]
-            q_m, dq_m = delayed[:2], delayed[2:]
+            q_m, dq_m, tau_noise = measure(d, s.step, delayed[:2], delayed[2:])
+        else:
+            q_m, dq_m, tau_noise = measure(d, s.step, s.q, s.dq)
+        mode = s.mode if switch is None else switch(s.mode, q_m, dq_m)
         held = body.terms(c if c_model is None else c_model, q_m, dq_m)
-        commanded = actuate(d, s.tau, control(held, q_m, dq_m, clock0) + tau_noise)
-        tau_held = limit_torque(commanded, params.u_max, config.smooth_limit)
+        # the limited command through the actuator, then the motor's noise, then the limit
+        # (the order of double_pendulum's Simulator.get_real_applied_u)
+        commanded = motors(held, q_m, dq_m, clock0, None if switch is None else mode)
+        tau_held = limit_torque(actuate(d, s.tau, commanded) + tau_noise, params.u_max, config.smooth_limit)
         # external pulses act on the plant beside the motor: not limited, not in the recorded torque
         tau_plant = tau_held if d.pulses is None else tau_held + pulse_torque(d.pulses, s.step.astype(h.dtype) * dt)
 
@@ -300,7 +310,7 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
     q1, dq1 = dense_state(y0, ks, h, 1.0)
     if params.disturbance is not None:
         dq1 = impulse(params.disturbance, s.step, dt, dq1)
-    return Integrated(h, y0, ks, taus, q1, dq1, history)
+    return Integrated(h, y0, ks, taus, q1, dq1, history, mode)
 
 
 def detect(config: SimConfig, params: SimParams, s: State, c, it: Integrated) -> Detected:
@@ -444,6 +454,7 @@ def record(config: SimConfig, s: State, it: Integrated, det: Detected, rs: Reset
             jnp.concatenate([rs.q_post, rs.dq_post]),
             s.starts,
         ),
+        mode=jnp.where(running, it.mode, s.mode),
     )
 
 

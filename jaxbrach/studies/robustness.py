@@ -162,24 +162,33 @@ def scores(result, levels: list) -> dict:
             if lv.parameter is not None:
                 entry["parameter"] = lv.parameter
             by_criterion.setdefault(lv.criterion, []).append(entry)
-        criteria = {}
-        for name, entries in by_criterion.items():
-            wins = sum(e["successes"] for e in entries)
-            runs = sum(e["runs"] for e in entries)
-            if name == "perturbation":  # the runs are the levels
-                good, count = wins, runs
-            else:  # a level counts when more than half its runs succeed (one run: when it does)
-                good, count = sum(2 * e["successes"] > e["runs"] for e in entries), len(entries)
-            low, high = wilson(wins, runs) if name in _NOISE else wilson(good, count)
-            criteria[name] = {
-                "score": good / count,
-                "ci_low": low,
-                "ci_high": high,
-                "unit": UNITS[name],
-                "levels": entries,
-            }
-        out[kind] = {"total": float(np.mean([c["score"] for c in criteria.values()])), "criteria": criteria}
+        out[kind] = card(by_criterion)
     return out
+
+
+def card(by_criterion: dict) -> dict:
+    """``{"total", "criteria"}`` from each criterion's levels ``[{"value", "successes", "runs"}]``:
+    the leaderboard's scores (``benchmark_scores.py``): a level counts when more than half its
+    runs succeed (one run: when it does), a criterion scores its fraction of counted levels
+    pooled over its parameters (``perturbation``: its fraction of successful runs), ``total``
+    the mean of the criteria."""
+    criteria = {}
+    for name, entries in by_criterion.items():
+        wins = sum(e["successes"] for e in entries)
+        runs = sum(e["runs"] for e in entries)
+        if name == "perturbation":  # the runs are the levels
+            good, count = wins, runs
+        else:
+            good, count = sum(2 * e["successes"] > e["runs"] for e in entries), len(entries)
+        low, high = wilson(wins, runs) if name in _NOISE else wilson(good, count)
+        criteria[name] = {
+            "score": good / count,
+            "ci_low": low,
+            "ci_high": high,
+            "unit": UNITS[name],
+            "levels": entries,
+        }
+    return {"total": float(np.mean([c["score"] for c in criteria.values()])), "criteria": criteria}
 
 
 def robustness(
@@ -254,4 +263,7 @@ def leaderboard(doc: dict) -> str:
         lines.append(
             f"| {k} | " + " | ".join(f"{crit[n]['score']:.3f}" for n in names) + f" | {doc['scores'][k]['total']:.3f} |"
         )
+    for k, published in doc.get("published", {}).items():  # a leaderboard's own numbers, where known
+        cells = [f"{published[n]:.3f}" if n in published else "" for n in [*names, "total"]]
+        lines.append(f"| {k} (published) | " + " | ".join(cells) + " |")
     return "\n".join(lines)

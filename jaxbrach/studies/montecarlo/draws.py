@@ -176,7 +176,7 @@ def draw(study: Study, key, sizes) -> Draw:
             impulse_time=jnp.where(strength > 0, t0 + (t1 - t0) * u_time, jnp.inf),
             impulse_dq=strength * jnp.stack([jnp.cos(angle), jnp.sin(angle)]),
             response=1.0 + signed("response") if "response" in study.active else None,
-            pulses=_pulses(size("pulses"), uniform("pulses", (PULSES, 4)), config.duration)
+            pulses=_pulses(size("pulses"), uniform("pulses", (2 * PULSES, 5)), study.pulse_window or config.duration)
             if "pulses" in study.active
             else None,
         )
@@ -191,19 +191,28 @@ def draw(study: Study, key, sizes) -> Draw:
     )
 
 
-def _pulses(s, u, duration: float) -> Pulses:
-    """:data:`PULSES` pulses of largest amplitude ``s`` (N m) from uniforms ``u`` (PULSES, 4).
+def _pulses(s, u, window: float) -> Pulses:
+    """:data:`PULSES` elbow pulses of largest amplitude ``s`` (N m) from uniforms ``u`` (2 PULSES, 5).
 
-    Starts: sorted uniforms over the slack the gaps and the last pulse's length leave, plus
-    ``j`` gaps, so they are ``PULSE_GAP`` apart and every pulse ends within ``duration``.
+    ``double_pendulum``'s ``get_random_gauss_perturbation_array`` for an acrobot: ``2 PULSES``
+    times (three per joint), the first ``gap + U wiggle`` and each next ``gap + U wiggle`` after
+    the last, ``wiggle = (window - (2 PULSES + 1) gap) / (2 PULSES)``, dealt to the joints at
+    random; the elbow's :data:`PULSES` act (the passive joint's are zeroed by their plant's
+    input matrix). Widths uniform in :data:`PULSE_WIDTH`, amplitudes uniform in ``[s/10, s]``
+    with a random sign. A window shorter than ``(2 PULSES + 1) gap`` shrinks the gap to fit.
     """
     lo, hi = PULSE_WIDTH
-    slack = duration - (PULSES - 1) * PULSE_GAP - 6.0 * hi
-    sign = jnp.where(u[:, 2] < 0.5, -1.0, 1.0)
+    slots = 2 * PULSES
+    gap = min(PULSE_GAP, window / (slots + 1))
+    wiggle = (window - (slots + 1) * gap) / slots
+    times = jnp.cumsum(gap + wiggle * u[:, 3])
+    elbow = jnp.argsort(u[:, 4])[:PULSES]  # a random half of the times
+    k = u[:PULSES]
+    sign = jnp.where(k[:, 2] < 0.5, -1.0, 1.0)
     return Pulses(
-        start=jnp.sort(u[:, 3]) * slack + PULSE_GAP * jnp.arange(PULSES, dtype=u.dtype),
-        width=lo + (hi - lo) * u[:, 0],
-        amplitude=sign * s * (0.1 + 0.9 * u[:, 1]),
+        center=times[elbow],
+        width=lo + (hi - lo) * k[:, 0],
+        amplitude=sign * s * (0.1 + 0.9 * k[:, 1]),
     )
 
 

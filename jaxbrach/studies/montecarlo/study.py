@@ -69,9 +69,9 @@ _UNITS = {
     "response": "actuator gain - 1",
     "pulses": "N m",
 }
-PULSES = 3  # torque pulses per rollout on the pulses axis
+PULSES = 3  # torque pulses per rollout on the pulses axis (the elbow's of double_pendulum's 3 per joint)
 PULSE_WIDTH = (0.05, 0.1)  # s, range of each pulse's std
-PULSE_GAP = 1.0  # s, least time between two pulses' starts
+PULSE_GAP = 1.0  # s, least time between two pulse times (double_pendulum's min_t_dist)
 Q0_CANDIDATES = 32
 Q0_MARGIN = 0.02  # m, how far below the member the elbow and gripper must start
 Q2_LIMIT = 0.9 * math.pi  # rad, largest |theta2| of a start
@@ -98,6 +98,8 @@ class Study:
         duration: s, horizon (default: the scenario's).
         target_strides: grasps that make a success (default: the scenario's).
         impulse_window: s, ``(t0, t1)`` of the impulse time (default ``(0, duration/2)``).
+        pulse_window: s, the span the ``pulses`` axis' pulse times are spread over (default
+            the horizon, as ``double_pendulum`` spreads them over ``t_final``).
         counts: grid design only: rollouts at each point of :attr:`points` (integers >= 0),
             replacing ``n`` (default ``n`` at every point).
     """
@@ -111,6 +113,7 @@ class Study:
     duration: float | None = None
     target_strides: int | None = None
     impulse_window: tuple | None = None
+    pulse_window: float | None = None
     counts: tuple | None = None
 
     def __post_init__(self):
@@ -301,13 +304,10 @@ def _check_size(study: Study, axis: str, s) -> None:
         for e in (s,) if study.design == "grid" else (-s, s):
             _check_signed(sc, axis, e)
         return
-    if axis == "pulses":
-        span = (PULSES - 1) * PULSE_GAP + 6 * PULSE_WIDTH[1]
-        if study.config.duration < span:
-            raise InputError(
-                f"pulses={s:g}: {PULSES} pulses {PULSE_GAP:g} s apart need a horizon of at least "
-                f"{span:g} s, not {study.config.duration:g} s"
-            )
+    if axis == "pulses" and study.pulse_window is not None:
+        w = study.pulse_window
+        if not isinstance(w, (int, float)) or not 0 < w <= study.config.duration:
+            raise InputError(f"pulse_window={w!r} s must be in (0, duration={study.config.duration:g}] s")
     limits = {"mass": 1.0, "inertia": 1.0, "torque": 1.0, "capture": 1.0}
     if axis in limits and s >= limits[axis]:
         raise InputError(f"{axis}={s:g} must be < 1 (a {s:.0%} error makes the value <= 0)")
