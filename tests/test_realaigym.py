@@ -79,7 +79,17 @@ def test_the_tvlqr_scorecard_is_the_leaderboards():
 
 
 # (criterion, parameter, level index, success) from their own simulator (benchmarks/realaigym_levels.py)
-THEIRS = (("model", "Ir", 11, 1), ("model", "Ir", 12, 0), ("torque_response", None, 20, 0))
+# measured 2026-12-16 on their code (commit 1e8544e of double_pendulum), benchmarks/RESULTS.md
+THEIRS = (
+    ("model", "Ir", 11, 1),
+    ("model", "Ir", 12, 0),
+    ("model", "b1", 8, 0),
+    ("model", "cf1", 10, 1),
+    ("model", "cf1", 11, 0),
+    ("torque_response", None, 20, 0),
+    ("delay", None, 3, 1),
+    ("delay", None, 4, 0),
+)
 
 
 @pytest.mark.slow
