@@ -28,15 +28,17 @@ from ..control.oscillator import Oscillator
 from ..control.tail_laws import TAIL_LAWS
 from ..core.errors import InputError
 from ..core.registry import kind_of
-from ..physics.robot import Link, Robot, paper_robot
+from ..physics.robot import Link, Robot, Rotor, paper_robot
 from ..physics.world import WORLDS
 from ..sim.config import SimConfig
 from .atomic import atomic_output
 from .scenarios import Scenario
 
 SCHEMA = "jaxbrach.params"
-VERSION = 2  # a reader refuses files of a newer version; fields are only ever added with a new version
+VERSION = 3  # a reader refuses files of a newer version; fields are only ever added with a new version
 TAIL_VERSION = 2  # the tail's fields (robot.tail, tail_controller, tail_u_max) came with version 2
+ROTOR_VERSION = 3  # the elbow motor's rotor (robot.rotor) came with version 3
+ROTOR = ("inertia", "gear_ratio")
 SCHEDULE = ("alpha0", "nu0", "omega")
 LINK = ("mass", "inertia", "length", "com")
 FRICTION = ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "coulomb_scale", "gravity")
@@ -82,6 +84,8 @@ def _robot(robot: Robot) -> dict:
     if robot.tail is not None:  # a two-link robot's file stays a version-1 file
         out["tail"] = {f: _scalar(f"robot.tail.{f}", getattr(robot.tail, f)) for f in LINK}
         out.update({f: _scalar(f"robot.{f}", getattr(robot, f)) for f in TAIL_FRICTION})
+    if robot.rotor is not None:
+        out["rotor"] = {f: _scalar(f"robot.rotor.{f}", getattr(robot.rotor, f)) for f in ROTOR}
     return out
 
 
@@ -124,7 +128,7 @@ def document(sc: Scenario) -> dict:
     tailed = sc.robot.tail is not None
     doc = {
         "schema": SCHEMA,
-        "version": TAIL_VERSION if tailed else 1,
+        "version": ROTOR_VERSION if sc.robot.rotor is not None else TAIL_VERSION if tailed else 1,
         "name": sc.name,
         "summary": sc.summary,
         "seed_result": sc.seed_result,
@@ -372,6 +376,7 @@ _ROBOT = _object(
         **{f: _optional(_number) for f in FRICTION},
         "tail": _optional(_object({f: _required(_number) for f in LINK}, Link)),
         **{f: _optional(_number) for f in TAIL_FRICTION},
+        "rotor": _optional(_object({"inertia": _required(_number), "gear_ratio": _required(_number)}, Rotor)),
     },
     Robot,
 )
@@ -438,6 +443,12 @@ def _check_version(doc) -> None:
                 f"{field}: a field of version {TAIL_VERSION} in a version-{doc['version']} file "
                 f'(write "version": {TAIL_VERSION})'
             )
+    robot = doc.get("robot")
+    if doc["version"] < ROTOR_VERSION and isinstance(robot, dict) and "rotor" in robot:
+        raise InputError(
+            f"robot.rotor: a field of version {ROTOR_VERSION} in a version-{doc['version']} file "
+            f'(write "version": {ROTOR_VERSION})'
+        )
 
 
 class _NonFinite(float):

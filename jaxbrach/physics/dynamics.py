@@ -70,6 +70,12 @@ def model_terms(c: Chain, q, dq) -> ModelTerms:
     m22 = c.i2 + c.m2 * c.lc2**2
     m12 = m22 + coupling * cos2
     m11 = c.i1 + c.m1 * c.lc1**2 + c.m2 * c.l1**2 + m22 + 2.0 * coupling * cos2
+    if c.rotor_inertia is not None:  # the rotor's kinetic energy, Ir (dth1 + a dth2)^2 / 2
+        m11, m12, m22 = (
+            m11 + c.rotor_inertia,
+            m12 + c.rotor_rate * c.rotor_inertia,
+            m22 + c.rotor_rate**2 * c.rotor_inertia,
+        )
     det = m11 * m22 - m12 * m12
     inv_det = 1.0 / det
 

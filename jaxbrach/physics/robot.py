@@ -64,6 +64,24 @@ class Robot:
     tail: Link | None = None
     tail_viscous: jax.Array | float = 0.14
     tail_coulomb: jax.Array | float = 0.45
+    rotor: Rotor | None = None
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Rotor:
+    """The elbow motor's rotor, its stator fixed to physical link 0 (``Robot(..., rotor=Rotor(...))``).
+
+    ``inertia`` (kg m^2) about the rotor's axis, on the motor side of a gearbox of ``gear_ratio``
+    (rotor turns per elbow turn). The rotor spins at the stator link's absolute rate plus
+    ``gear_ratio`` times the elbow rate, so it adds ``inertia * (dtheta1 + a dtheta2)^2 / 2`` to the
+    kinetic energy, ``a = gear_ratio`` while link 0 holds and ``1 - gear_ratio`` while link 1
+    holds (the stator then swings); the reflected ``gear_ratio^2 inertia`` is its elbow term.
+    ``None`` (the default) leaves the model exactly as without a rotor.
+    """
+
+    inertia: jax.Array | float
+    gear_ratio: jax.Array | float = 1.0
 
 
 def paper_robot(*, friction: bool = True, tail: Link | None = None) -> Robot:
@@ -115,6 +133,8 @@ class Chain(NamedTuple):
     c2: jax.Array
     v_scale: jax.Array
     gravity: jax.Array
+    rotor_inertia: jax.Array | None = None
+    rotor_rate: jax.Array | None = None  # the rotor's rate is dtheta1 + rotor_rate * dtheta2
 
 
 def chain(robot: Robot, support) -> Chain:
@@ -144,12 +164,16 @@ def chain(robot: Robot, support) -> Chain:
         c2=jnp.asarray(robot.elbow_coulomb),
         v_scale=jnp.asarray(robot.coulomb_scale),
         gravity=jnp.asarray(robot.gravity),
+        rotor_inertia=None if robot.rotor is None else jnp.asarray(robot.rotor.inertia),
+        rotor_rate=None if robot.rotor is None else jnp.where(s, 1.0 - robot.rotor.gear_ratio, robot.rotor.gear_ratio),
     )
 
 
 def control_gain_numerator(c: Chain):
-    """``m1 lc1^2 + m2 (l1^2 - lc2^2) + I1 - I2``: the sign of ``mbar12 + mbar22/2`` (eq. 9)."""
-    return c.m1 * c.lc1**2 + c.m2 * (c.l1**2 - c.lc2**2) + c.i1 - c.i2
+    """``m1 lc1^2 + m2 (l1^2 - lc2^2) + I1 - I2`` (with a rotor ``+ Ir (1 - 2 a)``, from ``2 (M11/2 - M12)``):
+    the sign of ``mbar12 + mbar22/2`` (eq. 9)."""
+    base = c.m1 * c.lc1**2 + c.m2 * (c.l1**2 - c.lc2**2) + c.i1 - c.i2
+    return base if c.rotor_inertia is None else base + c.rotor_inertia * (1.0 - 2.0 * c.rotor_rate)
 
 
 def validate_robot(robot: Robot, name: str = "robot") -> Robot:
@@ -193,6 +217,11 @@ def validate_robot(robot: Robot, name: str = "robot") -> Robot:
                 f"{name}.tail: inertia + mass * com^2 = {float(np.min(pivot_inertia)):g} kg m^2 (about "
                 "its pivot) must be > 0, else the mass matrix is singular; give it some inertia"
             )
+    if robot.rotor is not None:
+        if robot.tail is not None:
+            raise InputError(f"{name}.rotor: a rotor is modelled on the two-link robot only, not with a tail")
+        check_nonnegative(f"{name}.rotor.inertia", robot.rotor.inertia)
+        check_positive(f"{name}.rotor.gear_ratio", robot.rotor.gear_ratio)
     check_positive(f"{name}.coulomb_scale", robot.coulomb_scale)
     check_positive(f"{name}.gravity", robot.gravity)
     for support in (0, 1):
