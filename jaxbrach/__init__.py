@@ -9,6 +9,10 @@ The package is layered (docs/design.md): ``core`` → ``physics`` → ``control`
 needs is exported here.
 """
 
+# robots
+from .acromonk.logs import LOG_NAMES, Log, Segment, acromonk_log, acromonk_logs, read_log
+from .acromonk.robot import acromonk_ladder, acromonk_robot, acromonk_scenario, tvlqr_plan, tvlqr_start
+
 # core
 from .control.controllers import (
     CONTROLLER_TYPES,
@@ -25,6 +29,7 @@ from .control.feedback import OMEGA_FLOOR, StrideFeedback, feedback_reference
 # control
 from .control.oscillator import Oscillator, oscillator
 from .control.plan import PlanTracking, knot_torque
+from .control.replay import TorqueReplay
 from .control.tail_laws import (
     TAIL_LAWS,
     EnergyPumpingTail,
@@ -45,7 +50,7 @@ from .physics.dynamics import ModelTerms, acceleration, model_terms, plastic_imp
 from .physics.integrate import dense_state, rk4_stages
 
 # physics
-from .physics.robot import Chain, Link, Robot, chain, paper_robot, validate_robot, without_friction
+from .physics.robot import Chain, Link, Robot, Rotor, chain, paper_robot, validate_robot, without_friction
 from .physics.tail import TailChain, TailPoints, tail_chain, tail_points
 from .physics.world import WORLDS, Ladder, Member, World, ladder, register_world
 
@@ -86,12 +91,25 @@ from .studies.sensitivity import (
 __version__ = "0.1.0"
 
 __all__ = [
+    # robots
+    "LOG_NAMES",
+    "Log",
+    "Segment",
+    "acromonk_log",
+    "acromonk_logs",
+    "read_log",
+    "acromonk_ladder",
+    "acromonk_robot",
+    "acromonk_scenario",
+    "tvlqr_plan",
+    "tvlqr_start",
     # core
     "InputError",
     # physics
     "Chain",
     "Link",
     "Robot",
+    "Rotor",
     "chain",
     "paper_robot",
     "validate_robot",
@@ -141,6 +159,7 @@ __all__ = [
     "tail_law",
     "PlanTracking",
     "knot_torque",
+    "TorqueReplay",
     "OMEGA_FLOOR",
     "StrideFeedback",
     "feedback_reference",

@@ -15,7 +15,13 @@ from ..core.errors import InputError
 
 # subcommand modules, each with ``add_parser(subparsers)`` setting ``func`` on its parser
 _SUBCOMMANDS = ("jaxbrach.cli.run", "jaxbrach.cli.demo")
-_OPTIONAL = ("jaxbrach.cli.sensitivity", "jaxbrach.cli.montecarlo", "jaxbrach.cli.robustness", "jaxbrach.cli.bench")
+_OPTIONAL = (
+    "jaxbrach.cli.sensitivity",
+    "jaxbrach.cli.montecarlo",
+    "jaxbrach.cli.robustness",
+    "jaxbrach.cli.bench",
+    "jaxbrach.cli.identify",
+)
 
 
 DESCRIPTION = "Simulate, study and benchmark a two-link brachiating robot climbing a sloped member."

@@ -1,0 +1,188 @@
+"""AcroMonk: its hardware logs (read, cut into strides, malformed files refused by file and line),
+the rotor term against its derivation and off by default bit for bit, torque replay through a
+rollout against the log replay, and the identification's gradient against finite differences.
+The full ``jaxbrach identify`` run (about 2 minutes) is in the slow tier."""
+
+import contextlib
+import dataclasses
+import io
+import json
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxbrach as jb
+from jaxbrach import cli
+from jaxbrach.acromonk import identify as idf
+from jaxbrach.acromonk import replay as rp
+from jaxbrach.acromonk.logs import parse_log
+
+DATA = pathlib.Path(__file__).parent / "data"
+LOGS = pathlib.Path(jb.__file__).parent / "data" / "acromonk" / "logs"
+
+
+def test_every_log_loads_with_its_strides_and_holding_hooks():
+    logs = jb.acromonk_logs()
+    assert sorted(logs) == sorted(jb.LOG_NAMES) and len(logs) == 9
+    for name, log in logs.items():
+        rows = len((LOGS / f"{name}.csv").read_text().splitlines()) - 1
+        assert len(log.time) == rows  # nothing dropped
+        expected = 5 if "5x" in name else 1
+        assert len(log.segments) == expected
+        assert [s.support for s in log.segments] == [k % 2 for k in range(expected)]
+    # a BF swing starts by two bars 0.34 m apart: the free hook about 0.34 m behind, and the
+    # even strides read the same in the model's frame (elbow angle's sign flipped)
+    log = logs["BF_tvlqr_5x"]
+    for k in (1, 2):
+        t, q, dq, tau = log.model_frame(log.stride(k))
+        gap = 2 * jb.acromonk_robot().links[0].length * np.cos(q[0, 1] / 2)
+        assert q[0, 1] < -1.8 and abs(gap - 0.34) < 0.03 and t[0] == 0.0  # after the kickback
+    seg = log.stride(2)
+    np.testing.assert_array_equal(log.model_frame(seg)[1][:, 1], -log.elbow[seg.start : seg.stop])
+    np.testing.assert_array_equal(log.model_frame(seg)[3], -log.torque[seg.start : seg.stop])
+
+
+GOOD = (LOGS / "ZB_tvlqr_1x.csv").read_text()
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda s: s[: len(s) - 40], r"bad\.csv:246: \d+ fields, the header has 23 \(truncated row\?\)"),
+        (lambda s: s.replace("\n", "\nfoo,", 1), r"bad\.csv:2: 24 fields, the header has 23"),
+        (
+            lambda s: "\n".join(s.splitlines()[:5] + ["x" + s.splitlines()[5][1:]] + s.splitlines()[6:]),
+            r"bad\.csv:6: 'x",
+        ),
+        (lambda s: s.replace("meas_time", "time", 1), r"bad\.csv:1: missing column\(s\) meas_time"),
+        (lambda s: "", r"bad\.csv:1: empty file"),
+        (lambda s: s.splitlines()[0], r"bad\.csv:2: no data rows"),
+    ],
+)
+def test_malformed_logs_are_refused_naming_file_and_line(edit, message):
+    with pytest.raises(jb.InputError, match=message):
+        parse_log(edit(GOOD), "bad.csv")
+
+
+def test_time_running_backwards_and_nan_measurements_are_refused():
+    lines = GOOD.splitlines()
+    header = lines[0].split(",")
+    row = lines[10].split(",")
+    row[header.index("meas_time")] = "-1.0"
+    with pytest.raises(jb.InputError, match=r"bad\.csv:11: meas_time runs backwards"):
+        parse_log("\n".join(lines[:10] + [",".join(row)] + lines[11:]), "bad.csv")
+    row = lines[10].split(",")
+    row[header.index("elbow_meas_tau")] = "nan"
+    with pytest.raises(jb.InputError, match=r"bad\.csv:11: elbow_meas_tau is nan"):
+        parse_log("\n".join(lines[:10] + [",".join(row)] + lines[11:]), "bad.csv")
+    with pytest.raises(jb.InputError, match=r"nowhere\.csv: cannot read"):
+        jb.read_log("nowhere.csv")
+
+
+def test_rotor_adds_its_kinetic_energy_in_both_support_configurations():
+    # derivation: the rotor's rate is the stator link's absolute rate plus N times the elbow's
+    # rate relative to the stator (physical link 0): dth1 + N dth2 while link 0 holds; while
+    # link 1 holds link 0 swings at dth1 + dth2 and the elbow turns by -dth2: dth1 + (1 - N) dth2
+    plain = jb.acromonk_robot()
+    with_rotor = dataclasses.replace(plain, rotor=jb.Rotor(inertia=2e-5, gear_ratio=6.0))
+    q, dq = jnp.array([0.3, -1.1]), jnp.array([1.7, -2.9])
+    for support, rate in ((0, dq[0] + 6 * dq[1]), (1, dq[0] - 5 * dq[1])):
+        extra = jb.energy(with_rotor, q, dq, support) - jb.energy(plain, q, dq, support)
+        np.testing.assert_allclose(extra, 0.5 * 2e-5 * rate**2, rtol=1e-12)
+    jb.validate_robot(with_rotor)
+    with pytest.raises(jb.InputError, match=r"robot\.rotor\.gear_ratio=0 must be a positive"):
+        jb.validate_robot(dataclasses.replace(plain, rotor=jb.Rotor(inertia=1e-5, gear_ratio=0.0)))
+
+
+def test_without_a_rotor_the_shipped_results_are_bitwise_those_of_the_code_before_it():
+    # tests/data/bitwise_reference.npz: jb.simulate of each scenario for 3 s, float64, computed
+    # with the code before the rotor term existed (commit bcd478b)
+    reference = np.load(DATA / "bitwise_reference.npz")
+    for name in ("climb-fl", "climb-plan-0.85625"):
+        sc = jb.scenario(name)
+        s = jb.simulate(dataclasses.replace(sc.config, duration=3.0), sc.params(), np.asarray(sc.q0, dtype=float))
+        for path, leaf in jax.tree_util.tree_leaves_with_path(s):
+            np.testing.assert_array_equal(np.asarray(leaf), reference[name + jax.tree_util.keystr(path)])
+
+
+@pytest.mark.slow
+def test_torque_replay_through_a_rollout_matches_the_log_replay():
+    log = jb.acromonk_log("BF_tvlqr_1x")
+    seg = log.stride(1)
+    t, q, dq, tau = log.model_frame(seg)
+    first, last = 100, 160  # 0.36 s of the swing, no bar within reach
+    times, torques = t[first:last] - t[first], tau[first:last]
+    robot = jb.acromonk_robot()
+    expected = rp.replay(
+        robot, 0, jnp.asarray(q[first]), jnp.asarray(dq[first]), jnp.diff(times), jnp.asarray(torques[:-1])
+    )
+    ctrl = jb.TorqueReplay(time=jnp.asarray(times), torque=jnp.asarray(torques)[:, None])
+    sc = jb.acromonk_scenario()
+    dt = 1e-4
+    config = jb.SimConfig(dt=dt, duration=float(times[-1]) + dt / 2, output="trace", decimate=1)
+    params = dataclasses.replace(sc.params(), controller=ctrl, u_max=jnp.inf)
+    _, trace = jb.rollout(config, params, jnp.asarray(q[first]), jnp.asarray(dq[first]))
+    grid = np.arange(1, trace.q.shape[0] + 1) * dt
+    at_log = np.stack([np.interp(times[1:], grid, np.asarray(trace.q)[:, k]) for k in range(2)], axis=-1)
+    # the rollout's grid switches the torque up to dt late: an error of order dt, not more
+    np.testing.assert_allclose(at_log, np.asarray(expected), atol=2e-3)
+    assert np.max(np.abs(np.asarray(expected) - q[first + 1 : last])) > 0.01  # the windows do move
+
+
+@pytest.mark.slow
+def test_four_substeps_per_logged_interval_are_converged():
+    log = jb.acromonk_log("ZB_tvlqr_1x")  # the slowest log: 10-21 ms between samples
+    w = rp.make_windows([(log, log.stride(1))], 0.5, 0.5)
+    coarse = rp.predict(jb.acromonk_robot(), w)
+    fine = rp.predict(jb.acromonk_robot(), w, substeps=16)
+    assert float(jnp.max(jnp.abs(coarse - fine) * w.mask[..., None])) < 1e-5
+
+
+def test_the_fit_loss_gradient_equals_finite_differences():
+    log = jb.acromonk_log("ZF_pd_1x")
+    w = rp.make_windows([(log, log.stride(1))], 0.1, 1.0)  # four 0.1 s windows
+    z = jnp.linspace(-0.3, 0.3, len(idf.PARAMETERS))
+    grad = jax.jit(jax.grad(idf.loss))(z, w)
+    loss = jax.jit(idf.loss)
+    eps = 1e-6
+    for k in range(len(z)):
+        e = jnp.zeros_like(z).at[k].set(eps)
+        fd = (loss(z + e, w) - loss(z - e, w)) / (2 * eps)
+        np.testing.assert_allclose(grad[k], fd, rtol=1e-5, atol=1e-10)
+    assert float(jnp.linalg.norm(grad)) > 1e-4
+
+
+def call(argv):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = cli.main(list(argv))
+        except SystemExit as exc:
+            code = exc.code
+    return code, out.getvalue(), err.getvalue()
+
+
+def test_identify_refuses_an_output_folder_under_a_file(tmp_path):
+    (tmp_path / "file").write_text("")
+    code, _, err = call(["identify", "--out", str(tmp_path / "file" / "out")])
+    assert code == 2 and "--out" in err and err.count("\n") == 1
+    code, _, err = call(["identify"])
+    assert code == 2 and "--out" in err
+
+
+@pytest.mark.slow
+def test_identify_writes_a_loadable_robot_better_than_the_urdf_on_every_held_out_log(tmp_path):
+    code, out, _ = call(["identify", "--out", str(tmp_path), "--json"])
+    assert code == 0
+    report = json.loads(out)
+    assert report == json.loads((tmp_path / "report.json").read_text())
+    for log, robots in report["held_out"].items():
+        for h in idf.HORIZONS:
+            for angle in ("elbow_rms", "shoulder_rms"):
+                assert robots["identified"][h][angle] < robots["urdf"][h][angle], (log, h, angle)
+    sc = jb.load_params(tmp_path / "identified.json")
+    assert sc.robot.rotor is not None and sc.robot.rotor.gear_ratio == 6.0
+    assert report["seconds"] < 120
