@@ -33,6 +33,8 @@ from .params_schema import (
     _RUN_TIME,
     FRICTION,
     LINK,
+    ROTOR,
+    ROTOR_VERSION,
     SCHEDULE,
     SCHEMA,
     SIM,
@@ -83,6 +85,8 @@ def _robot(robot: Robot) -> dict:
     if robot.tail is not None:  # a two-link robot's file stays a version-1 file
         out["tail"] = {f: _scalar(f"robot.tail.{f}", getattr(robot.tail, f)) for f in LINK}
         out.update({f: _scalar(f"robot.{f}", getattr(robot, f)) for f in TAIL_FRICTION})
+    if robot.rotor is not None:
+        out["rotor"] = {f: _scalar(f"robot.rotor.{f}", getattr(robot.rotor, f)) for f in ROTOR}
     return out
 
 
@@ -120,7 +124,7 @@ def document(sc: Scenario) -> dict:
     tailed = sc.robot.tail is not None
     doc = {
         "schema": SCHEMA,
-        "version": TAIL_VERSION if tailed else 1,
+        "version": ROTOR_VERSION if sc.robot.rotor is not None else TAIL_VERSION if tailed else 1,
         "name": sc.name,
         "summary": sc.summary,
         "seed_result": sc.seed_result,

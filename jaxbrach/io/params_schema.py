@@ -16,13 +16,15 @@ from ..control.feedback import StrideFeedback
 from ..control.oscillator import Oscillator
 from ..control.tail_laws import TAIL_LAWS
 from ..core.errors import InputError
-from ..physics.robot import Link, Robot
+from ..physics.robot import Link, Robot, Rotor
 from ..physics.world import WORLDS
 from ..sim.config import SimConfig
 
 SCHEMA = "jaxbrach.params"
-VERSION = 2  # a reader refuses files of a newer version; fields are only ever added with a new version
+VERSION = 3  # a reader refuses files of a newer version; fields are only ever added with a new version
 TAIL_VERSION = 2  # the tail's fields (robot.tail, tail_controller, tail_u_max) came with version 2
+ROTOR_VERSION = 3  # the elbow motor's rotor (robot.rotor) came with version 3
+ROTOR = ("inertia", "gear_ratio")
 SCHEDULE = ("alpha0", "nu0", "omega")
 LINK = ("mass", "inertia", "length", "com")
 FRICTION = ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb", "coulomb_scale", "gravity")
@@ -192,6 +194,7 @@ _ROBOT = _object(
         **{f: _optional(_number) for f in FRICTION},
         "tail": _optional(_object({f: _required(_number) for f in LINK}, Link)),
         **{f: _optional(_number) for f in TAIL_FRICTION},
+        "rotor": _optional(_object({f: _required(_number) for f in ROTOR}, Rotor)),
     },
     Robot,
 )
@@ -258,6 +261,12 @@ def _check_version(doc) -> None:
                 f"{field}: a field of version {TAIL_VERSION} in a version-{doc['version']} file "
                 f'(write "version": {TAIL_VERSION})'
             )
+    robot = doc.get("robot")
+    if doc["version"] < ROTOR_VERSION and isinstance(robot, dict) and "rotor" in robot:
+        raise InputError(
+            f"robot.rotor: a field of version {ROTOR_VERSION} in a version-{doc['version']} file "
+            f'(write "version": {ROTOR_VERSION})'
+        )
 
 
 class _NonFinite(float):
