@@ -9,12 +9,24 @@ Hypothesis runs without a deadline (the first example of a property compiles) an
 example budget so the suite's run time is predictable.
 """
 
+import os
+import pathlib
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
+# Compiled programs are kept on disk, in the checkout's .pytest_cache: the two xdist workers, the
+# test modules and the command-line subprocesses compile many of the same rollouts. The cache
+# key is the program and the compiler, so a changed program compiles anew.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(pathlib.Path(__file__).parents[1] / ".pytest_cache" / "jax"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update(
+    "jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
+)
+
 import dataclasses  # noqa: E402
-import os  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 

@@ -238,7 +238,11 @@ REFUSED = [
     ("u_max", True, "u_max: expected a number, got true"),
     ("sim.target_strides", 1.5, "sim.target_strides: expected an integer, got 1.5"),
     ("controller.k0", DELETE, "controller.k0: missing (required)"),
-    ("controller.kind", "pid", 'controller.kind: expected one of "fl", "smc", "td", "plan", "replay"; got "pid"'),
+    (
+        "controller.kind",
+        "pid",
+        'controller.kind: expected one of "fl", "smc", "td", "plan", "replay", "switched-tracking"; got "pid"',
+    ),
     ("sim", DELETE, "sim: missing (required)"),
     ("version", 4, "version: 4 is newer than this jaxbrach reads (3)"),
     ("schema", "other", 'schema: expected "jaxbrach.params"'),

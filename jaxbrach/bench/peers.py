@@ -142,7 +142,9 @@ class NumpyPeer:
     def __init__(self, dtype):
         sc, params = problem(dtype)
         self.dtype = np.dtype(dtype)
-        self.chains = [{k: float(v) for k, v in jb.chain(params.robot, s)._asdict().items()} for s in (0, 1)]
+        self.chains = [  # the paper's robot has no rotor: its fields are None
+            {k: float(v) for k, v in jb.chain(params.robot, s)._asdict().items() if v is not None} for s in (0, 1)
+        ]
         self.lam1, self.lam2 = float(params.controller.lam1), float(params.controller.lam2)
         osc = params.oscillator
         self.alpha0, self.nu0, self.omega = (float(np.asarray(x)[0]) for x in (osc.alpha0, osc.nu0, osc.omega))
