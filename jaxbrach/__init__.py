@@ -30,6 +30,7 @@ from .control.feedback import OMEGA_FLOOR, StrideFeedback, feedback_reference
 from .control.oscillator import Oscillator, oscillator
 from .control.plan import PlanTracking, knot_torque
 from .control.replay import TorqueReplay
+from .control.switched import SwitchedTracking
 from .control.tail_laws import (
     TAIL_LAWS,
     EnergyPumpingTail,
@@ -45,6 +46,7 @@ from .io.atomic import atomic_output, save_figure, write_json, write_text
 from .io.params_file import canonical, load_params, provenance_now, save_params
 from .io.records import summary_record, torque_fields
 from .io.scenarios import SCENARIOS, SEED_CHECKS, SHIPPED_FOLDER, Scenario, scenario, scenario_names, shipped
+from .physics.acrobot import Acrobot, AcrobotBody, FreeWorld, acrobot_terms
 from .physics.body import Tailed, TailObservation, TwoLink, bias, body_of, energy, forward_dynamics, mass_matrix
 from .physics.dynamics import ModelTerms, acceleration, model_terms, plastic_impact, points, swap_coordinates
 from .physics.integrate import dense_state, rk4_stages
@@ -76,6 +78,8 @@ from .studies.montecarlo import (
     study_controllers,
     wilson,
 )
+from .studies.realaigym import SCENARIOS as REALAIGYM_SCENARIOS
+from .studies.realaigym import scorecard as realaigym_scorecard
 from .studies.robustness import CRITERIA, robustness
 from .studies.sensitivity import (
     Quantities,
@@ -109,6 +113,9 @@ __all__ = [
     "Chain",
     "Link",
     "Robot",
+    "Acrobot",
+    "AcrobotBody",
+    "acrobot_terms",
     "Rotor",
     "chain",
     "paper_robot",
@@ -135,6 +142,7 @@ __all__ = [
     "WORLDS",
     "Ladder",
     "Member",
+    "FreeWorld",
     "World",
     "ladder",
     "register_world",
@@ -160,6 +168,7 @@ __all__ = [
     "PlanTracking",
     "knot_torque",
     "TorqueReplay",
+    "SwitchedTracking",
     "OMEGA_FLOOR",
     "StrideFeedback",
     "feedback_reference",
@@ -209,6 +218,8 @@ __all__ = [
     "wilson",
     "CRITERIA",
     "robustness",
+    "REALAIGYM_SCENARIOS",
+    "realaigym_scorecard",
     "Quantities",
     "Sensitivity",
     "get_parameters",

@@ -70,7 +70,9 @@ def test_list_names_every_scenario_with_its_seed_result():
     seeds = [line for line in lines if line.split()[0] in SEED_NAMES]
     assert sorted(line.split()[0] for line in seeds) == sorted(SEED_NAMES)
     assert all("[seed:" in line for line in seeds)
-    assert all("[result:" in line for line in lines if line not in seeds)  # the shipped results
+    acrobot = [line for line in lines if "[realaigym:" in line]  # their acrobot tasks, for robustness
+    assert sorted(line.split()[0] for line in acrobot) == ["realaigym-acrobot-riccati", "realaigym-acrobot-tvlqr"]
+    assert all("[result:" in line for line in lines if line not in seeds + acrobot)  # the shipped results
 
 
 def test_run_json_keys_types_and_seed_grasp_time(swing_up):

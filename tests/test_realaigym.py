@@ -15,6 +15,7 @@ ROBOT = Acrobot(m1=0.52, m2=0.63, l1=0.2, l2=0.3, r1=0.2, r2=0.26, I1=0.032, I2=
                 cf1=0.1, cf2=-0.15, Ir=8e-5, gr=6.0)  # fmt: skip
 
 
+@jax.jit  # one compile for both states, not eager autodiff op by op
 def _lagrangian_terms(a, q, dq):
     """``M`` and ``N`` from the energies (inertias about the joints; the rotor as their model)."""
 
@@ -37,7 +38,7 @@ def _lagrangian_terms(a, q, dq):
 @pytest.mark.parametrize("q, dq", [((0.3, -1.1), (2.0, -0.7)), ((3.0, 0.4), (-0.01, 0.003))])
 def test_the_acrobot_is_the_lagrangian_of_its_energies(q, dq):
     q, dq = jnp.asarray(q, float), jnp.asarray(dq, float)
-    t = acrobot_terms(ROBOT, q, dq)
+    t = jax.jit(acrobot_terms)(ROBOT, q, dq)
     m, n = _lagrangian_terms(ROBOT, q, dq)
     np.testing.assert_allclose([t.m11, t.m12, t.m22], [m[0, 0], m[0, 1], m[1, 1]], rtol=1e-5)
     np.testing.assert_allclose([t.n1, t.n2], n, rtol=1e-5, atol=1e-6)

@@ -133,12 +133,16 @@ def add_parser(subparsers) -> None:
 
 
 def _list(args) -> int:
+    from ..studies.realaigym import SUMMARIES as REALAIGYM  # noqa: PLC0415 (the CLI starts fast)
+
     names = scenario_names()
-    width = max(len(n) for n in names)
+    width = max(len(n) for n in [*names, *REALAIGYM])
     for name in names:
         sc = scenario(name)
         origin = "seed" if name in SCENARIOS else "result"
         print(f"{name:<{width}}  {sc.summary}  [{origin}: {sc.seed_result}]")
+    for name, (summary, published) in REALAIGYM.items():  # their acrobot: a robustness task, not a climb
+        print(f"{name:<{width}}  {summary}  [realaigym: {published}]")
     return 0
 
 

@@ -65,26 +65,12 @@ def acrobot_terms(a: Acrobot, q, dq) -> dyn.ModelTerms:
     m22 = a.I2 + a.gr**2 * a.Ir
     m12 = a.I2 + coupling * cos2 - a.gr * a.Ir
     m11 = a.I1 + a.I2 + a.m2 * a.l1**2 + 2.0 * coupling * cos2 + (a.gr**2 + 1.0) * a.Ir
-    inv_det = 1.0 / (m11 * m22 - m12 * m12)
     h = coupling * sin2
     grav2 = a.m2 * a.g * a.r2 * sin12
     grav1 = (a.m1 * a.r1 + a.m2 * a.l1) * a.g * sin1 + grav2
     fric1 = a.b1 * dq[0] + a.cf1 * jnp.arctan(COULOMB_SHARPNESS * dq[0])
     fric2 = a.b2 * dq[1] + a.cf2 * jnp.arctan(COULOMB_SHARPNESS * dq[1])
-    return dyn.ModelTerms(
-        m11=m11,
-        m12=m12,
-        m22=m22,
-        inv11=m22 * inv_det,
-        inv12=-m12 * inv_det,
-        inv22=m11 * inv_det,
-        n1=-h * (2.0 * dq[0] * dq[1] + dq[1] * dq[1]) + grav1 + fric1,
-        n2=h * dq[0] * dq[0] + grav2 + fric2,
-        sin1=sin1,
-        cos1=cos1,
-        sin12=sin12,
-        cos12=cos12,
-    )
+    return dyn.assemble_terms((m11, m12, m22), h, (grav1 + fric1, grav2 + fric2), dq, (sin1, cos1, sin12, cos12))
 
 
 def _points(a: Acrobot, q) -> dyn.Points:

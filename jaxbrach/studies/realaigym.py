@@ -84,6 +84,7 @@ def _linearised(robot: Acrobot, x, u):
     return jax.jacfwd(f, 0)(x, u), jax.jacfwd(f, 1)(x, u)
 
 
+@jax.jit  # one compile: eager, the linearisations and the backward scan dispatch op by op
 def tvlqr_gains(robot: Acrobot, x, u, dt: float, q, r: float, qf):
     """Their ``iterative_riccati``: backward Riccati of the Euler-discretised linearisation along
     ``x`` (N, 4), ``u`` (N,); the elbow's gains (N, 4), the last row 0 as theirs."""
@@ -97,7 +98,7 @@ def tvlqr_gains(robot: Acrobot, x, u, dt: float, q, r: float, qf):
         return q + ai.T @ p @ (ai - jnp.outer(bi, k)), k
 
     _, k = jax.lax.scan(back, jnp.asarray(qf), (a[:-1], b[:-1]), reverse=True)
-    return np.concatenate([np.asarray(k), np.zeros((1, 4))])
+    return jnp.concatenate([k, jnp.zeros((1, 4), k.dtype)])
 
 
 def piecewise_cubic(t, y, at, pieces: int = 40):
@@ -127,7 +128,7 @@ def care(a, b, q, r: float):
 
 
 def _lqr(robot: Acrobot):
-    a, b = (np.asarray(m, dtype=float) for m in _linearised(robot, jnp.asarray(GOAL), jnp.asarray(0.0)))
+    a, b = (np.asarray(m, dtype=float) for m in jax.jit(_linearised)(robot, jnp.asarray(GOAL), jnp.asarray(0.0)))
     s = care(a, b, LQR_Q, LQR_R)
     return b @ s / LQR_R, s
 
@@ -209,6 +210,14 @@ def leaderboard_levels(robot: Acrobot, levels: int = 21, repeats: int = 10, pert
     return out
 
 
+@jax.jit
+def _draws(seed, amplitudes):
+    """Rollout ``i``'s key ``fold_in(PRNGKey(seed), i)`` and its pulses of largest amplitude ``amplitudes[i]``."""
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.arange(len(amplitudes)))
+    uniforms = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 1), (6, 5)))(keys)
+    return keys, jax.vmap(lambda s, u: _pulses(s, u, T_FINAL))(amplitudes, uniforms)
+
+
 def _batch(robot: Acrobot, rows, seed: int):
     """The plants and disturbances of every rollout of ``rows`` (each level ``runs`` times)."""
     expanded = [row for row in rows for _ in range(row[3])]
@@ -221,9 +230,7 @@ def _batch(robot: Acrobot, rows, seed: int):
             fields[k][i] = v
         for k, v in dist.items():
             noise[k][i] = v
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.arange(n))
-    uniforms = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, 1), (6, 5)))(keys)
-    pulses = jax.vmap(lambda s, u: _pulses(s, u, T_FINAL))(jnp.asarray(noise["pulses"]), uniforms)
+    keys, pulses = _draws(seed, jnp.asarray(noise["pulses"]))
     disturbance = Disturbance(
         key=keys,
         q_std=jnp.zeros(n),
@@ -291,6 +298,16 @@ SCENARIOS = {
     "realaigym-acrobot-tvlqr": "tvlqr",
     "realaigym-acrobot-riccati": "riccati",
 }  # RealAIGym's acrobot with each of their controllers (module docstring)
+SUMMARIES = {  # name -> (summary, published result), as `jaxbrach list` prints them
+    "realaigym-acrobot-tvlqr": (
+        "RealAIGym's acrobot (design C.1), their TVLQR of their iLQR swing-up; `jaxbrach robustness --scenario` only",
+        "robustness_v2 total 0.607",
+    ),
+    "realaigym-acrobot-riccati": (
+        "RealAIGym's acrobot (design C.1), their iLQR Riccati gains; `jaxbrach robustness --scenario` only",
+        "robustness_v2 total 0.138",
+    ),
+}
 
 
 def scorecard(scenario: str, *, seed: int = 0, repeats: int = 10, perturbation_runs: int = 50, criteria=None) -> dict:
