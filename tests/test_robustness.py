@@ -1,7 +1,7 @@
 """The robustness scorecard: scoring arithmetic, JSON shape, actuator and pulses, validation.
 
-One tiny scorecard (climb-fl, one stride in 3 s, 2 levels per criterion, 2 repeats, 3
-perturbation runs, FL and TD) is compiled once for the module; a subprocess with two forced CPU
+One tiny scorecard (climb-fl, one stride in 3 s, 2 levels per criterion (3 for the model's,
+made odd as the leaderboard does), 2 repeats, 3 perturbation runs, FL and TD) is compiled once for the module; a subprocess with two forced CPU
 devices scores FL on the same study alongside the other tests.
 """
 
@@ -47,7 +47,7 @@ def doc(two_devices):  # start the subprocess first, so it runs alongside
 def test_json_shape_and_scores_follow_the_level_counts(doc):
     json.dumps(doc)  # JSON-ready
     assert set(doc["scores"]) == {"fl", "td"}
-    assert doc["run"]["rollouts"] == 24 + 2 * 2 + 2 * 2 + 2 + 2 + 3
+    assert doc["run"]["rollouts"] == 29 + 2 * 2 + 2 * 2 + 2 + 2 + 3
     for card in doc["scores"].values():
         crit = card["criteria"]
         assert list(crit) == list(jb.CRITERIA)
@@ -69,8 +69,10 @@ def test_json_shape_and_scores_follow_the_level_counts(doc):
             assert (c["ci_low"], c["ci_high"]) == pytest.approx(ci)
             assert c["ci_low"] <= c["score"] <= c["ci_high"]
         model = crit["model"]["levels"]
-        assert len(model) == 10 * 2 + 4  # 10 parameters x 2 levels, and no friction for 4 of them
-        assert sorted(e["value"] for e in model if e["parameter"] == "elbow_coulomb") == pytest.approx([0, 0.75, 1.25])
+        # levels=2 is made odd (3: 0.75, 1, 1.25) as their get_par_list does; m1r1's 1.25 is off the link
+        assert len(model) == 10 * 3 - 1
+        assert [e["value"] for e in model if e["parameter"] == "cf2"] == pytest.approx([-0.2, 0.0, 0.2])
+        assert [e["value"] for e in model if e["parameter"] == "m1r1"] == pytest.approx([0.75, 1.0])
         assert card["total"] == pytest.approx(np.mean([c["score"] for c in crit.values()]))
 
 
@@ -100,6 +102,38 @@ def test_leaderboard_and_figure(doc, tmp_path):
     )
     path = jb.robustness_figure(doc, str(tmp_path / "card.png"))
     assert os.path.getsize(path) > 1000
+
+
+def _by(levels, parameter):
+    return {lv.value: lv.size for lv in levels if lv is not None and lv.parameter == parameter}
+
+
+def test_the_leaderboard_grid_is_double_pendulums():
+    study, levels = rb.robustness_study("climb-fl", controllers=("fl",))
+    assert (study.config.dt, study.config.duration) == (0.002, 10.0)  # sim_parameters.py
+    heavy, light = jb.paper_robot().links
+    # their get_par_list: 21 factors 0.75 .. 1.25 with the nominal; COM levels off the link left out
+    m1r1 = _by(levels, "m1r1")
+    assert list(m1r1) == pytest.approx(np.arange(0.75, 1.2 + 1e-9, 0.025)) and 1.0 in m1r1
+    assert 1.225 * heavy.com > heavy.length  # the first one left out
+    # their r2 is from the elbow: factor f on (l - com) gives com' = l - f (l - com)
+    for f, size in _by(levels, "m2r2").items():
+        assert light.com * (1 + size) == pytest.approx(light.length - f * (light.length - light.com))
+    assert sorted(_by(levels, "Ir")) == pytest.approx(np.linspace(0, 1e-4, 21))
+    assert sorted(_by(levels, "b1")) == pytest.approx(np.linspace(-0.1, 0.1, 21))
+    assert sorted(_by(levels, "cf2")) == pytest.approx(np.linspace(-0.2, 0.2, 21))
+    assert not _by(levels, "mass0")  # they do not vary m1
+    d = mc.draws(study, np.arange(study.total))  # the drawn plants: shifted friction of either sign, the rotor
+    assert float(np.min(d.robot.wrist_viscous)) == pytest.approx(0.02 - 0.1)
+    assert float(np.max(d.robot.elbow_coulomb)) == pytest.approx(0.45 + 0.2)
+    assert float(np.max(d.robot.rotor.inertia)) == pytest.approx(1e-4)
+    assert float(np.min(d.robot.rotor.gear_ratio)) == mc.ROTOR_GEAR_RATIO
+    torque = [lv.value for lv in levels if lv is not None and lv.criterion == "torque_noise"]
+    assert max(torque) == pytest.approx(1.1)
+    _, relative = rb.robustness_study("climb-fl", controllers=("fl",), form="relative")
+    torque = [lv.value for lv in relative if lv is not None and lv.criterion == "torque_noise"]
+    assert max(torque) == pytest.approx(1.1 * 5.0 / 6.0)  # climb-fl's 5 N m motor over their 6 N m
+    assert sorted(_by(relative, "elbow_coulomb")) == pytest.approx([0, *np.linspace(0.75, 1.25, 21)])
 
 
 def _short(duration=1.0):
@@ -158,6 +192,7 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
         (dict(repeats=0), "repeats=0"),
         (dict(perturbation_runs=-1), "perturbation_runs=-1"),
         (dict(levels=1), "levels=1"),
+        (dict(form="absolute"), "absolute"),
     ):
         with pytest.raises(jb.InputError, match=text):
             jb.robustness("climb-fl", **{**SIZES, **change})
@@ -176,5 +211,7 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
     assert main(["robustness", "--params", missing]) == 2
     assert main(["robustness", "--repeats", "0"]) == 2
     assert main(["robustness", "--criteria", "model,wind"]) == 2
+    assert main(["robustness", "--scenario", "swing-up-fl", "--levels", "relative"]) == 2  # no motor limit
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 3 and missing in err[0] and "repeats=0" in err[1] and "wind" in err[2]
+    assert len(err) == 4 and missing in err[0] and "repeats=0" in err[1] and "wind" in err[2]
+    assert "swing-up-fl has none" in err[3]

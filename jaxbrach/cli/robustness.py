@@ -17,9 +17,10 @@ from ..io.atomic import atomic_output
 from ..io.params_file import load_params
 from ..plot.studies import robustness_figure
 from ..studies.montecarlo import CONTROLLERS
+from ..studies.realaigym import DT, T_FINAL
 from ..studies.realaigym import SCENARIOS as REALAIGYM
 from ..studies.realaigym import scorecard as realaigym_scorecard
-from ..studies.robustness import CRITERIA, leaderboard, robustness, robustness_study
+from ..studies.robustness import CRITERIA, FORMS, leaderboard, robustness, robustness_study
 from .montecarlo import DEFAULT_SCENARIO, _devices, _reexec, check_output_options, check_study_size, report, write_plots
 
 DESCRIPTION = (
@@ -30,6 +31,7 @@ EXAMPLES = """examples:
   jaxbrach robustness --scenario climb-fl --controllers fl,smc,td --json out/scores.json
   jaxbrach robustness --params out/climb.json --plot out/robustness --devices 2
   jaxbrach robustness --criteria delay,perturbation --repeats 4 --perturbation-runs 10
+  jaxbrach robustness --scenario climb-smc --levels relative --dt 0.001 --duration 12
 
 Output files: a missing folder is created; a path under a file or in a folder that cannot be
 written is refused before anything runs. If the final write fails anyway, the result is saved
@@ -61,6 +63,10 @@ def run(args) -> int:
     check_integer("--repeats", args.repeats, 1)
     check_integer("--perturbation-runs", args.perturbation_runs, 1)
     if args.scenario in REALAIGYM:  # their acrobot task, their protocol exactly
+        if (args.levels, args.dt, args.duration) != ("leaderboard", DT, T_FINAL):
+            raise InputError(
+                f"{args.scenario} runs the leaderboard's own levels, step and horizon; drop --levels, --dt, --duration"
+            )
         check_output_options(args)
         doc = realaigym_scorecard(
             args.scenario,
@@ -81,6 +87,9 @@ def run(args) -> int:
         repeats=args.repeats,
         perturbation_runs=args.perturbation_runs,
         criteria=_names(args.criteria) or CRITERIA,
+        form=args.levels,
+        dt=args.dt,
+        duration=args.duration,
     )
     study, _ = robustness_study(sc, **options)  # every check before jax compiles anything (or the re-exec)
     check_study_size(study, option=f"--repeats={args.repeats}, --perturbation-runs={args.perturbation_runs}")
@@ -122,6 +131,20 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--controllers", help=f"with --scenario: subset of {','.join(CONTROLLERS)} (default: all)")
     p.add_argument("--criteria", help=f"subset of {','.join(CRITERIA)} (default: all)")
+    p.add_argument(
+        "--levels",
+        default="leaderboard",
+        choices=FORMS,
+        help="level grids: leaderboard (double_pendulum's own: absolute rotor, friction and torque levels) or "
+        "relative (model factors of the robot's own values, torque levels times its motor limit / 6 N m); "
+        "default %(default)s",
+    )
+    p.add_argument(
+        "--dt", type=float, default=DT, help="s, integration and control step (default %(default)s, the leaderboard's)"
+    )
+    p.add_argument(
+        "--duration", type=float, default=T_FINAL, help="s, horizon (default %(default)s, the leaderboard's)"
+    )
     p.add_argument(
         "--seed",
         type=int,

@@ -4,20 +4,27 @@ Six criteria (:data:`CRITERIA`), each a set of levels; a rollout succeeds when i
 scenario's strides within its horizon without a strike (see docs/robustness.md for where this
 differs from the acrobot protocol):
 
-    ``model``            one plant parameter at a time, the controller keeping the nominal model:
-                         each link's mass, inertia and COM, the wrist and elbow viscous and
-                         Coulomb friction, at factors ``1 +- 25 %`` (:data:`LEVELS` levels), and
-                         0 (no friction) for the friction coefficients; one rollout per level.
+    ``model``            one plant parameter at a time, the controller keeping the nominal model;
+                         one rollout per level. ``leaderboard`` levels (the default): their ten
+                         parameters (:data:`LEADERBOARD_MODEL`) at their grids: rotor inertia
+                         0 .. 1e-4 kg m^2, COMs, inertias and the swinging link's mass at
+                         factors 0.75 .. 1.25 (the nominal among them), viscous friction
+                         shifted by -0.1 .. 0.1 N m s/rad and Coulomb by -0.2 .. 0.2 N m.
+                         ``relative``: factors 0.75 .. 1.25 of each link's mass, inertia and
+                         COM and of the four friction coefficients, and friction 0.
     ``velocity_noise``   Gaussian noise on the measured joint velocities, std 0 .. 0.5 rad/s.
-    ``torque_noise``     Gaussian noise on the applied torque, std 0 .. 1.1 N m.
+    ``torque_noise``     Gaussian noise on the applied torque, std 0 .. 1.1 N m (``relative``:
+                         times the motor limit over their 6 N m).
     ``torque_response``  first-order actuator, gain k 0.1 .. 2.0 per control step.
     ``delay``            measurement delay 0 .. 0.04 s.
     ``perturbation``     ``perturbation_runs`` rollouts, each with three Gaussian elbow-torque
-                         pulses (amplitude 0.5 .. 5 N m, random sign, width 0.05 .. 0.1 s).
+                         pulses (amplitude 0.5 .. 5 N m, random sign, width 0.05 .. 0.1 s;
+                         ``relative``: times the motor limit over 6 N m).
 
 Noise levels run ``repeats`` rollouts each and count when more than half succeed. A criterion's
 score is its fraction of successful levels (``perturbation``: of successful runs); ``total`` is
-the mean over the criteria. Every rollout uses the sampled-data controller (1 kHz, torque held).
+the mean over the criteria. Every rollout uses the sampled-data controller at the leaderboard's
+2 ms step over its 10 s horizon (torque held per step).
 
 All levels of all criteria are the points of one grid :class:`~jaxbrach.Study` (its ``counts``:
 one rollout per level, ``repeats`` per noise level), so each controller compiles once and the
@@ -34,11 +41,29 @@ from ..core.errors import InputError, check_integer
 from ..io.scenarios import Scenario
 from ..io.scenarios import scenario as named
 from .montecarlo import FRICTION_AXES, LINK_AXES, Study, run_study, validate_study, wilson
+from .realaigym import DT, T_FINAL, TORQUE_LIMIT, _par_list
 
 CRITERIA = ("model", "velocity_noise", "torque_noise", "torque_response", "delay", "perturbation")
+FORMS = ("leaderboard", "relative")  # the level grids: double_pendulum's own, or scaled to the robot
 LEVELS = 21
 MODEL_ERROR = 0.25  # relative, largest model error
 PULSE_AMPLITUDE = 5.0  # N m, largest pulse amplitude (the smallest is a tenth of it)
+# double_pendulum's model parameters (mpar_vars) and the study axis each sets on the brachiator:
+# their shoulder link is link 0 (holding at the start; r1 from the handhold), their elbow link
+# link 1 (r2 from the elbow); "m r" varies r, as their benchmarker does
+LEADERBOARD_MODEL = (
+    ("Ir", "rotor"),
+    ("m1r1", "com0"),
+    ("I1", "inertia0"),
+    ("b1", "wrist_viscous_shift"),
+    ("cf1", "wrist_coulomb_shift"),
+    ("m2r2", "com1"),
+    ("m2", "mass1"),
+    ("I2", "inertia1"),
+    ("b2", "elbow_viscous_shift"),
+    ("cf2", "elbow_coulomb_shift"),
+)
+ROTOR_LEVELS, VISCOUS_LEVELS, COULOMB_LEVELS = 1e-4, 0.1, 0.2  # kg m^2 (0 ..), N m s/rad (+-), N m (+-)
 # criterion -> (study axis, (first, last) level, unit); the model criterion has one axis per parameter
 _SWEEPS = {
     "velocity_noise": ("dq_noise", (0.0, 0.5), "rad/s"),
@@ -48,7 +73,7 @@ _SWEEPS = {
 }
 _NOISE = ("velocity_noise", "torque_noise")
 UNITS = {
-    "model": "factor on the nominal value",
+    "model": "per parameter: factor on the nominal value; added kg m^2 (rotor), N m s/rad or N m (friction shifts)",
     "perturbation": "N m, largest pulse amplitude",
     **{c: unit for c, (_, _, unit) in _SWEEPS.items()},
 }
@@ -62,27 +87,63 @@ class _Level:
     value: float  # the level as reported (factor, std, gain, delay, amplitude)
     runs: int
     parameter: str | None = None
+    step: int | None = None  # model levels: the index in the parameter's sweep
 
 
-def _levels(robot, criteria, levels: int, repeats: int, runs: int) -> list[_Level]:
-    """Every level of the chosen criteria, in the study's point order (``robot``: the nominal plant)."""
+def torque_scale(sc: Scenario, form: str) -> float:
+    """The factor on the torque levels (noise, pulses): 1 as on the leaderboard; ``relative``: the
+    scenario's motor limit over the leaderboard acrobot's 6 N m."""
+    if form == "leaderboard":
+        return 1.0
+    if not np.isfinite(sc.u_max):
+        raise InputError(f"levels=relative scales the torque levels by the motor limit; {sc.name} has none")
+    return float(sc.u_max) / TORQUE_LIMIT
+
+
+def _model_levels(robot, levels: int, form: str) -> list[_Level]:
+    """The model criterion's levels: their ``get_par_list`` factors 0.75 .. 1.25 (``levels`` made
+    odd, the nominal among them), their absolute rotor and signed friction levels (``leaderboard``);
+    or factors on every link parameter and friction coefficient, friction also 0 (``relative``).
+    COM levels off the link are left out (the COM must lie on its link)."""
+    factors = _par_list(1.0, 1 - MODEL_ERROR, 1 + MODEL_ERROR, levels)
+    out = []
+    if form == "leaderboard":
+        sweeps = [(par, axis) for par, axis in LEADERBOARD_MODEL]
+    else:
+        sweeps = [(axis, axis) for axis in LINK_AXES + FRICTION_AXES]
+    for par, axis in sweeps:
+        if axis == "rotor":
+            values = sizes = np.linspace(0.0, ROTOR_LEVELS, levels)
+        elif axis.endswith("_shift"):
+            top = VISCOUS_LEVELS if "viscous" in axis else COULOMB_LEVELS
+            values = sizes = np.linspace(-top, top, levels)
+        else:
+            values = factors if axis not in FRICTION_AXES else np.append(factors, 0.0)  # 0: no friction
+            sizes = values - 1
+            if axis.startswith("com"):
+                link = robot.links[int(axis[-1])]
+                length, com = float(link.length), float(link.com)
+                if form == "leaderboard" and axis == "com1":  # their r2 is from the elbow
+                    sizes = (length - values * (length - com)) / com - 1
+                keep = ((1 + sizes) * com <= length + 1e-12) & (1 + sizes > 0)
+                values, sizes = values[keep], sizes[keep]
+        out += [_Level("model", axis, float(z), float(v), 1, par, k) for k, (z, v) in enumerate(zip(sizes, values))]
+    return out
+
+
+def _levels(sc: Scenario, criteria, levels: int, repeats: int, runs: int, form: str) -> list[_Level]:
+    """Every level of the chosen criteria, in the study's point order."""
+    scale = torque_scale(sc, form)
     out = []
     for criterion in criteria:
         if criterion == "model":
-            for axis in LINK_AXES + FRICTION_AXES:
-                top = MODEL_ERROR
-                if axis.startswith("com"):  # the COM stays on its link: the sweep ends at the link's end
-                    link = robot.links[int(axis[-1])]
-                    top = min(top, float(link.length) / float(link.com) - 1)
-                extra = (-1.0,) if axis in FRICTION_AXES else ()  # factor 0: no friction
-                errors = (*np.linspace(-MODEL_ERROR, top, levels), *extra)
-                out += [_Level(criterion, axis, float(e), float(1 + e), 1, axis) for e in errors]
+            out += _model_levels(sc.robot, levels, form)
         elif criterion == "perturbation":
-            out.append(_Level(criterion, "pulses", PULSE_AMPLITUDE, PULSE_AMPLITUDE, runs))
+            out.append(_Level(criterion, "pulses", PULSE_AMPLITUDE * scale, PULSE_AMPLITUDE * scale, runs))
         else:
             axis, (first, last), _ = _SWEEPS[criterion]
             n = repeats if criterion in _NOISE else 1
-            for v in np.linspace(first, last, levels):
+            for v in np.linspace(first, last, levels) * (scale if criterion == "torque_noise" else 1.0):
                 out.append(_Level(criterion, axis, float(v - 1 if axis == "response" else v), float(v), n))
     return out
 
@@ -96,14 +157,19 @@ def robustness_study(
     perturbation_runs: int = 50,
     criteria=CRITERIA,
     levels: int = LEVELS,
-    duration=None,
+    form: str = "leaderboard",
+    dt=DT,
+    duration=T_FINAL,
     target_strides=None,
 ) -> tuple[Study, list]:
     """The scorecard's :class:`~jaxbrach.Study` and its levels (validated, nothing compiled).
 
     ``levels`` (>= 2) sets the levels per swept criterion (21 in the protocol; fewer for quick
-    checks); ``duration`` (s) and ``target_strides`` override the scenario's horizon and strides.
-    Raises :class:`~jaxbrach.InputError` naming the first bad value.
+    checks); ``form`` the level grids (:data:`FORMS`: ``leaderboard``, double_pendulum's own;
+    ``relative``, model levels as factors of the robot's own values and torque levels scaled
+    by its motor limit); ``dt`` and ``duration`` (s, default the leaderboard's 2 ms and 10 s;
+    ``None``: the scenario's) and ``target_strides`` (default the scenario's) set the step,
+    horizon and strides. Raises :class:`~jaxbrach.InputError` naming the first bad value.
     """
     if isinstance(criteria, str) or not all(isinstance(c, str) for c in criteria):
         raise InputError(f"criteria={criteria!r} must be a sequence of names from: {', '.join(CRITERIA)}")
@@ -114,14 +180,16 @@ def robustness_study(
     check_integer("repeats", repeats, 1)
     check_integer("perturbation_runs", perturbation_runs, 1)
     check_integer("levels", levels, 2)
+    if form not in FORMS:
+        raise InputError(f"levels={form!r}: choose one of {', '.join(FORMS)}")
     if controllers is not None:
         controllers = tuple(controllers)
-    robot = (scenario if isinstance(scenario, Scenario) else named(scenario)).robot  # an unknown name raises
-    chosen = _levels(robot, criteria, levels, repeats, perturbation_runs)
+    sc = scenario if isinstance(scenario, Scenario) else named(scenario)  # an unknown name raises
+    chosen = _levels(sc, criteria, levels, repeats, perturbation_runs, form)
     # every disturbance axis is in the study whatever the criteria, so every rollout runs the same
     # sampled-data controller (and actuator, delay buffer, pulses) and a level's result does not
     # depend on which other criteria run; points of criteria not chosen get no rollouts
-    every = _levels(robot, CRITERIA, levels, 1, 1)
+    every = _levels(sc, CRITERIA, levels, 1, 1, form)
     sizes: dict = {}
     for lv in every:
         sizes.setdefault(lv.axis, [])
@@ -139,6 +207,7 @@ def robustness_study(
         axes=axes,
         controllers=controllers,
         counts=counts,
+        dt=dt,
         duration=duration,
         target_strides=target_strides,
     )
@@ -160,7 +229,7 @@ def scores(result, levels: list) -> dict:
                 continue
             entry = {"value": lv.value, "successes": tally.successes, "runs": tally.n}
             if lv.parameter is not None:
-                entry["parameter"] = lv.parameter
+                entry["parameter"], entry["step"] = lv.parameter, lv.step
             by_criterion.setdefault(lv.criterion, []).append(entry)
         out[kind] = card(by_criterion)
     return out
@@ -200,7 +269,9 @@ def robustness(
     perturbation_runs: int = 50,
     criteria=CRITERIA,
     levels: int = LEVELS,
-    duration=None,
+    form: str = "leaderboard",
+    dt=DT,
+    duration=T_FINAL,
     target_strides=None,
     devices=None,
     chunk: int = 4096,
@@ -215,8 +286,10 @@ def robustness(
             controller is then scored.
         repeats: rollouts per noise level (>= 1); perturbation_runs: rollouts of the
             ``perturbation`` criterion (>= 1); criteria: a subset of :data:`CRITERIA`;
-            levels: levels per swept criterion (default 21); duration (s), target_strides:
-            the horizon and strides of a success (default the scenario's).
+            levels: levels per swept criterion (default 21); form: the level grids
+            (:func:`robustness_study`); dt, duration (s; default 2 ms and 10 s, the
+            leaderboard's; ``None``: the scenario's), target_strides: the step, horizon and
+            strides of a success (default the scenario's).
         devices, chunk, lanes, progress: as :func:`~jaxbrach.run_study` (chunk is capped at the
             study's size).
 
@@ -230,6 +303,8 @@ def robustness(
         perturbation_runs=perturbation_runs,
         criteria=criteria,
         levels=levels,
+        form=form,
+        dt=dt,
         duration=duration,
         target_strides=target_strides,
     )
@@ -244,11 +319,13 @@ def robustness(
         repeats=repeats,
         perturbation_runs=perturbation_runs,
         levels=levels,
+        form=form,
         criteria=list(criteria),
         rollouts=study.total,
         duration_s=study.config.duration,
         dt_s=study.config.dt,
         target_strides=study.config.target_strides,
+        success=f"{study.config.target_strides} strides within {study.config.duration:g} s, no strike",
     )
     return doc
 

@@ -40,12 +40,17 @@ design draws uniformly within +- s): ``mass0``, ``mass1``, ``inertia0``, ``inert
 ``wrist_viscous``, ``wrist_coulomb``, ``elbow_viscous``, ``elbow_coulomb`` (relative error s of
 that friction coefficient; s = -1 removes it), all in the plant only; ``response``: the
 actuator gain ``k = 1 + s`` of :class:`~jaxbrach.Disturbance` (first-order actuator, k in (0, 2]).
+``wrist_viscous_shift``, ``wrist_coulomb_shift``, ``elbow_viscous_shift``, ``elbow_coulomb_shift``:
+s N m s/rad (viscous) or N m (Coulomb) *added* to that coefficient, either sign, so friction may
+turn negative (``double_pendulum`` sweeps its b, cf through zero). ``rotor`` (magnitude, kg m^2):
+added to the elbow rotor's inertia (a rotor of gear ratio 6, ``double_pendulum``'s, where the
+robot has none).
 
 A grid study's ``counts`` may give each point its own number of rollouts (default ``n`` each).
 
 Any of ``noise, q_noise, dq_noise, torque_noise, delay, impulse, response, pulses`` in a study makes every rollout
 of it (nominal point included) use the sampled-data controller of :class:`Disturbance` (torque
-computed once per 1 ms step from the measurement and held).
+computed once per step from the measurement and held).
 
 Controllers for a scenario (:func:`study_controllers`): the scenario's own controller serves its
 own kind; the other kinds come from the reference scenario of its family, each with that
@@ -73,6 +78,8 @@ from .study import (
     PULSE_GAP,
     PULSE_WIDTH,
     PULSES,
+    ROTOR_GEAR_RATIO,
+    SHIFT_AXES,
     Study,
     parse_axes,
     study_controllers,
@@ -88,6 +95,8 @@ __all__ = [
     "PULSES",
     "PULSE_GAP",
     "PULSE_WIDTH",
+    "ROTOR_GEAR_RATIO",
+    "SHIFT_AXES",
     "Draw",
     "Study",
     "StudyResult",

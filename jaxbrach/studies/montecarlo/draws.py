@@ -14,7 +14,7 @@ import numpy as np
 from ...core.numerics import wrap_angle
 from ...io.scenarios import Scenario
 from ...physics.body import body_of
-from ...physics.robot import Link, Robot
+from ...physics.robot import Link, Robot, Rotor
 from ...physics.world import Member
 from ...sim.config import SimParams
 from ...sim.disturbance import Disturbance, Pulses
@@ -22,6 +22,7 @@ from .study import (
     _DISTURBANCE_AXES,
     _MODEL_AXES,
     AXES,
+    DISTURBANCE_STREAM,
     FRICTION_AXES,
     PULSE_GAP,
     PULSE_WIDTH,
@@ -29,6 +30,8 @@ from .study import (
     Q0_CANDIDATES,
     Q0_MARGIN,
     Q2_LIMIT,
+    ROTOR_GEAR_RATIO,
+    SHIFT_AXES,
     TAIL_STREAM,
     Study,
     study_controllers,
@@ -116,14 +119,20 @@ def draw(study: Study, key, sizes) -> Draw:
         )
         for k, link in enumerate(nominal.links)
     )
+    shift = [signed(a) for a in SHIFT_AXES]  # absolute, either sign: added after the relative factors
     robot = dataclasses.replace(
         nominal,
         links=links,
-        wrist_viscous=nominal.wrist_viscous * ff[0],
-        wrist_coulomb=nominal.wrist_coulomb * ff[1],
-        elbow_viscous=nominal.elbow_viscous * ff[2],
-        elbow_coulomb=nominal.elbow_coulomb * ff[3],
+        wrist_viscous=nominal.wrist_viscous * ff[0] + shift[0],
+        wrist_coulomb=nominal.wrist_coulomb * ff[1] + shift[1],
+        elbow_viscous=nominal.elbow_viscous * ff[2] + shift[2],
+        elbow_coulomb=nominal.elbow_coulomb * ff[3] + shift[3],
     )
+    if "rotor" in active:  # a rotor of the added inertia where the robot has none
+        rotor = nominal.rotor or Rotor(inertia=0.0, gear_ratio=ROTOR_GEAR_RATIO)
+        robot = dataclasses.replace(
+            robot, rotor=dataclasses.replace(rotor, inertia=rotor.inertia + magnitude("rotor")[0])
+        )
     tail_u_max = None
     if nominal.tail is not None:  # the tail's mass, inertia, friction and motor limit, from streams of their own
         fm, fi, ff = (spread(a, shape, TAIL_STREAM) for a, shape in (("mass", ()), ("inertia", ()), ("friction", (2,))))
@@ -168,7 +177,7 @@ def draw(study: Study, key, sizes) -> Draw:
         t0, t1 = study.impulse_window or (0.0, 0.5 * config.duration)
         angle = 2.0 * jnp.pi * u_dir
         disturbance = Disturbance(
-            key=jax.random.fold_in(key, len(AXES)),
+            key=jax.random.fold_in(key, DISTURBANCE_STREAM),
             q_std=jnp.sqrt(noise**2 + qn**2),
             dq_std=jnp.sqrt(noise**2 + dqn**2),
             tau_std=tau_std,

@@ -42,12 +42,22 @@ AXES = (
     "elbow_coulomb",
     "response",
     "pulses",
+    "rotor",
+    "wrist_viscous_shift",
+    "wrist_coulomb_shift",
+    "elbow_viscous_shift",
+    "elbow_coulomb_shift",
 )  # fixed order: axis k draws from fold_in(rollout key, k) whatever else the study perturbs
+DISTURBANCE_STREAM = 16  # the disturbance's noise stream, fold_in(rollout key, 16): the axes' count before rotor
+SHIFT_AXES = AXES[
+    -4:
+]  # signed friction: an absolute amount added to the coefficient, as double_pendulum's b, cf levels
+ROTOR_GEAR_RATIO = 6.0  # the rotor axis' gearbox on a robot without a rotor: double_pendulum's gr
 LINK_AXES = ("mass0", "mass1", "inertia0", "inertia1", "com0", "com1")
 FRICTION_AXES = ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb")  # Robot's field names
 TAIL_STREAM = 1  # a tail's factors come from its axis' stream folded with this, so the links' stay unchanged
-_SIGNED_AXES = LINK_AXES + FRICTION_AXES + ("response",)
-_MODEL_AXES = ("mass", "inertia", "com", "friction") + LINK_AXES + FRICTION_AXES
+_SIGNED_AXES = LINK_AXES + FRICTION_AXES + ("response",) + SHIFT_AXES
+_MODEL_AXES = ("mass", "inertia", "com", "friction") + LINK_AXES + FRICTION_AXES + ("rotor",) + SHIFT_AXES
 _DISTURBANCE_AXES = ("noise", "q_noise", "dq_noise", "torque_noise", "delay", "impulse", "response", "pulses")
 _MAGNITUDE_AXES = ("torque", "noise", "q_noise", "dq_noise", "torque_noise", "delay", "impulse", "capture")
 _UNITS = {
@@ -68,6 +78,8 @@ _UNITS = {
     **{a: "relative, signed" for a in LINK_AXES + FRICTION_AXES},
     "response": "actuator gain - 1",
     "pulses": "N m",
+    "rotor": "kg m^2, added to the rotor's inertia",
+    **{a: ("N m s/rad" if "viscous" in a else "N m") + ", added, signed" for a in SHIFT_AXES},
 }
 PULSES = 3  # torque pulses per rollout on the pulses axis (the elbow's of double_pendulum's 3 per joint)
 PULSE_WIDTH = (0.05, 0.1)  # s, range of each pulse's std
@@ -96,6 +108,7 @@ class Study:
             all three for a name; for a Scenario object its controller's kind, and ``fl_exact``
             is allowed beside ``fl``).
         duration: s, horizon (default: the scenario's).
+        dt: s, integration and control step (default: the scenario's).
         target_strides: grasps that make a success (default: the scenario's).
         impulse_window: s, ``(t0, t1)`` of the impulse time (default ``(0, duration/2)``).
         pulse_window: s, the span the ``pulses`` axis' pulse times are spread over (default
@@ -115,6 +128,7 @@ class Study:
     impulse_window: tuple | None = None
     pulse_window: float | None = None
     counts: tuple | None = None
+    dt: float | None = None
 
     def __post_init__(self):
         if self.controllers is None:  # the default comparison: every kind the scenario offers
@@ -146,6 +160,7 @@ class Study:
         return dataclasses.replace(
             base,
             duration=base.duration if self.duration is None else float(self.duration),
+            dt=base.dt if self.dt is None else float(self.dt),
             target_strides=base.target_strides if self.target_strides is None else int(self.target_strides),
             max_strides=None,
             output="summary",
@@ -153,7 +168,7 @@ class Study:
         )
 
     def _delay_buffer(self) -> int:
-        dt = self.base.config.dt
+        dt = self.base.config.dt if self.dt is None else float(self.dt)
         largest = max([s for a, sizes in self.axes if a == "delay" for s in sizes], default=0.0)
         return int(round(largest / dt)) + 1 if largest > 0 else 0  # +1: the current sample too
 
@@ -308,6 +323,8 @@ def _check_size(study: Study, axis: str, s) -> None:
         w = study.pulse_window
         if not isinstance(w, (int, float)) or not 0 < w <= study.config.duration:
             raise InputError(f"pulse_window={w!r} s must be in (0, duration={study.config.duration:g}] s")
+    if axis == "rotor" and sc.robot.tail is not None:
+        raise InputError(f"rotor={s:g}: a rotor is modelled on the two-link robot only; {sc.name} has a tail")
     limits = {"mass": 1.0, "inertia": 1.0, "torque": 1.0, "capture": 1.0}
     if axis in limits and s >= limits[axis]:
         raise InputError(f"{axis}={s:g} must be < 1 (a {s:.0%} error makes the value <= 0)")
@@ -336,6 +353,8 @@ def _check_signed(sc: Scenario, axis: str, e: float) -> None:
         raise InputError(
             f"response={e:g} gives the actuator gain k = {1 + e:g}; k must be in (0, 2], so response in (-1, 1]"
         )
+    if axis in SHIFT_AXES:  # any sign: double_pendulum sweeps friction through zero
+        return
     if axis in FRICTION_AXES and e < -1:
         raise InputError(f"{axis}={e:g} must be >= -1 (-1 removes that friction; below, it would be negative)")
     if axis in LINK_AXES[:4] and e <= -1:
