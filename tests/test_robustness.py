@@ -1,7 +1,7 @@
 """The robustness scorecard: scoring arithmetic, JSON shape, actuator and pulses, validation.
 
-One tiny scorecard (climb-fl, one stride in 3 s, 2 levels per criterion (3 for the model's,
-made odd as the leaderboard does), 2 repeats, 3 perturbation runs, FL and TD) is compiled once for the module; a subprocess with two forced CPU
+One tiny scorecard (climb-fl, one stride in 3 s, 2 levels per criterion (3 for the model's
+factors, made odd as the leaderboard does), 2 repeats, 3 perturbation runs, FL and TD) is compiled once for the module; a subprocess with two forced CPU
 devices scores FL on the same study alongside the other tests.
 """
 
@@ -47,7 +47,7 @@ def doc(two_devices):  # start the subprocess first, so it runs alongside
 def test_json_shape_and_scores_follow_the_level_counts(doc):
     json.dumps(doc)  # JSON-ready
     assert set(doc["scores"]) == {"fl", "td"}
-    assert doc["run"]["rollouts"] == 29 + 2 * 2 + 2 * 2 + 2 + 2 + 3
+    assert doc["run"]["rollouts"] == 24 + 2 * 2 + 2 * 2 + 2 + 2 + 3
     for card in doc["scores"].values():
         crit = card["criteria"]
         assert list(crit) == list(jb.CRITERIA)
@@ -69,9 +69,10 @@ def test_json_shape_and_scores_follow_the_level_counts(doc):
             assert (c["ci_low"], c["ci_high"]) == pytest.approx(ci)
             assert c["ci_low"] <= c["score"] <= c["ci_high"]
         model = crit["model"]["levels"]
-        # levels=2 is made odd (3: 0.75, 1, 1.25) as their get_par_list does; m1r1's 1.25 is off the link
-        assert len(model) == 10 * 3 - 1
-        assert [e["value"] for e in model if e["parameter"] == "cf2"] == pytest.approx([-0.2, 0.0, 0.2])
+        # factors: levels=2 made odd (0.75, 1, 1.25) as their get_par_list does, m1r1's 1.25 off the
+        # link; rotor and friction shifts: linspace(first, last, levels) as theirs
+        assert len(model) == 5 * 3 - 1 + 5 * 2
+        assert [e["value"] for e in model if e["parameter"] == "cf2"] == pytest.approx([-0.2, 0.2])
         assert [e["value"] for e in model if e["parameter"] == "m1r1"] == pytest.approx([0.75, 1.0])
         assert card["total"] == pytest.approx(np.mean([c["score"] for c in crit.values()]))
 
@@ -108,8 +109,15 @@ def _by(levels, parameter):
     return {lv.value: lv.size for lv in levels if lv is not None and lv.parameter == parameter}
 
 
-def test_the_leaderboard_grid_is_double_pendulums():
+@pytest.fixture(scope="module")
+def card():
+    """The default card's study, levels and every rollout's draw (one compile for the module)."""
     study, levels = rb.robustness_study("climb-fl", controllers=("fl",))
+    return study, levels, mc.draws(study, np.arange(study.total))
+
+
+def test_the_leaderboard_grid_is_double_pendulums(card):
+    study, levels, d = card
     assert (study.config.dt, study.config.duration) == (0.002, 10.0)  # sim_parameters.py
     heavy, light = jb.paper_robot().links
     # their get_par_list: 21 factors 0.75 .. 1.25 with the nominal; COM levels off the link left out
@@ -123,7 +131,7 @@ def test_the_leaderboard_grid_is_double_pendulums():
     assert sorted(_by(levels, "b1")) == pytest.approx(np.linspace(-0.1, 0.1, 21))
     assert sorted(_by(levels, "cf2")) == pytest.approx(np.linspace(-0.2, 0.2, 21))
     assert not _by(levels, "mass0")  # they do not vary m1
-    d = mc.draws(study, np.arange(study.total))  # the drawn plants: shifted friction of either sign, the rotor
+    # the drawn plants: shifted friction of either sign, the rotor
     assert float(np.min(d.robot.wrist_viscous)) == pytest.approx(0.02 - 0.1)
     assert float(np.max(d.robot.elbow_coulomb)) == pytest.approx(0.45 + 0.2)
     assert float(np.max(d.robot.rotor.inertia)) == pytest.approx(1e-4)
@@ -166,15 +174,16 @@ def test_a_torque_pulse_is_an_untruncated_gaussian_about_its_centre():
         np.testing.assert_allclose(float(pulse_torque(pulse, t)), expected, rtol=1e-6)  # no cut at 3 widths
 
 
-def test_drawn_pulses_follow_the_protocol():
-    study, _ = rb.robustness_study("climb-fl", controllers=("fl",), criteria=("perturbation",), **SIZES)
-    assert study.counts[-1] == 3 and sum(study.counts[:-1]) == 0  # only the perturbation runs have rollouts
-    p = mc.draws(study, np.arange(3)).disturbance.pulses
-    center, width, amp = (np.asarray(x) for x in (p.center, p.width, p.amplitude))
-    assert center.shape == (3, mc.PULSES)
-    # three of double_pendulum's six times: each next one 1 .. 1 + wiggle after the last
-    # (a horizon under 7 s shrinks the 1 s gap so that the six times fit)
-    gap = min(mc.PULSE_GAP, study.config.duration / (2 * mc.PULSES + 1))
+def test_drawn_pulses_follow_the_protocol(card):
+    alone, _ = rb.robustness_study("climb-fl", controllers=("fl",), criteria=("perturbation",), **SIZES)
+    assert alone.counts[-1] == 3 and sum(alone.counts[:-1]) == 0  # only the perturbation runs have rollouts
+    study, _, d = card
+    runs = study.counts[-1]  # the perturbation point is the last: its rollouts are the last ones
+    p = jax.tree.map(lambda x: np.asarray(x)[-runs:], d.disturbance.pulses)
+    center, width, amp = p.center, p.width, p.amplitude
+    assert center.shape == (50, mc.PULSES)
+    # three of double_pendulum's six times over the 10 s horizon: each next one 1 .. 1 + wiggle after the last
+    gap = mc.PULSE_GAP
     gaps = np.diff(np.sort(center, axis=1), axis=1)
     assert np.all(gaps >= gap - 1e-6) and np.all(center >= gap - 1e-6)
     assert np.all(center <= study.config.duration - gap + 1e-6)

@@ -48,7 +48,7 @@ AXES = (
     "elbow_viscous_shift",
     "elbow_coulomb_shift",
 )  # fixed order: axis k draws from fold_in(rollout key, k) whatever else the study perturbs
-DISTURBANCE_STREAM = 16  # the disturbance's noise stream, fold_in(rollout key, 16): the axes' count before rotor
+DISTURBANCE_STREAM = AXES.index("rotor")  # the noise stream: the axes' count before rotor (unchanged draws)
 SHIFT_AXES = AXES[
     -4:
 ]  # signed friction: an absolute amount added to the coefficient, as double_pendulum's b, cf levels
