@@ -209,6 +209,10 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
         mc.validate_study(mc.Study(axes=(("response", (1.5,)),)))
     with pytest.raises(jb.InputError, match="com0=0.25"):
         mc.validate_study(mc.Study(axes=(("com0", (0.25,)),)))
+    with pytest.raises(jb.InputError, match="rotor=-1e-05"):
+        mc.validate_study(mc.Study(axes=(("rotor", (-1e-5,)),)))
+    with pytest.raises(jb.InputError, match="climb-tail-fl has a tail"):
+        mc.validate_study(mc.Study("climb-tail-fl", controllers=("fl",), axes=(("rotor", (1e-4,)),)))
     with pytest.raises(jb.InputError, match="response=2.5"):
         config, sc = _short()
         jb.simulate(
@@ -221,6 +225,7 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
     assert main(["robustness", "--repeats", "0"]) == 2
     assert main(["robustness", "--criteria", "model,wind"]) == 2
     assert main(["robustness", "--scenario", "swing-up-fl", "--levels", "relative"]) == 2  # no motor limit
+    assert main(["robustness", "--scenario", "realaigym-acrobot-tvlqr", "--dt", "0.001"]) == 2  # their protocol only
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 4 and missing in err[0] and "repeats=0" in err[1] and "wind" in err[2]
-    assert "swing-up-fl has none" in err[3]
+    assert len(err) == 5 and missing in err[0] and "repeats=0" in err[1] and "wind" in err[2]
+    assert "swing-up-fl has none" in err[3] and "drop --levels, --dt, --duration" in err[4]
