@@ -1,7 +1,7 @@
 """The robustness scorecard: scoring arithmetic, JSON shape, actuator and pulses, validation.
 
-One tiny scorecard (climb-fl, one stride in 3 s, 2 levels per criterion, 2 repeats, 3
-perturbation runs, FL and TD) is compiled once for the module; a subprocess with two forced CPU
+One tiny scorecard (climb-fl, one stride in 3 s, 2 levels per criterion (3 for the model's
+factors, made odd as the leaderboard does), 2 repeats, 3 perturbation runs, FL and TD) is compiled once for the module; a subprocess with two forced CPU
 devices scores FL on the same study alongside the other tests.
 """
 
@@ -69,8 +69,11 @@ def test_json_shape_and_scores_follow_the_level_counts(doc):
             assert (c["ci_low"], c["ci_high"]) == pytest.approx(ci)
             assert c["ci_low"] <= c["score"] <= c["ci_high"]
         model = crit["model"]["levels"]
-        assert len(model) == 10 * 2 + 4  # 10 parameters x 2 levels, and no friction for 4 of them
-        assert sorted(e["value"] for e in model if e["parameter"] == "elbow_coulomb") == pytest.approx([0, 0.75, 1.25])
+        # factors: levels=2 made odd (0.75, 1, 1.25) as their get_par_list does, m1r1's 1.25 off the
+        # link; rotor and friction shifts: linspace(first, last, levels) as theirs
+        assert len(model) == 5 * 3 - 1 + 5 * 2
+        assert [e["value"] for e in model if e["parameter"] == "cf2"] == pytest.approx([-0.2, 0.2])
+        assert [e["value"] for e in model if e["parameter"] == "m1r1"] == pytest.approx([0.75, 1.0])
         assert card["total"] == pytest.approx(np.mean([c["score"] for c in crit.values()]))
 
 
@@ -100,6 +103,45 @@ def test_leaderboard_and_figure(doc, tmp_path):
     )
     path = jb.robustness_figure(doc, str(tmp_path / "card.png"))
     assert os.path.getsize(path) > 1000
+
+
+def _by(levels, parameter):
+    return {lv.value: lv.size for lv in levels if lv is not None and lv.parameter == parameter}
+
+
+@pytest.fixture(scope="module")
+def card():
+    """The default card's study, levels and every rollout's draw (one compile for the module)."""
+    study, levels = rb.robustness_study("climb-fl", controllers=("fl",))
+    return study, levels, mc.draws(study, np.arange(study.total))
+
+
+def test_the_leaderboard_grid_is_double_pendulums(card):
+    study, levels, d = card
+    assert (study.config.dt, study.config.duration) == (0.002, 10.0)  # sim_parameters.py
+    heavy, light = jb.paper_robot().links
+    # their get_par_list: 21 factors 0.75 .. 1.25 with the nominal; COM levels off the link left out
+    m1r1 = _by(levels, "m1r1")
+    assert list(m1r1) == pytest.approx(np.arange(0.75, 1.2 + 1e-9, 0.025)) and 1.0 in m1r1
+    assert 1.225 * heavy.com > heavy.length  # the first one left out
+    # their r2 is from the elbow: factor f on (l - com) gives com' = l - f (l - com)
+    for f, size in _by(levels, "m2r2").items():
+        assert light.com * (1 + size) == pytest.approx(light.length - f * (light.length - light.com))
+    assert sorted(_by(levels, "Ir")) == pytest.approx(np.linspace(0, 1e-4, 21))
+    assert sorted(_by(levels, "b1")) == pytest.approx(np.linspace(-0.1, 0.1, 21))
+    assert sorted(_by(levels, "cf2")) == pytest.approx(np.linspace(-0.2, 0.2, 21))
+    assert not _by(levels, "mass0")  # they do not vary m1
+    # the drawn plants: shifted friction of either sign, the rotor
+    assert float(np.min(d.robot.wrist_viscous)) == pytest.approx(0.02 - 0.1)
+    assert float(np.max(d.robot.elbow_coulomb)) == pytest.approx(0.45 + 0.2)
+    assert float(np.max(d.robot.rotor.inertia)) == pytest.approx(1e-4)
+    assert float(np.min(d.robot.rotor.gear_ratio)) == mc.ROTOR_GEAR_RATIO
+    torque = [lv.value for lv in levels if lv is not None and lv.criterion == "torque_noise"]
+    assert max(torque) == pytest.approx(1.1)
+    _, relative = rb.robustness_study("climb-fl", controllers=("fl",), form="relative")
+    torque = [lv.value for lv in relative if lv is not None and lv.criterion == "torque_noise"]
+    assert max(torque) == pytest.approx(1.1 * 5.0 / 6.0)  # climb-fl's 5 N m motor over their 6 N m
+    assert sorted(_by(relative, "elbow_coulomb")) == pytest.approx([0, *np.linspace(0.75, 1.25, 21)])
 
 
 def _short(duration=1.0):
@@ -132,15 +174,16 @@ def test_a_torque_pulse_is_an_untruncated_gaussian_about_its_centre():
         np.testing.assert_allclose(float(pulse_torque(pulse, t)), expected, rtol=1e-6)  # no cut at 3 widths
 
 
-def test_drawn_pulses_follow_the_protocol():
-    study, _ = rb.robustness_study("climb-fl", controllers=("fl",), criteria=("perturbation",), **SIZES)
-    assert study.counts[-1] == 3 and sum(study.counts[:-1]) == 0  # only the perturbation runs have rollouts
-    p = mc.draws(study, np.arange(3)).disturbance.pulses
-    center, width, amp = (np.asarray(x) for x in (p.center, p.width, p.amplitude))
-    assert center.shape == (3, mc.PULSES)
-    # three of double_pendulum's six times: each next one 1 .. 1 + wiggle after the last
-    # (a horizon under 7 s shrinks the 1 s gap so that the six times fit)
-    gap = min(mc.PULSE_GAP, study.config.duration / (2 * mc.PULSES + 1))
+def test_drawn_pulses_follow_the_protocol(card):
+    alone, _ = rb.robustness_study("climb-fl", controllers=("fl",), criteria=("perturbation",), **SIZES)
+    assert alone.counts[-1] == 3 and sum(alone.counts[:-1]) == 0  # only the perturbation runs have rollouts
+    study, _, d = card
+    runs = study.counts[-1]  # the perturbation point is the last: its rollouts are the last ones
+    p = jax.tree.map(lambda x: np.asarray(x)[-runs:], d.disturbance.pulses)
+    center, width, amp = p.center, p.width, p.amplitude
+    assert center.shape == (50, mc.PULSES)
+    # three of double_pendulum's six times over the 10 s horizon: each next one 1 .. 1 + wiggle after the last
+    gap = mc.PULSE_GAP
     gaps = np.diff(np.sort(center, axis=1), axis=1)
     assert np.all(gaps >= gap - 1e-6) and np.all(center >= gap - 1e-6)
     assert np.all(center <= study.config.duration - gap + 1e-6)
@@ -158,6 +201,7 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
         (dict(repeats=0), "repeats=0"),
         (dict(perturbation_runs=-1), "perturbation_runs=-1"),
         (dict(levels=1), "levels=1"),
+        (dict(form="absolute"), "absolute"),
     ):
         with pytest.raises(jb.InputError, match=text):
             jb.robustness("climb-fl", **{**SIZES, **change})
@@ -165,6 +209,10 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
         mc.validate_study(mc.Study(axes=(("response", (1.5,)),)))
     with pytest.raises(jb.InputError, match="com0=0.25"):
         mc.validate_study(mc.Study(axes=(("com0", (0.25,)),)))
+    with pytest.raises(jb.InputError, match="rotor=-1e-05"):
+        mc.validate_study(mc.Study(axes=(("rotor", (-1e-5,)),)))
+    with pytest.raises(jb.InputError, match="climb-tail-fl has a tail"):
+        mc.validate_study(mc.Study("climb-tail-fl", controllers=("fl",), axes=(("rotor", (1e-4,)),)))
     with pytest.raises(jb.InputError, match="response=2.5"):
         config, sc = _short()
         jb.simulate(
@@ -176,5 +224,8 @@ def test_bad_input_fails_before_compiling(monkeypatch, capsys, tmp_path):
     assert main(["robustness", "--params", missing]) == 2
     assert main(["robustness", "--repeats", "0"]) == 2
     assert main(["robustness", "--criteria", "model,wind"]) == 2
+    assert main(["robustness", "--scenario", "swing-up-fl", "--levels", "relative"]) == 2  # no motor limit
+    assert main(["robustness", "--scenario", "realaigym-acrobot-tvlqr", "--dt", "0.001"]) == 2  # their protocol only
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 3 and missing in err[0] and "repeats=0" in err[1] and "wind" in err[2]
+    assert len(err) == 5 and missing in err[0] and "repeats=0" in err[1] and "wind" in err[2]
+    assert "swing-up-fl has none" in err[3] and "drop --levels, --dt, --duration" in err[4]
