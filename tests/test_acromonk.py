@@ -97,15 +97,24 @@ def test_rotor_adds_its_kinetic_energy_in_both_support_configurations():
         jb.validate_robot(dataclasses.replace(plain, rotor=jb.Rotor(inertia=1e-5, gear_ratio=0.0)))
 
 
-def test_without_a_rotor_the_shipped_results_are_bitwise_those_of_the_code_before_it():
+def bitwise_check(names):
     # tests/data/bitwise_reference.npz: jb.simulate of each scenario for 3 s, float64, computed
     # with the code before the rotor term existed (commit bcd478b)
     reference = np.load(DATA / "bitwise_reference.npz")
-    for name in ("climb-fl", "climb-plan-0.85625"):
+    for name in names:
         sc = jb.scenario(name)
         s = jb.simulate(dataclasses.replace(sc.config, duration=3.0), sc.params(), np.asarray(sc.q0, dtype=float))
         for path, leaf in jax.tree_util.tree_leaves_with_path(s):
             np.testing.assert_array_equal(np.asarray(leaf), reference[name + jax.tree_util.keystr(path)])
+
+
+def test_without_a_rotor_the_shipped_results_are_bitwise_those_of_the_code_before_it():
+    bitwise_check(["climb-fl"])  # a model-based controller: the rotor-free model in plant and controller
+
+
+@pytest.mark.slow
+def test_without_a_rotor_every_reference_scenario_is_bitwise_that_of_the_code_before_it():
+    bitwise_check(["climb-smc", "swing-up-fl-limited", "climb-tail-fl", "climb-plan-0.85625"])
 
 
 @pytest.mark.slow
@@ -141,18 +150,22 @@ def test_four_substeps_per_logged_interval_are_converged():
     assert float(jnp.max(jnp.abs(coarse - fine) * w.mask[..., None])) < 1e-5
 
 
-def test_the_fit_loss_gradient_equals_finite_differences():
+def test_the_fit_loss_derivatives_equal_finite_differences():
+    # forward mode, as Levenberg-Marquardt takes the fit's Jacobian; one compile gives the loss too
     log = jb.acromonk_log("ZF_pd_1x")
-    w = rp.make_windows([(log, log.stride(1))], 0.1, 1.0)  # four 0.1 s windows
+    w = rp.make_windows([(log, log.stride(1))], 0.05, 1.0)  # four 0.05 s windows
     z = jnp.linspace(-0.3, 0.3, len(idf.PARAMETERS))
-    grad = jax.jit(jax.grad(idf.loss))(z, w)
-    loss = jax.jit(idf.loss)
+    along = jax.jit(lambda z, v: jax.jvp(lambda x: idf.loss(x, w), (z,), (v,)))
     eps = 1e-6
-    for k in range(len(z)):
-        e = jnp.zeros_like(z).at[k].set(eps)
-        fd = (loss(z + e, w) - loss(z - e, w)) / (2 * eps)
-        np.testing.assert_allclose(grad[k], fd, rtol=1e-5, atol=1e-10)
-    assert float(jnp.linalg.norm(grad)) > 1e-4
+    # one parameter of each kind (log, shift, soft), the rotor, the sensor offsets, and a direction mixing all
+    names = ("inertia1", "com0", "elbow_coulomb", "rotor_inertia", "shoulder_offset", "elbow_offset")
+    directions = [jnp.zeros_like(z).at[list(idf.PARAMETERS).index(n)].set(1.0) for n in names]
+    directions.append(jnp.asarray(np.random.default_rng(0).normal(size=len(z))))
+    for v in directions:
+        fd = (along(z + eps * v, v)[0] - along(z - eps * v, v)[0]) / (2 * eps)
+        derivative = along(z, v)[1]
+        np.testing.assert_allclose(derivative, fd, rtol=1e-5, atol=1e-10)
+        assert abs(float(derivative)) > 1e-6
 
 
 def call(argv):
@@ -186,3 +199,34 @@ def test_identify_writes_a_loadable_robot_better_than_the_urdf_on_every_held_out
     sc = jb.load_params(tmp_path / "identified.json")
     assert sc.robot.rotor is not None and sc.robot.rotor.gear_ratio == 6.0
     assert report["seconds"] < 120
+
+
+def test_studies_of_the_ladder_refuse_the_member_axes(tmp_path):
+    path = tmp_path / "urdf.json"
+    jb.save_params(path, jb.acromonk_scenario(name="acromonk-urdf"))
+    for axis in ("q0=0.1", "slope=0.05"):
+        code, _, err = call(["montecarlo", "--params", str(path), "--n", "2", "--random", axis])
+        assert code == 2 and f"axis '{axis.split('=')[0]}'" in err and "ladder" in err and err.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_run_and_montecarlo_fly_the_tvlqr_stride_on_the_ladder_like_the_hardware(tmp_path):
+    path = tmp_path / "urdf.json"
+    jb.save_params(path, jb.acromonk_scenario(name="acromonk-urdf"))
+    code, out, _ = call(["run", "--params", str(path), "--json"])
+    run = json.loads(out)
+    # the hardware's BF TVLQR strides last 1.939-1.944 s (BF_tvlqr_1x, BF_tvlqr_5x), 0.34 m apart
+    assert code == 0 and run["strides"] == 1 and abs(run["first_grasp_time"] - 1.94) < 0.1
+    assert abs(run["stride_lengths"][0] - 0.34) < 0.03
+    code, out, _ = call(
+        ["montecarlo", "--params", str(path), "--n", "2", "--devices", "1", "--random", "capture=0.0", "--json", "-"]
+    )
+    study = json.loads(out)
+    assert code == 0
+    row = study["results"]["plan"]["random"]
+    assert row["successes"] == row["n"] >= 1  # a study without a perturbation runs the nominal rollout once
+    np.testing.assert_allclose(row["first_grasp_s"]["mean"], run["first_grasp_time"], rtol=1e-5)
+    code, out, _ = call(
+        ["montecarlo", "--params", str(path), "--n", "2", "--devices", "1", "--random", "mass=0.05,capture=0.3"]
+    )
+    assert code == 0 and "plan" in out

@@ -27,8 +27,10 @@ random design:
     ``delay``    sensing delay s seconds (rounded to whole steps).
     ``impulse``  a joint-velocity jump of norm s rad/s, random direction, at a random time in
                  ``Study.impulse_window`` (default the first half of the horizon).
-    ``slope``    slope error +- s rad of the member.
-    ``capture``  grasp capture tolerance reduced to ``capture_tol (1 - s)``.
+    ``slope``    slope error +- s rad of the member. A ladder's scenario (AcroMonk) takes every
+                 axis but ``q0`` and ``slope``: its rungs have no slope, its starts no member below.
+    ``capture``  grasp capture tolerance reduced to ``capture_tol (1 - s)`` (a ladder's
+                 ``capture_radius (1 - s)``).
     ``pulses``   three Gaussian elbow-torque pulses (:class:`~jaxbrach.Pulses`, external to the
                  motor) per rollout, each of amplitude uniform in ``[s/10, s]`` N m with a random
                  sign and width (std) uniform in [0.05, 0.1] s, beginning at least 1 s apart and

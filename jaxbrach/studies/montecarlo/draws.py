@@ -15,7 +15,7 @@ from ...core.numerics import wrap_angle
 from ...io.scenarios import Scenario
 from ...physics.body import body_of
 from ...physics.robot import Link, Robot
-from ...physics.world import Member
+from ...physics.world import Ladder, Member
 from ...sim.config import SimParams
 from ...sim.disturbance import Disturbance, Pulses
 from .study import (
@@ -143,18 +143,24 @@ def draw(study: Study, key, sizes) -> Draw:
     if "torque" in active:
         u_max = u_max * (1.0 - magnitude("torque")[0])
     base_world = sc.world
-    slope, capture_tol = jnp.asarray(base_world.slope, dtype), jnp.asarray(base_world.capture_tol, dtype)
-    if "slope" in active:
-        slope = slope + size("slope") * (2.0 * uniform("slope", ()) - 1.0)
-    if "capture" in active:
-        capture_tol = capture_tol * (1.0 - magnitude("capture")[0])
-    world = Member(
-        slope=slope,
-        capture_tol=capture_tol,
-        min_stride=jnp.asarray(base_world.min_stride, dtype),
-        start=jnp.asarray(base_world.start, dtype),
-    )
-    q0 = _start(study, world, size("q0"), uniform("q0", (Q0_CANDIDATES, 2)))
+    capture = 1.0 - magnitude("capture")[0] if "capture" in active else 1.0
+    if isinstance(base_world, Ladder):  # validate_study refuses the slope and q0 axes here
+        world = Ladder(
+            rungs=jnp.asarray(base_world.rungs, dtype),
+            capture_radius=jnp.asarray(base_world.capture_radius, dtype) * capture,
+        )
+        q0 = jnp.asarray(sc.q0, dtype)
+    else:
+        slope = jnp.asarray(base_world.slope, dtype)
+        if "slope" in active:
+            slope = slope + size("slope") * (2.0 * uniform("slope", ()) - 1.0)
+        world = Member(
+            slope=slope,
+            capture_tol=jnp.asarray(base_world.capture_tol, dtype) * capture,
+            min_stride=jnp.asarray(base_world.min_stride, dtype),
+            start=jnp.asarray(base_world.start, dtype),
+        )
+        q0 = _start(study, world, size("q0"), uniform("q0", (Q0_CANDIDATES, 2)))
 
     disturbance = None
     if study.active & set(_DISTURBANCE_AXES):

@@ -20,7 +20,7 @@ from ...sim.config import RUNNING, elbow_peak
 from ...sim.stages import at_fixed_point, initial_state, step, summarize
 from .draws import _point_of, draw, rollout_key, sim_params
 from .scores import StudyResult, Tally
-from .study import Study, study_controllers, validate_study
+from .study import Study, study_controllers, validate_study, world_slope
 
 
 class Record(NamedTuple):
@@ -276,7 +276,7 @@ def run_study(
     torque_top = 2 * u_max if math.isfinite(u_max) else 20.0
     tallies = {
         k: [
-            Tally(config.target_strides, config.duration, torque_top, float(study.base.world.slope))
+            Tally(config.target_strides, config.duration, torque_top, world_slope(study.base.world))
             for _ in study.points
         ]
         for k in study.controllers

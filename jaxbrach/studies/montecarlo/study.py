@@ -12,7 +12,7 @@ from ...core.errors import InputError, check_integer
 from ...io.params_file import canonical
 from ...io.scenarios import SCENARIOS, Scenario, scenario, shipped
 from ...physics.robot import Link, Robot, validate_robot
-from ...physics.world import Member
+from ...physics.world import Ladder, Member
 from ...sim.config import SimConfig
 
 AXES = (
@@ -43,6 +43,7 @@ AXES = (
     "response",
     "pulses",
 )  # fixed order: axis k draws from fold_in(rollout key, k) whatever else the study perturbs
+MEMBER_ONLY_AXES = ("q0", "slope")  # a ladder's rungs have no slope, and its starts need not lie below them
 LINK_AXES = ("mass0", "mass1", "inertia0", "inertia1", "com0", "com1")
 FRICTION_AXES = ("wrist_viscous", "wrist_coulomb", "elbow_viscous", "elbow_coulomb")  # Robot's field names
 TAIL_STREAM = 1  # a tail's factors come from its axis' stream folded with this, so the links' stay unchanged
@@ -238,8 +239,16 @@ def validate_study(study: Study) -> None:
     sc = study.base  # an unknown name raises with the list of names
     if isinstance(study.scenario, Scenario):
         sc.validate()
-    if not isinstance(sc.world, Member):
-        raise InputError(f"scenario {sc.name}: studies perturb a member; its world is a {type(sc.world).__name__}")
+    if not isinstance(sc.world, (Member, Ladder)):
+        raise InputError(
+            f"scenario {sc.name}: studies perturb a member or a ladder; its world is a {type(sc.world).__name__}"
+        )
+    on_ladder = [a for a, _ in study.axes if isinstance(sc.world, Ladder) and a in MEMBER_ONLY_AXES]
+    if on_ladder:
+        raise InputError(
+            f"axis {on_ladder[0]!r}: scenario {sc.name} holds a ladder of rungs, and {', '.join(MEMBER_ONLY_AXES)} "
+            "perturb a member (its slope; a start below it); choose other axes"
+        )
     check_integer("n", study.n, 1)
     check_integer("seed", study.seed, 0, 2**32)
     if study.design not in ("grid", "random"):
@@ -323,7 +332,7 @@ def _check_size(study: Study, axis: str, s) -> None:
                     f"com={s:g} puts link {k}'s COM at {top:.4g} m, off the {float(link.length):g} m link; "
                     f"use com <= {float(link.length) / float(link.com) - 1:.3g}"
                 )
-    slope = abs(float(sc.world.slope))
+    slope = abs(float(world_slope(sc.world)))
     if axis == "slope" and slope + s >= math.pi / 2:
         raise InputError(f"slope={s:g} rad makes the member slope reach +-pi/2; use < {math.pi / 2 - slope:.3g}")
     if axis == "delay" and s > 1.0:
@@ -412,3 +421,8 @@ def study_controllers(sc: str | Scenario) -> dict:
         "smc": (smc.controller, smc.oscillator, smc.feedback),
         "td": (td, fl.oscillator, fl.feedback),
     }
+
+
+def world_slope(world) -> float:
+    """The member's slope (rad); 0 for a ladder (its rungs' tallies bin starts about the vertical)."""
+    return float(world.slope) if isinstance(world, Member) else 0.0
