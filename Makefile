@@ -52,7 +52,7 @@ $(FLOORS)/.installed: pyproject.toml .ci/floors.txt
 	touch $@
 
 floors: $(FLOORS)/.installed
-	$(FLOORS)/bin/python -m pip list 2>/dev/null | grep -Ei '^(jax|jaxlib|numpy|optax|matplotlib) '
+	$(FLOORS)/bin/python -m pip list 2>/dev/null | grep -Ei '^(jax|jaxlib|numpy|optax|matplotlib|optimistix|equinox) '
 	$(FLOORS)/bin/python -m pytest $(FLOORS_TESTS)
 
 bench: $(STAMP)
