@@ -19,6 +19,7 @@ from jaxbrach import cli
 from jaxbrach.acromonk import identify as idf
 from jaxbrach.acromonk import replay as rp
 from jaxbrach.acromonk.logs import parse_log
+from jaxbrach.acromonk.robot import URDF_OFFSETS
 
 DATA = pathlib.Path(__file__).parent / "data"
 LOGS = pathlib.Path(jb.__file__).parent / "data" / "acromonk" / "logs"
@@ -230,3 +231,37 @@ def test_run_and_montecarlo_fly_the_tvlqr_stride_on_the_ladder_like_the_hardware
         ["montecarlo", "--params", str(path), "--n", "2", "--devices", "1", "--random", "mass=0.05,capture=0.3"]
     )
     assert code == 0 and "plan" in out
+
+
+def test_closed_loop_refuses_a_folder_without_identify_output(tmp_path):
+    code, _, err = call(["closed-loop", "--identified", str(tmp_path)])
+    assert code == 2 and "identified.json" in err and err.count("\n") == 1
+    jb.save_params(tmp_path / "identified.json", jb.acromonk_scenario())
+    code, _, err = call(["closed-loop", "--identified", str(tmp_path)])
+    assert code == 2 and "report.json" in err and err.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_the_urdf_robot_flies_each_logged_tvlqr_stride_to_the_bar_near_the_hardware_time():
+    from jaxbrach.acromonk import closed_loop as cl
+
+    flights = cl.fly(jb.acromonk_robot())
+    assert [f["stride"] for f in flights] == [
+        "BF_tvlqr_1x stride 1",
+        "BF_tvlqr_5x stride 1",
+        "BF_tvlqr_5x stride 3",
+        "BF_tvlqr_5x stride 5",
+    ]
+    for f in flights:
+        log = jb.acromonk_log(f["stride"].split()[0])
+        seg = log.stride(int(f["stride"].split()[-1]))
+        # the release is the log's first swing row; the hardware's swing lasts 1.94 s
+        np.testing.assert_array_equal(f["release"][:2], [log.shoulder[seg.start], log.elbow[seg.start]])
+        assert 1.93 < f["hardware_time"] < 1.95
+        assert f["grasped"] and abs(f["sim_time"] - f["hardware_time"]) < 0.15
+        # the simulated grasp: the free hook within the capture radius of the bar 0.34 m ahead
+        # (angles from the downward vertical, counter-clockwise; both links 0.31465 m hook to elbow)
+        q1, q2 = np.asarray(f["sim_grasp"][:2]) - np.asarray(URDF_OFFSETS)
+        length = 0.31465
+        hook = length * np.array([np.sin(q1) + np.sin(q1 + q2), -np.cos(q1) - np.cos(q1 + q2)])
+        assert np.hypot(*(hook - [0.34, 0.0])) < 0.031

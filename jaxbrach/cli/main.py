@@ -21,6 +21,7 @@ _OPTIONAL = (
     "jaxbrach.cli.robustness",
     "jaxbrach.cli.bench",
     "jaxbrach.cli.identify",
+    "jaxbrach.cli.closed_loop",
 )
 
 
