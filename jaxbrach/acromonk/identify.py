@@ -125,6 +125,26 @@ def values(p: Physical) -> dict[str, float]:
     }
 
 
+def determined(p: Physical) -> dict[str, float]:
+    """The combinations of :func:`values` that the hook-1 strides determine, which fits from other
+    starts or priors agree on (docs/acromonk.md): while link 0 holds, its mass and its inertia about
+    its COM enter only as its first moment ``m0 c0`` (kg m) and its inertia about its hook
+    ``I0 + m0 c0^2``; link 1 swings about the elbow with ``m1``, its first moment about the elbow
+    ``m1 (l - c1)`` and its inertia about the elbow ``I1 + m1 (l - c1)^2`` plus the rotor's
+    reflected ``N^2 Ir`` (kg m^2)."""
+    a, b = p.robot.links
+    arm = b.length - b.com
+    rotor = p.robot.rotor
+    reflected = 0.0 if rotor is None else rotor.gear_ratio**2 * rotor.inertia
+    return {
+        "first_moment0": a.mass * a.com,
+        "hook_inertia0": a.inertia + a.mass * a.com**2,
+        "mass1": b.mass,
+        "elbow_first_moment1": b.mass * arm,
+        "elbow_inertia1": b.inertia + b.mass * arm**2 + reflected,
+    }
+
+
 def pieces(split: dict[str, tuple[int, ...]], logs: dict[str, Log] | None = None):
     """``(log, segment)`` pairs of a split (``{log name: strides}``)."""
     logs = logs or {}

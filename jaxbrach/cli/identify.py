@@ -48,7 +48,11 @@ def report_text(report: dict) -> str:
                 ]
                 lines.append(f"| {split} | {log} | {robot} | " + " | ".join(cells) + " |")
     params = ", ".join(f"{k} {v:.4g}" for k, v in report["parameters"].items())
-    return "\n".join(lines) + f"\n\nparameters: {params}\nfit: {report['seconds']:.1f} s\n"
+    determined = ", ".join(
+        f"{k} {v:.4g} (URDF {report['determined']['urdf'][k]:.4g})"
+        for k, v in report["determined"]["identified"].items()
+    )
+    return "\n".join(lines) + f"\n\nparameters: {params}\ndetermined: {determined}\nfit: {report['seconds']:.1f} s\n"
 
 
 def _identify(args) -> int:
@@ -73,6 +77,10 @@ def _identify(args) -> int:
         report[split] = {log: {label: errors[label][log] for label in robots} | {"noise": floor[log]} for log in logs}
     report |= {
         "parameters": {k: float(v) for k, v in idf.values(fitted).items()},
+        "determined": {
+            label: {k: float(v) for k, v in idf.determined(physical).items()}
+            for label, physical in (("urdf", idf.Physical(*robots["urdf"])), ("identified", fitted))
+        },
         "seconds": result.seconds,
         "fit": {"loss_start": result.loss_start, "loss_end": result.loss_end, "steps": result.steps},
         "horizons": list(idf.HORIZONS),
