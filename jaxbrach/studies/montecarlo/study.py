@@ -49,9 +49,8 @@ AXES = (
     "elbow_coulomb_shift",
 )  # fixed order: axis k draws from fold_in(rollout key, k) whatever else the study perturbs
 DISTURBANCE_STREAM = AXES.index("rotor")  # the noise stream: the axes' count before rotor (unchanged draws)
-SHIFT_AXES = AXES[
-    -4:
-]  # signed friction: an absolute amount added to the coefficient, as double_pendulum's b, cf levels
+# signed friction: an absolute amount added to the coefficient, as double_pendulum's b, cf levels
+SHIFT_AXES = AXES[-4:]
 ROTOR_GEAR_RATIO = 6.0  # the rotor axis' gearbox on a robot without a rotor: double_pendulum's gr
 MEMBER_ONLY_AXES = ("q0", "slope")  # a ladder's rungs have no slope, and its starts need not lie below them
 LINK_AXES = ("mass0", "mass1", "inertia0", "inertia1", "com0", "com1")
