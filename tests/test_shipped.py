@@ -23,7 +23,7 @@ def test_shipped_names_are_scenarios_listed_and_distinct_from_the_seeds():
 def test_list_shows_every_scenario(capsys):
     assert main(["list"]) == 0
     names = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
-    assert names == jb.scenario_names()
+    assert names == [*jb.scenario_names(), *jb.REALAIGYM_SCENARIOS]  # RealAIGym's tasks: robustness only
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped results")

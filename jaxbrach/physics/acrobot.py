@@ -70,7 +70,7 @@ def acrobot_terms(a: Acrobot, q, dq) -> dyn.ModelTerms:
     grav1 = (a.m1 * a.r1 + a.m2 * a.l1) * a.g * sin1 + grav2
     fric1 = a.b1 * dq[0] + a.cf1 * jnp.arctan(COULOMB_SHARPNESS * dq[0])
     fric2 = a.b2 * dq[1] + a.cf2 * jnp.arctan(COULOMB_SHARPNESS * dq[1])
-    return dyn.assemble_terms((m11, m12, m22), h, (grav1 + fric1, grav2 + fric2), dq, (sin1, cos1, sin12, cos12))
+    return dyn.assemble_terms((m11, m12, m22), h, (grav1, grav2), (fric1, fric2), dq, (sin1, cos1, sin12, cos12))
 
 
 def _points(a: Acrobot, q) -> dyn.Points:

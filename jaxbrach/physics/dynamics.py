@@ -81,13 +81,14 @@ def model_terms(c: Chain, q, dq) -> ModelTerms:
     grav1 = (c.m1 * c.lc1 + c.m2 * c.l1) * c.gravity * sin1 + grav2
     fric1 = c.b1 * dth1 + smooth_coulomb(c.c1, dth1, c.v_scale)
     fric2 = c.b2 * dth2 + smooth_coulomb(c.c2, dth2, c.v_scale)
-    return assemble_terms((m11, m12, m22), h, (grav1 + fric1, grav2 + fric2), dq, (sin1, cos1, sin12, cos12))
+    return assemble_terms((m11, m12, m22), h, (grav1, grav2), (fric1, fric2), dq, (sin1, cos1, sin12, cos12))
 
 
-def assemble_terms(mass, h, static, dq, trig) -> ModelTerms:
+def assemble_terms(mass, h, gravity, friction, dq, trig) -> ModelTerms:
     """:class:`ModelTerms` of a double pendulum from its mass matrix ``(m11, m12, m22)``, its
-    Coriolis coefficient ``h`` (``m2 l1 lc2 sin theta2``), the gravity plus friction of each joint
-    ``static`` and the trigonometry ``(sin1, cos1, sin12, cos12)``: the inverse and ``N``."""
+    Coriolis coefficient ``h`` (``m2 l1 lc2 sin theta2``), the ``gravity`` and ``friction`` torque
+    of each joint and the trigonometry ``(sin1, cos1, sin12, cos12)``: the inverse and ``N``
+    (summed in that order, so results stay bit for bit those of earlier versions)."""
     m11, m12, m22 = mass
     inv_det = 1.0 / (m11 * m22 - m12 * m12)
     sin1, cos1, sin12, cos12 = trig
@@ -98,8 +99,8 @@ def assemble_terms(mass, h, static, dq, trig) -> ModelTerms:
         inv11=m22 * inv_det,
         inv12=-m12 * inv_det,
         inv22=m11 * inv_det,
-        n1=-h * (2.0 * dq[0] * dq[1] + dq[1] * dq[1]) + static[0],
-        n2=h * dq[0] * dq[0] + static[1],
+        n1=-h * (2.0 * dq[0] * dq[1] + dq[1] * dq[1]) + gravity[0] + friction[0],
+        n2=h * dq[0] * dq[0] + gravity[1] + friction[1],
         sin1=sin1,
         cos1=cos1,
         sin12=sin12,
