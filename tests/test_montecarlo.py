@@ -220,6 +220,38 @@ def test_cli_defaults_to_every_core_and_runs_a_nominal_study_once(result, cli_de
     assert "n_requested" not in result.to_json()["study"]  # a perturbed study runs every rollout
 
 
+def test_slope_axis_moves_only_the_member():
+    """``--random slope=0.02``: the member's slope uniform within +-0.02 rad of the file's, both
+    ways, the plant untouched; the start is checked against the drawn member."""
+    d = jb.draw_batch("climb-robust-0.3", jb.parse_axes("slope=0.02,q0=0.016"), 200, 11)
+    offset = np.asarray(d.world.slope) - 0.3
+    assert np.all(np.abs(offset) <= 0.02 + 1e-6)
+    assert offset.min() < -0.015 and offset.max() > 0.015 and abs(offset.mean()) < 0.004  # U(-0.02, 0.02)
+    for link, nominal in zip(d.robot.links, jb.scenario("climb-robust-0.3").robot.links):
+        np.testing.assert_array_equal(
+            np.asarray(link.mass), np.full(200, float(nominal.mass), np.asarray(link.mass).dtype)
+        )
+    q = np.asarray(d.q0)  # elbow and gripper below each rollout's own member (0.5 m links)
+    elbow = 0.5 * np.stack([np.sin(q[:, 0]), -np.cos(q[:, 0])], -1)
+    grip = elbow + 0.5 * np.stack([np.sin(q[:, 0] + q[:, 1]), -np.cos(q[:, 0] + q[:, 1])], -1)
+    phi = np.asarray(d.world.slope)
+    normal = np.stack([-np.sin(phi), np.cos(phi)], -1)
+    assert np.all(np.sum(elbow * normal, -1) <= -0.02 + 1e-6) and np.all(np.sum(grip * normal, -1) <= -0.02 + 1e-6)
+
+
+@pytest.mark.parametrize(
+    ("spec", "scenario", "words"),
+    [
+        ("slope=-0.02", "climb-robust-0.3", ["slope=-0.02", ">= 0", "rad"]),
+        ("slope=1.1", "climb-robust-0.5", ["slope=1.1", "pi/2", "< 1.07"]),
+    ],
+)
+def test_bad_slope_sizes_are_refused_with_the_allowed_range(spec, scenario, words):
+    with pytest.raises(jb.InputError) as err:
+        jb.draw_batch(scenario, jb.parse_axes(spec), 4, 0)
+    assert all(w in str(err.value) for w in words), str(err.value)
+
+
 def test_bad_studies_fail_before_compiling(monkeypatch):
     def no_compile(*args, **kwargs):
         raise AssertionError("compiled before validating")

@@ -174,6 +174,20 @@ def test_a_torque_pulse_is_an_untruncated_gaussian_about_its_centre():
         np.testing.assert_allclose(float(pulse_torque(pulse, t)), expected, rtol=1e-6)  # no cut at 3 widths
 
 
+def test_the_opt_in_slope_criterion_draws_the_member_and_leaves_the_card_alone():
+    default, _ = rb.robustness_study("climb-fl", controllers=("fl",), **SIZES)
+    assert "slope" not in dict(default.axes)  # the six criteria's study is unchanged
+    study, levels = rb.robustness_study("climb-fl", controllers=("fl",), criteria=("slope",), **SIZES)
+    assert dict(study.axes)["slope"] == (0.0, 0.05)
+    chosen = [lv for lv in levels if lv is not None]
+    assert [(lv.criterion, lv.value, lv.runs) for lv in chosen] == [("slope", 0.0, 2), ("slope", 0.05, 2)]
+    start = sum(study.counts[:-1])  # the last point's rollouts: +-0.05 rad
+    slope = np.asarray(mc.draws(study, np.arange(start, start + 2)).world.slope)
+    assert np.all(np.abs(slope - 0.1) <= 0.05 + 1e-9) and np.all(slope != 0.1)
+    with pytest.raises(jb.InputError, match="criteria=slopes: .*, slope$"):
+        rb.robustness_study("climb-fl", criteria=("slopes",), **SIZES)
+
+
 def test_drawn_pulses_follow_the_protocol(card):
     alone, _ = rb.robustness_study("climb-fl", controllers=("fl",), criteria=("perturbation",), **SIZES)
     assert alone.counts[-1] == 3 and sum(alone.counts[:-1]) == 0  # only the perturbation runs have rollouts

@@ -19,6 +19,7 @@ _OPTIONAL = (
     "jaxbrach.cli.sensitivity",
     "jaxbrach.cli.montecarlo",
     "jaxbrach.cli.robustness",
+    "jaxbrach.cli.frontier",
     "jaxbrach.cli.bench",
     "jaxbrach.cli.identify",
     "jaxbrach.cli.closed_loop",

@@ -20,7 +20,7 @@ from ..studies.montecarlo import CONTROLLERS
 from ..studies.realaigym import DT, T_FINAL
 from ..studies.realaigym import SCENARIOS as REALAIGYM
 from ..studies.realaigym import scorecard as realaigym_scorecard
-from ..studies.robustness import CRITERIA, FORMS, leaderboard, robustness, robustness_study
+from ..studies.robustness import CRITERIA, FORMS, OPTIONAL, leaderboard, robustness, robustness_study
 from .montecarlo import DEFAULT_SCENARIO, _devices, _reexec, check_output_options, check_study_size, report, write_plots
 
 DESCRIPTION = (
@@ -130,7 +130,10 @@ def add_parser(subparsers) -> None:
         help="score the scenario of this parameter file instead, with its own controller (default: none)",
     )
     p.add_argument("--controllers", help=f"with --scenario: subset of {','.join(CONTROLLERS)} (default: all)")
-    p.add_argument("--criteria", help=f"subset of {','.join(CRITERIA)} (default: all)")
+    p.add_argument(
+        "--criteria",
+        help=f"subset of {','.join(CRITERIA)} (default: all six), and the opt-in {','.join(OPTIONAL)}",
+    )
     p.add_argument(
         "--levels",
         default="leaderboard",

@@ -8,7 +8,7 @@ import os
 import numpy as np
 
 from ..io.atomic import save_figure
-from ..studies.robustness import CRITERIA, UNITS
+from ..studies.robustness import CRITERIA, OPTIONAL, UNITS
 
 
 def _pyplot():
@@ -96,7 +96,7 @@ def robustness_figure(doc: dict, path: str) -> str:
     """One panel per criterion: success fraction against level, controllers overlaid (PNG)."""
     plt = _pyplot()
     kinds = list(doc["scores"])
-    names = [c for c in CRITERIA if c in doc["scores"][kinds[0]]["criteria"]]
+    names = [c for c in CRITERIA + OPTIONAL if c in doc["scores"][kinds[0]]["criteria"]]
     fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names), 3.3), squeeze=False)
     for ax, name in zip(axes[0], names):
         for k in kinds:

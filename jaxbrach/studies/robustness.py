@@ -21,7 +21,12 @@ differs from the acrobot protocol):
                          pulses (amplitude 0.5 .. 5 N m, random sign, width 0.05 .. 0.1 s;
                          ``relative``: times the motor limit over 6 N m).
 
-Noise levels run ``repeats`` rollouts each and count when more than half succeed. A criterion's
+Opt-in (:data:`OPTIONAL`, not in the default card nor its ``total`` unless asked for):
+
+    ``slope``            the member's slope off its nominal by up to +- 0 .. 0.05 rad (uniform,
+                         the controller not told), ``repeats`` rollouts per level.
+
+Noise (and slope) levels run ``repeats`` rollouts each and count when more than half succeed. A criterion's
 score is its fraction of successful levels (``perturbation``: of successful runs); ``total`` is
 the mean over the criteria. Every rollout uses the sampled-data controller at the leaderboard's
 2 ms step over its 10 s horizon (torque held per step).
@@ -44,6 +49,7 @@ from .montecarlo import FRICTION_AXES, LINK_AXES, Study, run_study, validate_stu
 from .realaigym import DT, T_FINAL, TORQUE_LIMIT, _par_list
 
 CRITERIA = ("model", "velocity_noise", "torque_noise", "torque_response", "delay", "perturbation")
+OPTIONAL = ("slope",)  # criteria beyond the acrobot protocol's six, run only when named
 FORMS = ("leaderboard", "relative")  # the level grids: double_pendulum's own, or scaled to the robot
 LEVELS = 21
 MODEL_ERROR = 0.25  # relative, largest model error
@@ -70,8 +76,9 @@ _SWEEPS = {
     "torque_noise": ("torque_noise", (0.0, 1.1), "N m"),
     "torque_response": ("response", (0.1, 2.0), "actuator gain k"),
     "delay": ("delay", (0.0, 0.04), "s"),
+    "slope": ("slope", (0.0, 0.05), "rad, largest slope error"),
 }
-_NOISE = ("velocity_noise", "torque_noise")
+_NOISE = ("velocity_noise", "torque_noise", "slope")  # random levels: repeated, counted by majority
 UNITS = {
     "model": "per parameter: factor on the nominal value; added kg m^2 (rotor), N m s/rad or N m (friction shifts)",
     "perturbation": "N m, largest pulse amplitude",
@@ -174,9 +181,11 @@ def robustness_study(
     if isinstance(criteria, str) or not all(isinstance(c, str) for c in criteria):
         raise InputError(f"criteria={criteria!r} must be a sequence of names from: {', '.join(CRITERIA)}")
     criteria = tuple(criteria)
-    bad = [c for c in criteria if c not in CRITERIA]
+    bad = [c for c in criteria if c not in CRITERIA + OPTIONAL]
     if bad or not criteria or len(set(criteria)) != len(criteria):
-        raise InputError(f"criteria={','.join(criteria) or '(none)'}: give distinct names from: {', '.join(CRITERIA)}")
+        raise InputError(
+            f"criteria={','.join(criteria) or '(none)'}: give distinct names from: {', '.join(CRITERIA + OPTIONAL)}"
+        )
     check_integer("repeats", repeats, 1)
     check_integer("perturbation_runs", perturbation_runs, 1)
     check_integer("levels", levels, 2)
@@ -189,7 +198,8 @@ def robustness_study(
     # every disturbance axis is in the study whatever the criteria, so every rollout runs the same
     # sampled-data controller (and actuator, delay buffer, pulses) and a level's result does not
     # depend on which other criteria run; points of criteria not chosen get no rollouts
-    every = _levels(sc, CRITERIA, levels, 1, 1, form)
+    # (an optional criterion's axis only when it is chosen: the default card's draws stay as they were)
+    every = _levels(sc, CRITERIA + tuple(c for c in OPTIONAL if c in criteria), levels, 1, 1, form)
     sizes: dict = {}
     for lv in every:
         sizes.setdefault(lv.axis, [])
@@ -333,7 +343,7 @@ def robustness(
 def leaderboard(doc: dict) -> str:
     """A Markdown table: controllers (best total first) x criteria, and the total."""
     kinds = sorted(doc["scores"], key=lambda k: -doc["scores"][k]["total"])
-    names = [c for c in CRITERIA if c in doc["scores"][kinds[0]]["criteria"]]
+    names = [c for c in CRITERIA + OPTIONAL if c in doc["scores"][kinds[0]]["criteria"]]
     lines = ["| controller | " + " | ".join(names) + " | total |", "|---" * (len(names) + 2) + "|"]
     for k in kinds:
         crit = doc["scores"][k]["criteria"]
