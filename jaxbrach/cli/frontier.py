@@ -11,35 +11,44 @@ What is measured: :mod:`jaxbrach.studies.frontier` and docs/frontier.md.
 from __future__ import annotations
 
 import json
+import os
 import shlex
 import sys
 
+from ..control.controllers import controller_kind
 from ..core.errors import InputError
 from ..io.atomic import check_output_path
-from ..io.params_file import provenance_now
+from ..io.params_file import load_params, provenance_now
 from ..studies.frontier import SEED, SHIPPED, SLOPE_ERROR, frontier, frontier_studies, markdown
 from .montecarlo import _devices, _reexec, write_json
 
 EXAMPLES = """examples:
   jaxbrach frontier --json docs/figures/frontier.json --plot docs/figures/frontier.png
   jaxbrach frontier --scenarios climb-robust-0.5,climb-tail-fl --n 200
+  jaxbrach frontier --scenarios climb-robust-0.5 --params out/tuning/params/robust-slope-0.60.json
   jaxbrach frontier --from docs/figures/frontier.json --plot out/frontier.png  # redraw, no rollouts"""
 
 
-def _entries(text: str | None):
-    if text is None:
-        return SHIPPED
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    known = {name: entry for entry in SHIPPED for name in entry[:1]}
-    bad = [n for n in names if n not in known]
-    if bad or not names:
-        raise InputError(f"--scenarios={text}: give names from: {', '.join(known)}")
-    return tuple(known[n] for n in names)
+def _entries(text: str | None, files: str | None):
+    """The shipped climbs named (default all), then each parameter file of ``files`` as a series of its own."""
+    chosen = SHIPPED
+    if text is not None:
+        names = [n.strip() for n in text.split(",") if n.strip()]
+        known = {entry[0]: entry for entry in SHIPPED}
+        if not names or any(n not in known for n in names):
+            raise InputError(f"--scenarios={text}: give names from: {', '.join(known)}")
+        chosen = tuple(known[n] for n in names)
+    extra = []
+    for path in [] if files is None else [f.strip() for f in files.split(",") if f.strip()]:
+        sc = load_params(path)
+        robot = "two links" if sc.robot.tail is None else "tail"
+        extra.append((sc, robot, f"{controller_kind(sc.controller)} law, file {os.path.basename(path)}"))
+    return (*chosen, *extra)
 
 
 def _argv(args) -> list[str]:
     out = ["frontier", "--n", str(args.n), "--seed", str(args.seed), "--slope-error", str(args.slope_error)]
-    for flag in ("scenarios", "json", "plot", "devices"):
+    for flag in ("scenarios", "params", "json", "plot", "devices"):
         if getattr(args, flag) is not None:
             out += [f"--{flag}", str(getattr(args, flag))]
     return out
@@ -60,7 +69,7 @@ def run(args) -> int:
         if not isinstance(doc, dict) or "rows" not in doc or "settings" not in doc:
             raise InputError(f"--from={args.from_json}: not a frontier JSON (no settings and rows)")
     else:
-        entries = _entries(args.scenarios)
+        entries = _entries(args.scenarios, args.params)
         frontier_studies(entries, n=args.n, seed=args.seed, slope_error=args.slope_error)  # checked before compiling
         devices = _devices(args.devices)
         if isinstance(devices, int):
@@ -93,6 +102,7 @@ def add_parser(subparsers) -> None:
         "--slope-error", type=float, default=SLOPE_ERROR, help="rad, +- slope perturbation (default %(default)s)"
     )
     p.add_argument("--scenarios", help="comma-separated subset of the shipped climbs (default: all)")
+    p.add_argument("--params", help="comma-separated parameter files to study as well, each its own series")
     p.add_argument("--json", help="write the measurements here")
     p.add_argument("--plot", help="write the figure here (.png)")
     p.add_argument("--from", dest="from_json", help="draw from a saved frontier JSON instead of running")

@@ -49,7 +49,7 @@ def frontier_figure(doc: dict, path: str) -> str:
         bottom.bar(x, share, width, bottom=base, color=_COLOURS[limit], label=f"failed: {limit}")
         base += share
     torque = 100 * np.array([r["plus_slope"]["torque_limit_share"] for r in rows])
-    bottom.scatter(x, torque, marker="_", s=200, color="black", zorder=3, label="peak torque at the limit")
+    bottom.scatter(x, torque, marker="_", s=200, color="black", zorder=3, label="peak elbow torque at the limit")
     for xi, row in zip(x, rows):
         bottom.annotate(row["scenario"].replace("climb-", ""), (xi, 101), fontsize=6, ha="center", rotation=45)
     bottom.set_ylim(0, 135)
@@ -61,7 +61,7 @@ def frontier_figure(doc: dict, path: str) -> str:
     fig.text(
         0.01,
         0.005,
-        f"{prov.get('command', '')}  |  {prov.get('created', '')}  |  commit {prov.get('commit', '')}",
+        f"{prov.get('command', '')}  |  {prov.get('created', '')}  |  commit {prov.get('commit', '')[:12]}",
         fontsize=6,
     )
     fig.tight_layout(rect=(0, 0.02, 1, 1))
