@@ -360,14 +360,14 @@ def test_robust_slope_draws_each_training_member():
     """``--robust ...,slope=s``: each training draw's member is its slope +- s (uniform, both
     ways), and a candidate on that draw runs on the drawn member, not the nominal one."""
     task = dataclasses.replace(TASK, robust=jb.parse_axes("slope=0.02,q0=0.016"), samples=16)
-    pert = tuning.perturbations(task, [0.1, 0.4], seed=5)
+    pert = tuning.perturbations(task, [0.4], seed=5)  # one slope: each slope compiles its draws
     slopes = np.asarray(pert.world.slope)
-    assert slopes.shape == (2, 16)
-    offset = slopes - np.array([[0.1], [0.4]])
+    assert slopes.shape == (1, 16)
+    offset = slopes - 0.4
     assert np.all(np.abs(offset) <= 0.02 + 1e-6) and offset.min() < -0.01 and offset.max() > 0.01
-    d = jax.tree.map(lambda x: x[1, 3], pert)
+    d = jax.tree.map(lambda x: x[0, 3], pert)
     params, _ = tuning.candidate_params(task, jnp.asarray(SEED_Z), jnp.float32(0.4))
-    assert float(jb.apply_draw(params, d).world.slope) == pytest.approx(float(slopes[1, 3]))
+    assert float(jb.apply_draw(params, d).world.slope) == pytest.approx(float(slopes[0, 3]))
     assert float(params.world.slope) == pytest.approx(0.4)
 
 
