@@ -102,9 +102,16 @@ def add_parser(subparsers) -> None:
         "--slope-error", type=float, default=SLOPE_ERROR, help="rad, +- slope perturbation (default %(default)s)"
     )
     p.add_argument("--scenarios", help="comma-separated subset of the shipped climbs (default: all)")
-    p.add_argument("--params", help="comma-separated parameter files to study as well, each its own series")
-    p.add_argument("--json", help="write the measurements here")
-    p.add_argument("--plot", help="write the figure here (.png)")
-    p.add_argument("--from", dest="from_json", help="draw from a saved frontier JSON instead of running")
+    p.add_argument(
+        "--params",
+        help="comma-separated parameter files to study as well, each its own series (default: none)",
+    )
+    p.add_argument("--json", help="write the measurements here (default: not written)")
+    p.add_argument("--plot", help="write the figure here, .png (default: not drawn)")
+    p.add_argument(
+        "--from",
+        dest="from_json",
+        help="draw from a saved frontier JSON instead of running (default: run the studies)",
+    )
     p.add_argument("--devices", type=int, help="CPU devices to shard over (default: every core)")
     p.set_defaults(func=run)
