@@ -26,7 +26,9 @@ jax.config.update(
     "jax_persistent_cache_min_compile_time_secs", float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"])
 )
 
+import contextlib  # noqa: E402
 import dataclasses  # noqa: E402
+import io  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 
@@ -73,6 +75,19 @@ def climb_fl_runs():
         return cache[key]
 
     return get
+
+
+def cli_call(*argv):
+    """Run the jaxbrach command in-process: (exit code, stdout, stderr)."""
+    from jaxbrach import cli  # noqa: PLC0415
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = cli.main(list(argv))
+        except SystemExit as exc:  # argparse's own errors
+            code = exc.code
+    return code, out.getvalue(), err.getvalue()
 
 
 def two_device_process(script: str):

@@ -3,9 +3,7 @@ the rotor term against its derivation and off by default bit for bit, torque rep
 rollout against the log replay, and the identification's gradient against finite differences.
 The full ``jaxbrach identify`` run (about 2 minutes) is in the slow tier."""
 
-import contextlib
 import dataclasses
-import io
 import json
 import pathlib
 
@@ -13,9 +11,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import cli_call as call
 
 import jaxbrach as jb
-from jaxbrach import cli
 from jaxbrach.acromonk import identify as idf
 from jaxbrach.acromonk import replay as rp
 from jaxbrach.acromonk.logs import parse_log
@@ -169,27 +167,17 @@ def test_the_fit_loss_derivatives_equal_finite_differences():
         assert abs(float(derivative)) > 1e-6
 
 
-def call(argv):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = cli.main(list(argv))
-        except SystemExit as exc:
-            code = exc.code
-    return code, out.getvalue(), err.getvalue()
-
-
 def test_identify_refuses_an_output_folder_under_a_file(tmp_path):
     (tmp_path / "file").write_text("")
-    code, _, err = call(["identify", "--out", str(tmp_path / "file" / "out")])
+    code, _, err = call(*["identify", "--out", str(tmp_path / "file" / "out")])
     assert code == 2 and "--out" in err and err.count("\n") == 1
-    code, _, err = call(["identify"])
+    code, _, err = call(*["identify"])
     assert code == 2 and "--out" in err
 
 
 @pytest.mark.slow
 def test_identify_writes_a_loadable_robot_better_than_the_urdf_on_every_held_out_log(tmp_path):
-    code, out, _ = call(["identify", "--out", str(tmp_path), "--json"])
+    code, out, _ = call(*["identify", "--out", str(tmp_path), "--json"])
     assert code == 0
     report = json.loads(out)
     assert report == json.loads((tmp_path / "report.json").read_text())
@@ -206,7 +194,7 @@ def test_studies_of_the_ladder_refuse_the_member_axes(tmp_path):
     path = tmp_path / "urdf.json"
     jb.save_params(path, jb.acromonk_scenario(name="acromonk-urdf"))
     for axis in ("q0=0.1", "slope=0.05"):
-        code, _, err = call(["montecarlo", "--params", str(path), "--n", "2", "--random", axis])
+        code, _, err = call(*["montecarlo", "--params", str(path), "--n", "2", "--random", axis])
         assert code == 2 and f"axis '{axis.split('=')[0]}'" in err and "ladder" in err and err.count("\n") == 1
 
 
@@ -214,13 +202,13 @@ def test_studies_of_the_ladder_refuse_the_member_axes(tmp_path):
 def test_run_and_montecarlo_fly_the_tvlqr_stride_on_the_ladder_like_the_hardware(tmp_path):
     path = tmp_path / "urdf.json"
     jb.save_params(path, jb.acromonk_scenario(name="acromonk-urdf"))
-    code, out, _ = call(["run", "--params", str(path), "--json"])
+    code, out, _ = call(*["run", "--params", str(path), "--json"])
     run = json.loads(out)
     # the hardware's BF TVLQR strides last 1.939-1.944 s (BF_tvlqr_1x, BF_tvlqr_5x), 0.34 m apart
     assert code == 0 and run["strides"] == 1 and abs(run["first_grasp_time"] - 1.94) < 0.1
     assert abs(run["stride_lengths"][0] - 0.34) < 0.03
     code, out, _ = call(
-        ["montecarlo", "--params", str(path), "--n", "2", "--devices", "1", "--random", "capture=0.0", "--json", "-"]
+        *["montecarlo", "--params", str(path), "--n", "2", "--devices", "1", "--random", "capture=0.0", "--json", "-"]
     )
     study = json.loads(out)
     assert code == 0
@@ -228,16 +216,16 @@ def test_run_and_montecarlo_fly_the_tvlqr_stride_on_the_ladder_like_the_hardware
     assert row["successes"] == row["n"] >= 1  # a study without a perturbation runs the nominal rollout once
     np.testing.assert_allclose(row["first_grasp_s"]["mean"], run["first_grasp_time"], rtol=1e-5)
     code, out, _ = call(
-        ["montecarlo", "--params", str(path), "--n", "2", "--devices", "1", "--random", "mass=0.05,capture=0.3"]
+        *["montecarlo", "--params", str(path), "--n", "2", "--devices", "1", "--random", "mass=0.05,capture=0.3"]
     )
     assert code == 0 and "plan" in out
 
 
 def test_closed_loop_refuses_a_folder_without_identify_output(tmp_path):
-    code, _, err = call(["closed-loop", "--identified", str(tmp_path)])
+    code, _, err = call(*["closed-loop", "--identified", str(tmp_path)])
     assert code == 2 and "identified.json" in err and err.count("\n") == 1
     jb.save_params(tmp_path / "identified.json", jb.acromonk_scenario())
-    code, _, err = call(["closed-loop", "--identified", str(tmp_path)])
+    code, _, err = call(*["closed-loop", "--identified", str(tmp_path)])
     assert code == 2 and "report.json" in err and err.count("\n") == 1
 
 

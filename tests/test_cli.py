@@ -4,8 +4,6 @@ In-process calls of ``jaxbrach.cli.main`` (one subprocess checks the installed c
 Works with or without x64 enabled globally: ``run`` simulates in float32 unless ``--x64``.
 """
 
-import contextlib
-import io
 import json
 import math
 import os
@@ -15,6 +13,7 @@ import sys
 import jax
 import numpy as np
 import pytest
+from conftest import cli_call as call
 
 from jaxbrach import cli
 
@@ -37,17 +36,6 @@ KEYS = {
     "max_abs_torque": float,
     "success": bool,
 }
-
-
-def call(*argv):
-    """Run the command in-process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = cli.main(list(argv))
-        except SystemExit as exc:  # argparse's own errors
-            code = exc.code
-    return code, out.getvalue(), err.getvalue()
 
 
 def run_json(*argv):

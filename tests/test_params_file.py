@@ -6,35 +6,22 @@ rollout per controller type; the Monte-Carlo study of a file is compared with th
 name and with a plain batched rollout of ``draw_batch`` + ``apply_draw``.
 """
 
-import contextlib
 import copy
 import dataclasses
-import io
 import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import cli_call as call
 
 import jaxbrach as jb
-from jaxbrach import cli
 from jaxbrach.studies import montecarlo as mc  # the study's draw stream and runner cache, tested stage by stage
 
 NAME = "swing-up-fl-fast"  # grasps at about 1.5 s: a 2 s horizon makes a stride
 SHORT = ("--duration", "2")
 AXES = "mass=0.05,inertia=0.05,com=0.05,q0=0.016"
-
-
-def call(*argv):
-    """Run the command in-process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = cli.main(list(argv))
-        except SystemExit as exc:
-            code = exc.code
-    return code, out.getvalue(), err.getvalue()
 
 
 def run_json(*argv):

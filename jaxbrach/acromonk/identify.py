@@ -61,16 +61,16 @@ class Physical(NamedTuple):
     offsets: jax.Array
 
 
+def _link_values(robot: Robot) -> dict:
+    """Each link's mass, inertia and COM by parameter name."""
+    a, b = robot.links
+    return dict(mass0=a.mass, mass1=b.mass, inertia0=a.inertia, inertia1=b.inertia, com0=a.com, com1=b.com)
+
+
 def urdf_values() -> dict[str, float]:
     """The URDF's value of each fitted parameter (friction and rotor 0: the URDF has none)."""
-    a, b = acromonk_robot().links
     return {
-        "mass0": a.mass,
-        "mass1": b.mass,
-        "inertia0": a.inertia,
-        "inertia1": b.inertia,
-        "com0": a.com,
-        "com1": b.com,
+        **_link_values(acromonk_robot()),
         "shoulder_offset": URDF_OFFSETS[0],
         "elbow_offset": URDF_OFFSETS[1],
     }
@@ -104,15 +104,9 @@ def physical(z) -> Physical:
 
 def values(p: Physical) -> dict[str, float]:
     """The physical parameters by name (SI units), as the report lists them."""
-    a, b = p.robot.links
     r = p.robot
     return {
-        "mass0": a.mass,
-        "mass1": b.mass,
-        "inertia0": a.inertia,
-        "inertia1": b.inertia,
-        "com0": a.com,
-        "com1": b.com,
+        **_link_values(r),
         "wrist_viscous": r.wrist_viscous,
         "wrist_coulomb": r.wrist_coulomb,
         "elbow_viscous": r.elbow_viscous,
