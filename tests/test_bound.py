@@ -3,6 +3,7 @@ single-swing residual, and a solve from the tailed climb's own trace that surviv
 
 import dataclasses
 import json
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -108,6 +109,20 @@ def test_bound_solves_the_climb_survives_finer_steps_and_resumes(one_stride):
     assert f"**{again['steepest']:g} rad**" in text and "at 2x the steps" in text and text.count("\n| 1 |") == 1
 
 
+@pytest.mark.slow
+def test_a_margin_confirms_the_plan_turned_down(one_stride, tmp_path):
+    """``margin``: the walk resumes from its checkpoint (no new solve) and the steepest plan is
+    confirmed that far below its slope, at the finer step, into ``refined.npz``."""
+    path, settings, report = one_stride
+    out = shutil.copytree(settings["out"], tmp_path / "bound")  # the fixture's refined plan stays for the others
+    turned = bound(path, **{**settings, "out": str(out)}, margin=0.05)
+    assert turned["solves"] == report["solves"] and turned["settings"]["margin"] == 0.05
+    refined = turned["refined"]
+    assert refined["slope"] == pytest.approx(report["steepest"] - 0.05) and refined["residual_after"] < pb.FEASIBLE
+    saved = np.load(out / "refined.npz", allow_pickle=False)
+    assert float(saved["a:slope"]) == refined["slope"] and int(saved["a:steps"]) == 2 * 300
+
+
 def test_bound_refuses_what_it_cannot_read(tmp_path):
     """A ladder, unlimited motors and a bad step count are refused before anything compiles."""
     sc = jb.scenario("climb-tail-fl")
@@ -161,6 +176,8 @@ def test_bound_command_reports_bad_input_in_one_line(tmp_path, capsys):
     assert main(["bound", good, "--step", "0", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("tuning: error: --step=0 must be a positive") and err.count("\n") == 1
+    assert main(["bound", good, "--margin", "-0.01", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == "tuning: error: --margin=-0.01 rad must be in [0, 0.2)\n"
 
 
 @pytest.mark.slow

@@ -66,7 +66,11 @@ def test_steep_chain_climbs_bounds_tracks_and_resumes(tmp_path, capsys):
         tracked = [row for row in t["replays"] if row["law"] == "plan-tracking"]
         assert [row["dt"] for row in tracked] == [5e-4, 1e-3, 2e-3]
         assert all(row["success"] and row["strides"] == 1 and row["failure"] == "none" for row in tracked)
-    assert "| two-link |" in steep_table(report)
+    rows = steep_table(report).splitlines()
+    for label, t in robots.items():  # each robot's row: its walk's slopes and, where tracked, its replays
+        (row,) = [r for r in rows if r.startswith(f"| {label} |")]
+        assert f"| {report['bound']['steepest']:g} |" in row or label != "two-link"
+        assert row.endswith("| 1, 1, 1 |") == t["confirmed"]
     with open(os.path.join(out, "steep.json")) as fh:
         assert json.load(fh) == report
     assert tuning_main(argv) == 0  # resumed: every stage from its checkpoint

@@ -17,6 +17,8 @@ from jaxbrach.io.atomic import check_output_path
 
 from ._sweep import BUDGET_PER_STRIDE, DT, FILE_DT
 
+MAX_MARGIN = 0.2  # rad: a plan turned down further is a start, not a confirmation
+
 
 def _float(text: str, name: str) -> float:
     try:
@@ -113,6 +115,8 @@ def _check_walk(args) -> None:
     by its parameters' names)."""
     _check_counts(args, iters=1, refine=1, descend=0, refine_iters=1)
     _check_positive(args, "step", "min_step")
+    if not 0.0 <= args.margin < MAX_MARGIN:  # NaN fails too
+        raise InputError(f"--margin={args.margin} rad must be in [0, {MAX_MARGIN:g})")
 
 
 def _check_plan(args, strides: int, tail: bool) -> None:

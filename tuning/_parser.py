@@ -144,6 +144,13 @@ def _bound_options(p, stop: float = 1.5, descend: int = 0, refine_iters: int | N
         "this many times and solve there (default %(default)s)",
     )
     p.add_argument(
+        "--margin",
+        type=float,
+        default=0.0,
+        help="rad: confirm each steepest plan turned down by this much first, so it keeps the clearance "
+        "of a steeper member (default %(default)s)",
+    )
+    p.add_argument(
         "--refine-iters",
         type=int,
         default=refine_iters,
@@ -163,6 +170,7 @@ def _bound_settings(args) -> dict:
         steps=args.steps,
         refine=args.refine,
         descend=args.descend,
+        margin=args.margin,
         refine_iters=args.refine_iters,
     )
 

@@ -41,7 +41,7 @@ def steep(
     """Run the chain (module text); the JSON-ready report, also written to ``out/steep.json``.
 
     ``tails``: ``[(mass, length)]`` (kg, m); ``bound_options``: keywords for :func:`tuning.bound`
-    (``step``, ``stop``, ``iters``, ``steps``, ``refine``, ``descend``, ...); ``samples``: the
+    (``step``, ``stop``, ``iters``, ``steps``, ``refine``, ``descend``, ``margin``, ...); ``samples``: the
     tracking law's samples per stride (:func:`tuning.track`). Needs float64
     (``jax_enable_x64``) for the bound and the tracking.
     """
@@ -72,7 +72,7 @@ def steep(
             continue
         folder = os.path.join(out, "track", label)
         r = track(file, plan, out=folder, samples=samples, progress=progress)
-        tracked.append({"robot": label, "confirmed": True, **r})
+        tracked.append({**r, "robot": label, "confirmed": True})  # the label names the tail too
     report = {
         "slope": slope,
         "tails": [list(t) for t in tails],

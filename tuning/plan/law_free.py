@@ -74,6 +74,7 @@ def bound(
     steps=300,
     refine=4,
     descend=0,
+    margin=0.0,
     refine_iters=None,
     tails=(),
     tail_u_max=None,
@@ -101,7 +102,8 @@ def bound(
     ``descend``: where the steepest plan does not solve again at the finer step, turn it down by
     ``min_step`` up to ``descend`` times and solve there (:func:`verify`), so ``refined.npz`` holds
     the steepest slope the finer step confirms; each re-solve runs ``refine_iters`` iterations
-    (default ``iters``)."""
+    (default ``iters``). ``margin`` (rad, >= 0): confirm each steepest plan turned down by this much
+    first (:func:`verify`), a plan with the clearance of a steeper member."""
     if not jax.config.jax_enable_x64:
         raise jb.InputError("the bound needs float64: jax.config.update('jax_enable_x64', True) first")
     for name, value, low in (
@@ -114,6 +116,8 @@ def bound(
     ):
         if not value > low:
             raise jb.InputError(f"{name}={value} must be > {low}")
+    if not 0.0 <= margin < stop:
+        raise jb.InputError(f"margin={margin} rad must be in [0, stop={stop})")
     sc = jb.load_params(path)
     problem = problem_of(sc, knots=knots, segments=segments, steps=steps)
     tail_u_max = float(sc.u_max if tail_u_max is None else tail_u_max)
@@ -128,7 +132,11 @@ def bound(
     source = source_of(sc)
     fingerprint = json.dumps({"file": source, **settings}, sort_keys=True)  # what the walks' checkpoints depend on
     check = dict(
-        refine=refine, iters=iters if refine_iters is None else refine_iters, descend=descend, down_step=min_step
+        refine=refine,
+        iters=iters if refine_iters is None else refine_iters,
+        descend=descend,
+        down_step=min_step,
+        margin=margin,
     )
     os.makedirs(out, exist_ok=True)
     plan_path = os.path.join(out, "plan.npz")
@@ -207,7 +215,7 @@ def bound(
         "solves": [
             dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in frontier.solves
         ],
-        "settings": {**settings, "descend": descend, "refine_iters": check["iters"]},
+        "settings": {**settings, "descend": descend, "margin": margin, "refine_iters": check["iters"]},
         **describe(problem, frontier.z, frontier.slope),
     }
     if tails:

@@ -149,21 +149,26 @@ def verify(
     source: str = "",
     descend=0,
     down_step=0.00625,
+    margin=0.0,
 ) -> Refined:
     """Integrate plan ``z`` at ``slope`` with ``refine`` times the steps and solve it again from
     there: a solution that is not an artefact of the step size solves again in a few iterations
     with its torques nearly unchanged. Where it does not, ``descend`` more tries turn the plan down
     ``down_step`` rad at a time (:func:`tilt`) and solve it there at the finer step, so the slope
-    reported is the steepest one the finer step confirms. ``save``: write the re-solved plan there
+    reported is the steepest one the finer step confirms. ``margin`` (rad): start the re-solves
+    that much below ``slope``, the plan turned down first, so the confirmed plan keeps the
+    clearance a steeper member needed. ``save``: write the re-solved plan there
     (:func:`save_plan`, ``source``: :func:`source_of` the parameter file it came from)."""
     finer = dataclasses.replace(problem, steps=problem.steps * refine)
     z = jnp.asarray(z)
-    before = float(jnp.max(jnp.abs(compiled_residual(z, jnp.asarray(slope, z.dtype), finer))))
-    at, s = float(slope), levenberg_marquardt(finer, z, slope, iters=iters)
+    top = round(float(slope) - margin, 6)
+    start = jnp.asarray(tilt(finer, z, top - float(slope))) if margin else z
+    before = float(jnp.max(jnp.abs(compiled_residual(start, jnp.asarray(top, z.dtype), finer))))
+    at, s = top, levenberg_marquardt(finer, start, top, iters=iters)
     for k in range(1, descend + 1):
         if s.worst < FEASIBLE:
             break
-        at = round(float(slope) - k * down_step, 6)
+        at = round(top - k * down_step, 6)
         s = levenberg_marquardt(finer, tilt(finer, z, at - float(slope)), at, iters=iters)
     change = float(jnp.max(jnp.abs(unpack(problem, jnp.asarray(s.z)).u - unpack(problem, z).u)))
     if save:
