@@ -1,9 +1,9 @@
 """Monte-Carlo studies: protocol determinism, chunk/device invariance, Wilson CI, validation, CLI.
 
 One small study (climb-fl, one stride in 3 s, 4 grid points x 16 rollouts, FL only) is compiled
-once for the module; a subprocess with two forced CPU devices runs the same study with another
-chunk size and lane count, and another runs the command line with its defaults on a nominal
-study, concurrently with the other tests.
+once for the module. In the slow tier a subprocess with two forced CPU devices runs the same study
+with another chunk size and lane count, and another runs the command line with its defaults on a
+nominal study.
 """
 
 import dataclasses
@@ -79,7 +79,7 @@ def cli_defaults():
 
 
 @pytest.fixture(scope="module")
-def result(two_devices, cli_defaults):  # start the subprocesses first, so they run alongside
+def result():
     return mc.run_study(STUDY, chunk=CHUNK, lanes=LANES, progress=False)
 
 
@@ -199,7 +199,8 @@ def test_rollouts_at_a_fixed_point_end_early_with_the_horizons_record():
     assert info["rollout_steps"] == 50 * study.total  # one block each, not the 3000-step horizon
 
 
-def test_same_counts_for_other_chunk_size_lanes_and_two_devices(result, two_devices):
+@pytest.mark.slow
+def test_same_counts_for_other_chunk_size_lanes_and_two_devices(two_devices, result):
     out, err = two_devices.communicate(timeout=300)
     assert two_devices.returncode == 0, err[-2000:]
     other = json.loads(out.strip().splitlines()[-1])
@@ -207,7 +208,8 @@ def test_same_counts_for_other_chunk_size_lanes_and_two_devices(result, two_devi
     assert other["results"] == json.loads(json.dumps(result.results()))
 
 
-def test_cli_defaults_to_every_core_and_runs_a_nominal_study_once(result, cli_defaults):
+@pytest.mark.slow
+def test_cli_defaults_to_every_core_and_runs_a_nominal_study_once(cli_defaults, result):
     out, err = cli_defaults.communicate(timeout=300)
     assert cli_defaults.returncode == 0, err[-2000:]
     assert "nominal study" in err and "all 50 rollouts would be the same" in err

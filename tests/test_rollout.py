@@ -110,11 +110,6 @@ def batch_runs():
         params_batched=jb.simulate(SWING_CONFIG, varied, np.zeros((8, 2)), params_batched=True),
         params_single=[jb.simulate(SWING_CONFIG, index(varied, i), np.zeros(2)) for i in range(8)],
         varied=varied,
-        # blocks of 3: two full blocks and a padded one
-        blocked=jax.jit(lambda q, dq: jb.rollout_batch(SWING_CONFIG, params, q, dq, block=3))(Q0_BATCH, DQ0_BATCH),
-        params_blocked=jax.jit(
-            lambda p: jb.rollout_batch(SWING_CONFIG, p, np.zeros((8, 2)), params_batched=True, block=3)
-        )(varied),
     )
 
 
@@ -127,11 +122,19 @@ def test_vmapped_batch_equals_one_by_one(batch_runs):
     assert len({round(float(t), 6) for t in batched.end_time}) >= 6
 
 
+@pytest.mark.slow
 def test_blocked_batch_equals_one_by_one(batch_runs):
-    for batched, singles in (("blocked", "single"), ("params_blocked", "params_single")):
-        assert batch_runs[batched].grasp_times.shape == (8, 1)
+    params = strong(SWING.params())
+    blocked = {  # blocks of 3: two full blocks and a padded one
+        "single": jax.jit(lambda q, dq: jb.rollout_batch(SWING_CONFIG, params, q, dq, block=3))(Q0_BATCH, DQ0_BATCH),
+        "params_single": jax.jit(
+            lambda p: jb.rollout_batch(SWING_CONFIG, p, np.zeros((8, 2)), params_batched=True, block=3)
+        )(batch_runs["varied"]),
+    }
+    for singles, batched in blocked.items():
+        assert batched.grasp_times.shape == (8, 1)
         for i, single in enumerate(batch_runs[singles]):
-            assert_same(index(batch_runs[batched], i), single)
+            assert_same(index(batched, i), single)
 
 
 def test_rollout_batch_rejects_a_bad_block():
@@ -387,20 +390,15 @@ RUNS = ("swing-up-fl", 3.5)  # the swing-up, and climb-fl at its own omega (3.5 
 
 @pytest.fixture(scope="module")
 def climbs(climb_fl_runs):
-    """The swing-up and the climb under the climb's config (batched with the other omegas of
-    climb-fl, shared with test_scenarios), in float64 and float32, and with the relabel swap and
-    the arrest impact."""
+    """``climbs(impact, swap, dtype)``: the swing-up and the climb under the climb's config
+    (batched with the other omegas of climb-fl, shared with test_scenarios), each variant run on
+    first use."""
     assert float(CLIMB.oscillator.omega[0]) == 3.5
-    return dict(
-        f64=climb_fl_runs(),
-        f32=climb_fl_runs(dtype="float32"),
-        relabel=climb_fl_runs(swap="relabel"),
-        arrest=climb_fl_runs(impact="arrest"),
-    )
+    return climb_fl_runs
 
 
 def test_float32_agrees_with_float64_on_grasp_times(climbs):
-    f64, f32 = climbs["f64"], climbs["f32"]
+    f64, f32 = climbs(), climbs(dtype="float32")
     swing, climb = RUNS
     assert f64[climb].grasp_times.dtype == np.float64 and f32[climb].grasp_times.dtype == np.float32
     assert int(f64[climb].strides) == int(f32[climb].strides) == 6
@@ -412,7 +410,7 @@ def test_float32_agrees_with_float64_on_grasp_times(climbs):
 
 
 def test_climb_grasps_lie_on_the_sloped_guard(climbs):
-    s = climbs["f64"][3.5]
+    s = climbs()[3.5]
     height = member_height(0.1, s.grasp_points)
     np.testing.assert_allclose(height, -0.01, atol=1e-9)
     # each stride starts where the last ended: the lengths chain the grasp points
@@ -421,25 +419,27 @@ def test_climb_grasps_lie_on_the_sloped_guard(climbs):
     assert float(s.climb) == pytest.approx(float(s.grasp_points[-1, 1]), abs=1e-15)
 
 
+@pytest.mark.slow
 def test_relabel_and_physical_swaps_differ(climbs):
     for run in RUNS:
-        physical, relabel = climbs["f64"][run], climbs["relabel"][run]
+        physical, relabel = climbs()[run], climbs(swap="relabel")[run]
         # identical until the first swap
         np.testing.assert_array_equal(relabel.grasp_times[0], physical.grasp_times[0])
         np.testing.assert_array_equal(relabel.grasp_points[0], physical.grasp_points[0])
         assert not np.allclose(relabel.final_q, physical.final_q, atol=1e-3)
     # then keeping the start's link parameters on every swing changes the climb
-    physical, relabel = climbs["f64"][3.5], climbs["relabel"][3.5]
+    physical, relabel = climbs()[3.5], climbs(swap="relabel")[3.5]
     assert (
         int(relabel.strides) != int(physical.strides)
         or np.nanmax(np.abs(relabel.grasp_times - physical.grasp_times)) > 1e-3
     )
 
 
+@pytest.mark.slow
 def test_arrest_impact_stops_the_robot(climbs):
     for run in RUNS:  # identical until the first impact
-        np.testing.assert_array_equal(climbs["arrest"][run].grasp_times[0], climbs["f64"][run].grasp_times[0])
-    plastic, arrest = climbs["f64"][3.5], climbs["arrest"][3.5]
+        np.testing.assert_array_equal(climbs(impact="arrest")[run].grasp_times[0], climbs()[run].grasp_times[0])
+    plastic, arrest = climbs()[3.5], climbs(impact="arrest")[3.5]
     # both succeed, so both are frozen just after their last grasp: arrest leaves no velocity,
     # the plastic impact does
     assert bool(plastic.success) and bool(arrest.success)

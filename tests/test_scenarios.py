@@ -107,11 +107,17 @@ def as_batch(runs):
 
 @pytest.fixture(scope="module")
 def climbs(climb_fl_runs):
-    """climb-fl (batched in conftest, shared with test_rollout) and climb-smc, over OMEGAS, with
-    the plastic and the arrest impact."""
-    out = {("climb-fl", impact): as_batch(climb_fl_runs(impact=impact)) for impact in ("plastic", "arrest")}
-    out.update({("climb-smc", impact): omega_variants("climb-smc", impact) for impact in ("plastic", "arrest")})
-    return out
+    """``climbs(name, impact)``: climb-fl (batched in conftest, shared with test_rollout) or
+    climb-smc over OMEGAS, with the plastic or the arrest impact, each run on first use."""
+    cache = {}
+
+    def get(name, impact="plastic"):
+        if (name, impact) not in cache:
+            runs = as_batch(climb_fl_runs(impact=impact)) if name == "climb-fl" else omega_variants(name, impact)
+            cache[name, impact] = runs
+        return cache[name, impact]
+
+    return get
 
 
 def scenario_entry(batch, name):
@@ -124,7 +130,7 @@ def scenario_entry(batch, name):
 
 
 def test_climb_fl(climbs):
-    s = scenario_entry(climbs[("climb-fl", "plastic")], "climb-fl")
+    s = scenario_entry(climbs("climb-fl"), "climb-fl")
     assert int(s.strides) >= 6
     assert bool(s.success) and jb.FAILURES[int(s.failure)] == "none"  # no bar strike
     assert float(s.max_abs_torque) <= 5.0 + 1e-12
@@ -136,7 +142,7 @@ def test_climb_fl(climbs):
 
 
 def test_climb_smc(climbs):
-    s = scenario_entry(climbs[("climb-smc", "plastic")], "climb-smc")
+    s = scenario_entry(climbs("climb-smc"), "climb-smc")
     assert int(s.strides) >= 8
     assert bool(s.success) and jb.FAILURES[int(s.failure)] == "none"
     assert float(s.max_abs_torque) <= jb.scenario("climb-smc").u_max + 1e-12
@@ -151,7 +157,7 @@ def test_climb_fl_depends_on_omega(climbs):
     """Measured (docs/conventions.md): with the plastic impact, climb-fl makes its six strides only for
     omega in {3.5, 3.75} of the omegas tried; at 3.25 rad/s and below the first swing is too slow
     and the gripper strikes the bar short of the minimum stride; at 4.0 it stalls after 4."""
-    plastic = climbs[("climb-fl", "plastic")]
+    plastic = climbs("climb-fl")
     counts = strides_by_omega(plastic)
     assert {w for w, n in counts.items() if n >= 6} == {3.5, 3.75}, counts
     assert counts[2.5] == counts[3.0] == counts[3.25] == 0
@@ -160,10 +166,11 @@ def test_climb_fl_depends_on_omega(climbs):
     assert 0 < counts[4.0] < 6
 
 
+@pytest.mark.slow
 def test_climb_fl_impact_model(climbs):
     """Measured: arrest (all velocity lost at each grasp) gives climb-fl the same omega window,
     but different strides: the grasps after the first differ, so the climb depends on the model."""
-    plastic, arrest = climbs[("climb-fl", "plastic")], climbs[("climb-fl", "arrest")]
+    plastic, arrest = climbs("climb-fl"), climbs("climb-fl", "arrest")
     counts = strides_by_omega(arrest)
     assert {w for w, n in counts.items() if n >= 6} == {3.5, 3.75}, counts
     ok = [OMEGAS.index(w) for w in (3.5, 3.75)]
@@ -173,10 +180,11 @@ def test_climb_fl_impact_model(climbs):
     assert np.all(np.abs(arrest.climb[ok] - plastic.climb[ok]) > 0.01)
 
 
+@pytest.mark.slow
 def test_climb_smc_depends_on_omega_and_impact_model(climbs):
     """Measured: with the plastic impact climb-smc makes its eight strides for omega in
     {3.0, 3.25, 3.5} only; with arrest it makes them for every omega from 2.5 to 4.0 rad/s."""
-    plastic = strides_by_omega(climbs[("climb-smc", "plastic")])
-    arrest = strides_by_omega(climbs[("climb-smc", "arrest")])
+    plastic = strides_by_omega(climbs("climb-smc"))
+    arrest = strides_by_omega(climbs("climb-smc", "arrest"))
     assert {w for w, n in plastic.items() if n >= 8} == {3.0, 3.25, 3.5}, plastic
     assert all(n >= 8 for n in arrest.values()), arrest

@@ -7,6 +7,7 @@ The reference below builds the bodies' positions from the physical links directl
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -89,13 +90,11 @@ def _states(n, seed):
     return q, dq, tau
 
 
-@pytest.mark.parametrize("support", [0, 1])
-@pytest.mark.parametrize("tail", TAILS)
-def test_forward_dynamics_matches_lagrangian(support, tail):
-    robot = jb.paper_robot(tail=tail)
+@functools.partial(jax.jit, static_argnames="support")
+def _reference_and_model(robot, q, dq, tau, support):
+    """The reference's accelerations and mass matrix beside the model's, over a batch of states
+    (the robot an argument, so every tail shares one compile per support)."""
 
-    @jax.jit
-    @jax.vmap
     def both(q, dq, tau):
         want, mass = _reference_accel(robot, support, q, dq, tau)
         return (
@@ -105,7 +104,14 @@ def test_forward_dynamics_matches_lagrangian(support, tail):
             jb.mass_matrix(robot, q, support=support),
         )
 
-    want, mass, got, got_mass = both(*_states(50, 7 + support))
+    return jax.vmap(both)(q, dq, tau)
+
+
+@pytest.mark.parametrize("support", [0, 1])
+@pytest.mark.parametrize("tail", TAILS)
+def test_forward_dynamics_matches_lagrangian(support, tail):
+    robot = jb.paper_robot(tail=tail)
+    want, mass, got, got_mass = _reference_and_model(robot, *_states(50, 7 + support), support=support)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(got_mass, mass, rtol=1e-12, atol=1e-12)
 
@@ -175,10 +181,10 @@ def test_massless_tail_leaves_the_two_link_accelerations(support):
         two, tail=jb.Link(mass=0.0, inertia=0.02, length=0.4, com=0.2), tail_viscous=0.0, tail_coulomb=0.0
     )
     q, dq, tau = _states(30, 11 + support)
-    got = jax.vmap(lambda a, b, t: jb.forward_dynamics(tailed, a, b, jnp.stack([t[0], 0.0]), support=support))(
+    got = jax.jit(jax.vmap(lambda a, b, t: jb.forward_dynamics(tailed, a, b, jnp.stack([t[0], 0.0]), support=support)))(
         q, dq, tau
     )
-    want = jax.vmap(lambda a, b, t: jb.forward_dynamics(two, a[:2], b[:2], t[0], support=support))(q, dq, tau)
+    want = jax.jit(jax.vmap(lambda a, b, t: jb.forward_dynamics(two, a[:2], b[:2], t[0], support=support)))(q, dq, tau)
     np.testing.assert_allclose(got[:, :2], want, rtol=1e-11, atol=1e-11)
     phi3 = got[:, 0] + (got[:, 1] if support == 1 else 0.0) + got[:, 2]  # the tail's absolute acceleration
     np.testing.assert_allclose(phi3, 0.0, atol=1e-10)
@@ -241,11 +247,11 @@ def test_impact_with_a_massless_tail_is_the_two_link_impact():
     tailed = dataclasses.replace(two, tail=jb.Link(mass=0.0, inertia=0.02, length=0.4, com=0.2))
     q, dq, _ = _states(20, 31)
     for support in (0, 1):
-        got_q, got_dq = jax.vmap(
-            lambda a, b: tail_impact(jb.tail_chain(tailed, support), jb.tail_chain(tailed, 1 - support), a, b)
+        got_q, got_dq = jax.jit(
+            jax.vmap(lambda a, b: tail_impact(jb.tail_chain(tailed, support), jb.tail_chain(tailed, 1 - support), a, b))
         )(q, dq)
-        want_q, want_dq = jax.vmap(
-            lambda a, b: jb.plastic_impact(jb.chain(two, support), jb.chain(two, 1 - support), a[:2], b[:2])
+        want_q, want_dq = jax.jit(
+            jax.vmap(lambda a, b: jb.plastic_impact(jb.chain(two, support), jb.chain(two, 1 - support), a[:2], b[:2]))
         )(q, dq)
         np.testing.assert_allclose(got_q[:, :2], want_q, atol=1e-12)
         np.testing.assert_allclose(got_dq[:, :2], want_dq, rtol=1e-10, atol=1e-10)
