@@ -67,16 +67,13 @@ def test_every_builtin_round_trips_to_the_same_rollout(saved):
         )
         assert sc.config == orig.config and sc.q0 == orig.q0 and sc.u_max == orig.u_max
         assert sc.world == orig.world and sc.provenance is None
-    config = jb.SimConfig(duration=2.0)  # one compile per controller type (and body)
+    config = jb.SimConfig(duration=2.0)  # one compile per controller type, body and schedule length
+    groups: dict = {}
+    for n, sc in loaded.items():
+        key = (jb.controller_kind(sc.controller), sc.robot.tail is not None, np.shape(sc.oscillator.omega))
+        groups.setdefault(key, []).append(n)
     grasps = 0
-    for kind, tailed in [(k, t) for k in ("fl", "smc", "td") for t in (False, True)]:
-        names = [
-            n
-            for n in loaded
-            if type(loaded[n].controller) is jb.CONTROLLER_TYPES[kind] and (loaded[n].robot.tail is not None) == tailed
-        ]
-        if not names:
-            continue
+    for names in groups.values():
         members = [jb.scenario(n) for n in names] + [loaded[n] for n in names]
         params = jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *[m.params() for m in members])
         q0 = np.array([m.q0 for m in members])
@@ -231,7 +228,7 @@ REFUSED = [
         'controller.kind: expected one of "fl", "smc", "td", "plan", "replay", "switched-tracking"; got "pid"',
     ),
     ("sim", DELETE, "sim: missing (required)"),
-    ("version", 4, "version: 4 is newer than this jaxbrach reads (3)"),
+    ("version", 5, "version: 5 is newer than this jaxbrach reads (4)"),
     ("schema", "other", 'schema: expected "jaxbrach.params"'),
     ("world.slope", 1.6, "world.slope=1.6 must be inside (-pi/2, pi/2)"),
     ("controller.eps", -0.1, "controller.eps=-0.1"),

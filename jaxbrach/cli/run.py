@@ -36,7 +36,7 @@ from ..io.atomic import check_output_path, make_parent
 from ..io.params_file import load_params, provenance_now, save_params
 from ..io.records import summary_record
 from ..io.scenarios import SCENARIOS, Scenario, scenario, scenario_names
-from ..sim.config import cast
+from ..sim.config import IMPACTS, cast
 from ..sim.rollout import simulate
 
 # gain options and the controller fields they set (each controller has only some of them)
@@ -57,7 +57,7 @@ OVERRIDES = (
     ("--nu0", "rad/s, oscillator alpha'(0); per-stride list allowed"),
     ("--omega", "rad/s, oscillator frequency; per-stride list allowed"),
     ("--q0", "rad, initial configuration"),
-    ("--impact", "impact model: plastic | arrest"),
+    ("--impact", "impact model: plastic | arrest | settle"),
     ("--swap", "role swap at a grasp: physical | relabel"),
     ("--strides", "grasps that count as success, an integer >= 1"),
     ("--max-swings", "forward swings allowed per stride (1: single-swing strides; the seed's scenarios: no limit)"),
@@ -246,7 +246,7 @@ def build_run(args: argparse.Namespace) -> Scenario:
     for option in ("impact", "swap"):
         text = getattr(args, option)
         if text is not None:
-            choices = ("plastic", "arrest") if option == "impact" else ("physical", "relabel")
+            choices = IMPACTS if option == "impact" else ("physical", "relabel")
             changes[option] = check_choice(f"--{option}", text, choices)
     config = dataclasses.replace(sc.config, **changes)
 

@@ -37,6 +37,7 @@ from .params_schema import (
     ROTOR_VERSION,
     SCHEDULE,
     SCHEMA,
+    SETTLE_VERSION,
     SIM,
     TAIL_FRICTION,
     TAIL_VERSION,
@@ -118,13 +119,22 @@ def _sim(config: SimConfig) -> dict:
     return {f: getattr(config, f) for f in SIM}
 
 
+def _oldest_version(sc: Scenario) -> int:
+    """The oldest file version that holds ``sc``, so older readers keep reading what they can."""
+    if sc.config.impact == "settle":
+        return SETTLE_VERSION
+    if sc.robot.rotor is not None:
+        return ROTOR_VERSION
+    return TAIL_VERSION if sc.robot.tail is not None else 1
+
+
 def document(sc: Scenario) -> dict:
     """The JSON-ready parameter document of ``sc`` (see docs/params.md; not validated here)."""
     ctrl = sc.controller
     tailed = sc.robot.tail is not None
     doc = {
         "schema": SCHEMA,
-        "version": ROTOR_VERSION if sc.robot.rotor is not None else TAIL_VERSION if tailed else 1,
+        "version": _oldest_version(sc),
         "name": sc.name,
         "summary": sc.summary,
         "seed_result": sc.seed_result,

@@ -21,9 +21,10 @@ from ..physics.world import WORLDS
 from ..sim.config import SimConfig
 
 SCHEMA = "jaxbrach.params"
-VERSION = 3  # a reader refuses files of a newer version; fields are only ever added with a new version
+VERSION = 4  # a reader refuses files of a newer version; fields are only ever added with a new version
 TAIL_VERSION = 2  # the tail's fields (robot.tail, tail_controller, tail_u_max) came with version 2
 ROTOR_VERSION = 3  # the elbow motor's rotor (robot.rotor) came with version 3
+SETTLE_VERSION = 4  # the settling grasp (sim.impact "settle") came with version 4
 ROTOR = ("inertia", "gear_ratio")
 SCHEDULE = ("alpha0", "nu0", "omega")
 LINK = ("mass", "inertia", "length", "com")
@@ -266,6 +267,12 @@ def _check_version(doc) -> None:
         raise InputError(
             f"robot.rotor: a field of version {ROTOR_VERSION} in a version-{doc['version']} file "
             f'(write "version": {ROTOR_VERSION})'
+        )
+    sim = doc.get("sim")
+    if doc["version"] < SETTLE_VERSION and isinstance(sim, dict) and sim.get("impact") == "settle":
+        raise InputError(
+            f"sim.impact: 'settle' came with version {SETTLE_VERSION}; a version-{doc['version']} file "
+            f'cannot ask for it (write "version": {SETTLE_VERSION})'
         )
 
 

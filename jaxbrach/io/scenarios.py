@@ -171,6 +171,23 @@ SCENARIOS: dict[str, Scenario] = {
             "the tail law tracks the tail's absolute angle; single-swing strides (max_swings=1)",
         ),
         Scenario(
+            name="brachiate-td",
+            summary="Target-dynamics baseline (seed ref. [15]) brachiating a level member from a two-hand hold "
+            "at rest, both hands holding until rest after every grasp (impact='settle')",
+            seed_result="(its introduction, on ref. [15]) exactly mirrored strides when all kinetic energy "
+            "dies off after each swing; its experiments do not run this",
+            controller=TargetDynamics(5.0, 5.0),
+            oscillator=oscillator([0.0] * 8, [0.0] * 8, [3.359, 3.515] * 4),
+            config=SimConfig(duration=10.0, target_strides=8, impact="settle"),
+            q0=(-math.asin(0.6), 2.0 * math.asin(0.6) - math.pi),
+            world=Member(slope=0.0),
+            u_max=5.0,
+            notes="q0: both grippers on the member 0.6 m apart; omega per holding link (3.359 rad/s heavy, "
+            "3.515 light) by the symmetry condition: the arm hangs straight down (theta2 = 0) when theta "
+            "crosses 0, solved to 1e-3 rad/s at the 0.6 m stride; alpha0, nu0 are unused (TD restarts "
+            "from the robot's state); the +-5 N m motor of climb-fl is our choice and not binding",
+        ),
+        Scenario(
             name="swing-up-td",
             summary="Target-dynamics baseline (seed ref. [15]) from rest: oscillator started from the robot's own state",
             seed_result="cannot swing up from rest (reverse-time symmetric target dynamics)",
@@ -210,6 +227,11 @@ SEED_CHECKS = {
     ],
     "climb-smc": [(">= 8 strides, no bar strike", lambda r: r["strides"] >= 8 and r["success"])],
     "swing-up-td": [("never reaches the bar from rest", lambda r: r["strides"] == 0)],
+    "brachiate-td": [
+        ("8 strides, no strike", lambda r: r["strides"] >= 8 and r["success"]),
+        ("every stride 0.6 m +-1 %", lambda r: all(_within(x, 0.6, 0.01) for x in r["stride_lengths"])),
+        ("|tau| <= 5 N m", lambda r: r["max_abs_torque"] <= 5.0 + 1e-5),
+    ],
     "climb-tail-fl": [
         ("5 single-swing strides, no strike", lambda r: r["strides"] >= 5 and r["success"]),
         ("|tau| <= 5 N m on both motors", lambda r: max(r["max_abs_torque"], r["max_abs_tail_torque"]) <= 5.0 + 1e-5),

@@ -12,6 +12,8 @@ pure functions of a chain (the robot ordered from the handhold) and the state:
 * ``tail_observation(c, terms, q, dq)`` (bodies with a tail): what the tail law sees
   (:class:`~jaxbrach.TailObservation`: the tail's absolute angle and rate, the swing's rate, the energy);
 * ``impact(c_old, c_new, q, dq)``, ``swap(q, dq)``: the grasp's plastic impact and role swap;
+* ``reach(c, q, target)`` (the two-link robot only): the configuration, on ``q``'s elbow branch,
+  whose free gripper is at ``target`` (the settling grasp, ``SimConfig(impact="settle")``);
 * ``energy(c, q, dq)``, ``mass_matrix(c, q)``.
 
 :func:`body_of` picks the body from the robot's structure (static under ``jit``), so the
@@ -58,6 +60,7 @@ class TwoLink:
     points = staticmethod(dyn.points)
     impact = staticmethod(dyn.plastic_impact)
     swap = staticmethod(dyn.swap_coordinates)
+    reach = staticmethod(dyn.reach)
 
     @staticmethod
     def strikers(p):

@@ -151,6 +151,19 @@ def gripper_velocity(c: Chain, q, dq):
     return v1 + c.l2 * (dq[0] + dq[1]) * jnp.stack([cos12, sin12])
 
 
+def reach(c: Chain, q, target):
+    """The configuration (rad) whose free gripper is at ``target`` (m from the handhold), on the
+    elbow branch of ``q`` (the sign of its ``theta2``); a target out of reach (or at the handhold)
+    gives the arm stretched (or folded) towards it. The closed-form two-link inverse kinematics:
+    the gripper's polar angle is ``theta1 + atan2(l2 sin theta2, l1 + l2 cos theta2)``."""
+    distance2 = target[0] * target[0] + target[1] * target[1]
+    cos2 = jnp.clip((distance2 - c.l1**2 - c.l2**2) / (2.0 * c.l1 * c.l2), -1.0, 1.0)
+    theta2 = jnp.where(q[1] < 0, -1.0, 1.0) * jnp.arccos(cos2)
+    polar = jnp.arctan2(target[0], -target[1])  # from the downward vertical, as direction()
+    theta1 = polar - jnp.arctan2(c.l2 * jnp.sin(theta2), c.l1 + c.l2 * jnp.cos(theta2))
+    return jnp.stack([wrap_angle(theta1), theta2]).astype(q.dtype)
+
+
 def swap_coordinates(q, dq):
     """Relabel the state for the other gripper holding (docs/design.md); an involution up to 2 pi."""
     q_new = jnp.stack([wrap_angle(q[0] + q[1] - jnp.pi), -q[1]])

@@ -35,6 +35,8 @@ class World(Protocol):
     ``strike`` ``(elbow, gripper)`` booleans; ``first_handhold()`` the start handhold, shape
     ``(2,)``; ``validate(name)`` checks concrete values eagerly; ``sketch()`` what a plot draws.
     ``array_fields`` names the fields that are arrays (and their depth) for parameter files.
+    A world may also have ``seat(gripper, stride)``: where a hand that grasps at ``gripper`` comes
+    to hold (the settling grasp, ``SimConfig(impact="settle")``, needs it).
     """
 
     kind: ClassVar[str]
@@ -110,6 +112,12 @@ class Member:
         depth = _dot(normal, gripper) + self.capture_tol  # the guard
         return jnp.where(depth < 0, jnp.minimum(depth, _dot(along, gripper - handhold) - self.min_stride), -jnp.inf)
 
+    def seat(self, gripper, stride):
+        """The point of the member nearest ``gripper``: a hand grasping inside the capture band
+        closes on the member there."""
+        _, normal = self.frame()
+        return gripper - self.height(gripper) * normal
+
     def strike(self, elbow, gripper, handhold):
         along, normal = self.frame()
 
@@ -163,6 +171,10 @@ class Ladder:
     def margin(self, gripper, handhold, stride):
         value, valid = self.guard(gripper, handhold, stride)
         return jnp.where(valid, value, -jnp.inf)
+
+    def seat(self, gripper, stride):
+        """Rung ``stride + 1``, the one stride ``stride`` grasps: the hand closes on it."""
+        return jnp.broadcast_to(self.rungs[jnp.minimum(stride + 1, self.rungs.shape[-2] - 1)], gripper.shape)
 
     def strike(self, elbow, gripper, handhold):
         return jnp.zeros((), bool), jnp.zeros((), bool)

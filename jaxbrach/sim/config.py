@@ -26,6 +26,7 @@ from .disturbance import Disturbance, validate_disturbance
 RUNNING, SUCCESS, FAILED = 0, 1, 2
 FAILURES = ("none", "gripper_strike", "elbow_strike", "non_finite", "timeout", "multi_swing", "tail_strike")
 NO_FAILURE, GRIPPER_STRIKE, ELBOW_STRIKE, NON_FINITE, TIMEOUT, MULTI_SWING, TAIL_STRIKE = range(7)
+IMPACTS = ("plastic", "arrest", "settle")
 # rad/s: hysteresis of the swing counter, so that a gripper at rest does not count swings
 SWING_RATE = 0.05
 
@@ -40,7 +41,10 @@ class SimConfig:
             fails with ``timeout``.
         target_strides: grasps that make a success; the rollout stops (freezes) there.
         max_strides: grasps recorded in the summary (default ``target_strides``).
-        impact: ``"plastic"`` (floating-base plastic impact) or ``"arrest"`` (all velocity lost).
+        impact: ``"plastic"`` (floating-base plastic impact), ``"arrest"`` (all velocity lost) or
+            ``"settle"`` (all velocity lost and the grasping hand closes on the world's ``seat``,
+            the member's nearest point or the rung, the robot taking the two-hand configuration
+            there: both hands hold at rest before the next release; the two-link robot only).
         swap: ``"physical"`` (the other physical link holds after a grasp) or ``"relabel"``
             (keep the start's link parameters on every swing, as if the robot were symmetric).
         output: ``"summary"`` (memory independent of the horizon) or ``"trace"``.
@@ -118,7 +122,7 @@ class SimConfig:
             raise InputError(f"max_swings={self.max_swings} must be an integer >= 1 (or None: no limit)")
         if int(self.decimate) != self.decimate or self.decimate < 1:
             raise InputError(f"decimate={self.decimate} must be an integer >= 1")
-        check_choice("impact", self.impact, ("plastic", "arrest"))
+        check_choice("impact", self.impact, IMPACTS)
         check_choice("swap", self.swap, ("physical", "relabel"))
         check_choice("output", self.output, ("summary", "trace"))
         check_choice("event", self.event, ("locate", "step_end"))
@@ -296,6 +300,17 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
             "set tail_controller to None"
         )
     validate_world(params.world)
+    if config.impact == "settle":
+        if not hasattr(body, "reach"):
+            raise InputError(
+                "impact='settle' is supported for the two-link brachiator only "
+                "(not for a robot with a tail or the fixed-base acrobot)"
+            )
+        if not hasattr(params.world, "seat"):
+            raise InputError(
+                f"impact='settle' needs a world a hand can close on (member, ladder); "
+                f"world kind {params.world.kind!r} has no seat"
+            )
     validate_oscillator(params.oscillator)
     validate_feedback(params.feedback, np.shape(params.oscillator.alpha0)[-1])
     validate_disturbance(params.disturbance, config.max_delay_steps)

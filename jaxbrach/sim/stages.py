@@ -148,6 +148,9 @@ def _reset(config: SimConfig, ops: dict):
     else:
         q_post, _ = body.swap(q_hit, dq_hit)
         dq_post = jnp.zeros_like(dq_hit)
+    if config.impact == "settle":  # the hand closes on the world's seat, both hands hold at rest
+        grip_hit = ops["world"].seat(ops["handhold"] + grip_hit, ops["stride"]) - ops["handhold"]
+        q_post = body.reach(c_new, q_post, -grip_hit)
     setting_post = ops["controller"].stride_start(
         stride_start_setting(ops["oscillator"], ops["feedback"], ops["stride"] + 1, q_post, dq_post), q_post, dq_post
     )

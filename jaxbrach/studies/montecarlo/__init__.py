@@ -56,9 +56,9 @@ computed once per step from the measurement and held).
 
 Controllers for a scenario (:func:`study_controllers`): the scenario's own controller serves its
 own kind; the other kinds come from the reference scenario of its family, each with that
-scenario's oscillator schedule: climbing (``climb-*``) uses ``climb-fl`` for ``fl`` and
-``climb-smc`` for ``smc``; swing-up uses ``swing-up-fl`` and ``swing-up-smc``. ``td`` is the
-target-dynamics baseline with the ``fl`` gains. ``fl_exact`` (not in the default comparison) is
+scenario's oscillator schedule: swing-up (``swing-up-*``) uses ``swing-up-fl`` for ``fl`` and
+``swing-up-smc`` for ``smc``; climbing (every other name) ``climb-fl`` and ``climb-smc``. ``td``
+is the target-dynamics baseline with the ``fl`` gains and schedule (a ``td`` scenario's own). ``fl_exact`` (not in the default comparison) is
 FL computing with the perturbed plant's exact model: an oracle that shows how much of FL's loss
 under model error comes from the error itself rather than from the changed plant. Plant, start, world, motor limit, horizon and
 stride target are the study's scenario's for all of them. A study of a :class:`Scenario` object

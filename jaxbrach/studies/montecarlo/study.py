@@ -428,16 +428,21 @@ def study_controllers(sc: str | Scenario) -> dict:
         kind, own = controller_kind(sc.controller), (sc.controller, sc.oscillator, sc.feedback)
         return {kind: own, **({"fl_exact": own} if kind == "fl" else {})}
     named = scenario(sc)
-    family = "climb" if sc.startswith("climb") else "swing-up"
+    family = "swing-up" if sc.startswith("swing-up") else "climb"
     fl_ref, smc_ref = (SCENARIOS[r] for r in _FAMILIES[family])
-    fl = named if controller_kind(named.controller) == "fl" else fl_ref
-    smc = named if controller_kind(named.controller) == "smc" else smc_ref
-    td = TargetDynamics(fl.controller.lam1, fl.controller.lam2)
+    own = controller_kind(named.controller)
+    fl = named if own == "fl" else fl_ref
+    smc = named if own == "smc" else smc_ref
+    td = (
+        (named.controller, named.oscillator, named.feedback)
+        if own == "td"
+        else (TargetDynamics(fl.controller.lam1, fl.controller.lam2), fl.oscillator, fl.feedback)
+    )
     return {
         "fl": (fl.controller, fl.oscillator, fl.feedback),
         "fl_exact": (fl.controller, fl.oscillator, fl.feedback),
         "smc": (smc.controller, smc.oscillator, smc.feedback),
-        "td": (td, fl.oscillator, fl.feedback),
+        "td": td,
     }
 
 
