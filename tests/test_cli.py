@@ -25,6 +25,7 @@ SEED_NAMES = (
     "climb-fl",
     "climb-smc",
     "swing-up-td",
+    "brachiate-td",
     "climb-tail-fl",
 )
 KEYS = {

@@ -172,8 +172,8 @@ SCENARIOS: dict[str, Scenario] = {
         ),
         Scenario(
             name="brachiate-td",
-            summary="Target-dynamics baseline (seed ref. [15]) brachiating a level member from a two-hand hold "
-            "at rest, both hands holding until rest after every grasp (impact='settle')",
+            summary="Target-dynamics baseline (seed ref. [15]) brachiating a level member, from a two-hand hold "
+            "at rest and settling to one after every grasp",
             seed_result="(its introduction, on ref. [15]) exactly mirrored strides when all kinetic energy "
             "dies off after each swing; its experiments do not run this",
             controller=TargetDynamics(5.0, 5.0),
