@@ -60,6 +60,17 @@ def test_target_dynamics_makes_mirrored_strides(climbs):
     assert float(off.stride_lengths[0]) - STRIDE > 5 * tol
 
 
+def test_on_a_level_ladder_every_stride_passes_within_a_centimetre_of_the_mirror_point():
+    """Rungs 0.6 m apart, the start's gripper 0.6 m behind the first: a grasp needs the gripper
+    within ``capture_radius`` = 1 cm of the next rung, the mirror of the stride's start (the
+    previous rung, where the settled hand holds). The hand is seated on each rung."""
+    ladder = jb.ladder(STRIDE, 0.0, rungs=9, capture_radius=0.01)
+    sc = TD.replace(world=ladder)
+    s = jb.simulate(sc.config, sc.params(), np.asarray(sc.q0))
+    assert bool(s.success) and int(s.strides) == 8
+    np.testing.assert_allclose(np.asarray(s.grasp_points), np.asarray(ladder.rungs[1:]), atol=1e-6)
+
+
 def test_the_swing_leaves_the_member_within_45_degrees_of_vertical():
     """The gripper's acceleration at the start (at rest: ``J(q) q''``), under TD's torque."""
     c = jb.chain(TD.robot, 0)
