@@ -1,9 +1,10 @@
 """The settling grasp (``SimConfig(impact="settle")``) and the target-dynamics climb it enables
 (the ``brachiate-td`` scenario).
 
-One compile: the scenario, batched over two oscillator schedules (its own, and one off the
-symmetry condition). Expected values come from the mirror symmetry of the seed's argument and
-the member's geometry, not from re-running the code under test.
+Three compiles: the scenario traced, batched over two oscillator schedules (its own, and one off
+the symmetry condition); its first stride under ``"arrest"``; the scenario on a ladder. Expected
+values come from the mirror symmetry of the seed's argument and the world's geometry, not from
+re-running the code under test.
 """
 
 import dataclasses
@@ -23,14 +24,36 @@ OFF = 1.1  # factor on omega that breaks the symmetry condition
 
 
 @pytest.fixture(scope="module")
-def climbs():
-    """The scenario's rollout with its own schedule (0) and with omega times OFF (1)."""
+def traced():
+    """The scenario's rollout with its own schedule (0) and with omega times OFF (1): summary and trace."""
     params = TD.params()
     batch = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * 2), params)
     omega = jnp.stack([TD.oscillator.omega, OFF * TD.oscillator.omega])
     batch = dataclasses.replace(batch, oscillator=dataclasses.replace(batch.oscillator, omega=omega))
     q0 = np.tile(np.asarray(TD.q0), (2, 1))
-    return jax.device_get(jb.simulate(TD.config, batch, q0, params_batched=True))
+    config = dataclasses.replace(TD.config, output="trace")
+    return jax.device_get(jb.simulate(config, batch, q0, params_batched=True))
+
+
+@pytest.fixture(scope="module")
+def climbs(traced):
+    return traced[0]
+
+
+def test_the_schedule_meets_the_symmetry_condition_the_notes_give(traced):
+    """The scenario's notes choose omega so that the arm hangs straight down (theta2 = 0) when
+    theta crosses 0 on the way forward: the instant about which a mirrored stride is symmetric.
+    Checked in every stride, against the off schedule, where the arm is far from straight."""
+    _, trace = traced
+    crossings = []
+    for b in range(2):
+        theta, theta2, stride = trace.theta[b], trace.q[b, :, 1], trace.stride[b]
+        up = np.flatnonzero((theta[:-1] < 0) & (theta[1:] >= 0) & (stride[:-1] == stride[1:]))
+        frac = -theta[up] / (theta[up + 1] - theta[up])
+        crossings.append(theta2[up] + frac * (theta2[up + 1] - theta2[up]))
+    assert len(crossings[0]) == 8  # one forward crossing per stride
+    np.testing.assert_array_less(np.abs(crossings[0]), 0.01)
+    assert abs(crossings[1][0]) > 0.1
 
 
 def test_the_start_holds_the_member_with_both_hands():
