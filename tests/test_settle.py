@@ -69,8 +69,9 @@ def test_target_dynamics_makes_mirrored_strides(climbs):
     ends at rest at the mirror point, ``STRIDE`` ahead on the member. The grasp fires where the
     returning gripper enters the capture band, ``capture_tol`` below that point, and the hand is
     seated straight above; with the path there within 45 degrees of vertical (checked below from
-    the start's acceleration, which the arrival mirrors) the stride falls short of the mirror by
-    at most ``capture_tol``."""
+    the start's acceleration, which the arrival mirrors) that moves the grasp off the mirror by
+    at most ``capture_tol``. The test allows that much only: the wrist friction, which breaks the
+    time symmetry, and omega's rounding must stay inside it too."""
     tol = float(TD.world.capture_tol)
     own = jax.tree.map(lambda x: x[0], climbs)
     assert bool(own.success) and int(own.strides) == 8
