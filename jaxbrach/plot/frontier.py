@@ -37,7 +37,8 @@ def frontier_figure(doc: dict, path: str) -> str:
     top.set_ylabel("held-out success (%)")
     top.set_ylim(-2, 102)
     top.grid(alpha=0.3)
-    top.legend(fontsize=7, loc="lower left")
+    # the climbs sit near 100 % at the shallow end and below 30 % at the steep end
+    top.legend(fontsize=7, loc="center right")
     top.set_title(f"held out: n = {s['n']}, seed {s['seed']}, {s['protocol']}", fontsize=9)
 
     rows = doc["rows"]
