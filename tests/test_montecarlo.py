@@ -98,9 +98,9 @@ def test_protocol_is_a_pure_function_of_key_and_study():
     a, b = mc.draws(STUDY, idx), mc.draws(STUDY, idx)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(x, y)
-    part = mc.draws(STUDY, idx[37:45])  # any subset, in any call, gives the same rows
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(part)):
-        np.testing.assert_array_equal(np.asarray(x)[37:45], y)
+    order = np.random.default_rng(0).permutation(idx)  # any rows, in any order, in any call: the same draws
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(mc.draws(STUDY, order))):
+        np.testing.assert_array_equal(np.asarray(x)[order], y)
     reseeded = mc.draws(dataclasses.replace(STUDY, seed=8), idx)
     assert not np.array_equal(a.robot.links[0].mass, reseeded.robot.links[0].mass)
 

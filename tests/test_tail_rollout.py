@@ -217,7 +217,7 @@ def test_gradient_through_the_energy_law_matches_finite_differences():
         assert abs(float(fd)) > 2e-5  # s per unit: the law's energy feedback does move the grasp
 
 
-@pytest.mark.parametrize("dt", [1e-3, 5e-4])
+@pytest.mark.parametrize("dt", [1e-3, pytest.param(5e-4, marks=pytest.mark.slow)])
 def test_climb_tail_fl_climbs_five_single_swing_strides(dt):
     # the shipped tuned tail scenario, at its own step and at half of it (float32, as the CLI runs it)
     sc = jb.scenario("climb-tail-fl")
