@@ -126,24 +126,11 @@ def rk4_energy_run(robot, q0, dq0, support, tau, dt=1e-3, steps=10_000):
 def pytest_collection_modifyitems(config, items):
     """Groups for pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``): a test module is one
     group, so its module-scoped set-up compiles once on one worker; each notebook is a group of
-    its own (they are independent and the longest tests). The notebooks are collected first, then
-    the longest modules, so the longest work starts first and the shorter modules fill in."""
+    its own (they are independent and the longest tests). The notebooks are collected first, so
+    the longest work starts first and the other worker takes the modules meanwhile."""
     notebooks = "tests/test_notebooks.py"
     for item in items:
         module = item.nodeid.split("::")[0]
         alone = module == notebooks and "quick_mode" in item.nodeid
         item.add_marker(pytest.mark.xdist_group(item.nodeid if alone else module))
-    first = [notebooks, *LONGEST]
-    items.sort(key=lambda item: first.index(m) if (m := item.nodeid.split("::")[0]) in first else len(first))
-
-
-# the fast tier's longest modules on a fresh clone (docs/development.md), started first so that
-# the two workers finish together rather than one waiting on the last long module
-LONGEST = (
-    "tests/test_rollout.py",
-    "tests/test_montecarlo.py",
-    "tests/test_tail_rollout.py",
-    "tests/test_params_file.py",
-    "tests/test_gradients.py",
-    "tests/test_shipped.py",
-)
+    items.sort(key=lambda item: not item.nodeid.startswith(notebooks))

@@ -94,6 +94,7 @@ def test_grad_matches_central_differences_of_run(checked, name):
             assert np.all(relative_error(d_times[:, j], fd_times) <= TOL), (param, rel, d_times[:, j], fd_times)
 
 
+@pytest.mark.slow
 def test_step_end_reset_misses_the_event_time_term(checked):
     """The masked step-end reset's gradient is wrong; the located event's is right."""
     grad, _, fd = checked["swing-up-fl"]

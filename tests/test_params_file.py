@@ -348,7 +348,7 @@ def test_montecarlo_params_conflicts_are_refused(saved):
     assert code == 2 and "not both" in err
 
 
-def test_draw_batch_and_apply_draw_are_the_studys_protocol(studies, saved):
+def test_draw_batch_and_apply_draw_are_the_studys_protocol(saved):
     sc = jb.load_params(saved[NAME])
     axes = jb.parse_axes(AXES)
     d = jb.draw_batch(sc, axes, 8, 3)
@@ -359,14 +359,20 @@ def test_draw_batch_and_apply_draw_are_the_studys_protocol(studies, saved):
     params = jax.vmap(lambda dd: jb.apply_draw(sc.params(), dd))(d)
     assert same(params, jax.vmap(lambda dd: mc.sim_params(study, "fl", dd))(d))
     assert params.model is not None  # FL keeps the nominal model under model error
-    # the study's rollouts: a plain batched rollout of the same draws counts the same successes
-    config = dataclasses.replace(sc.config, duration=2.0)
-    s = jax.jit(jax.vmap(lambda dd: jb.rollout(config, jb.apply_draw(sc.params(), dd), dd.q0)))(d)
-    assert int(np.sum(s.success)) == studies["file"]["results"]["fl"]["random"]["successes"]
     smc = jb.scenario("swing-up-smc")
     assert jb.apply_draw(smc.params(), jax.tree.map(lambda x: x[0], d)).model is None  # model-free
     q0_only = jb.draw_batch(sc, jb.parse_axes("q0=0.016"), 2, 3)
     assert not q0_only.model_error and jb.apply_draw(sc.params(), q0_only).model is None
+
+
+@pytest.mark.slow
+def test_a_plain_batched_rollout_of_the_draws_counts_as_the_study(studies, saved):
+    """The study's rollouts: ``rollout`` of ``apply_draw`` over the same draws counts the same successes."""
+    sc = jb.load_params(saved[NAME])
+    d = jb.draw_batch(sc, jb.parse_axes(AXES), 8, 3)
+    config = dataclasses.replace(sc.config, duration=2.0)
+    s = jax.jit(jax.vmap(lambda dd: jb.rollout(config, jb.apply_draw(sc.params(), dd), dd.q0)))(d)
+    assert int(np.sum(s.success)) == studies["file"]["results"]["fl"]["random"]["successes"]
 
 
 def test_parse_axes():

@@ -53,7 +53,9 @@ def test_tail_space_values_inverse_and_params(law, gains, schedule, cls):
     assert sum(float(link.mass) for link in equal.links) + float(equal.tail.mass) == pytest.approx(two)
 
 
-@pytest.mark.parametrize("law", list(TAIL_LAW_SPACES))
+@pytest.mark.parametrize(
+    "law", [law if k == 0 else pytest.param(law, marks=pytest.mark.slow) for k, law in enumerate(TAIL_LAW_SPACES)]
+)
 def test_tailed_result_replays_from_its_parameter_file(tmp_path, law):
     task = dataclasses.replace(TASK, space=tuning.space("fl", 2, tail=TAIL, tail_law=law))
     seed = task.space.seed()
