@@ -16,8 +16,7 @@ from jaxbrach.core.errors import (
 from jaxbrach.io.atomic import check_output_path
 
 from ._sweep import BUDGET_PER_STRIDE, DT, FILE_DT
-
-MAX_MARGIN = 0.2  # rad: a plan turned down further is a start, not a confirmation
+from .plan.walk import MAX_MARGIN
 
 
 def _float(text: str, name: str) -> float:

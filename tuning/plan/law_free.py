@@ -59,7 +59,7 @@ from .problem import (
 )
 from .solve import levenberg_marquardt
 from .tails import Grown, grow_tail, hang_tail, tail_scaled, with_tail
-from .walk import Frontier, describe, from_trace, problem_of, source_of, steepest, verify
+from .walk import MAX_MARGIN, Frontier, describe, from_trace, problem_of, source_of, steepest, verify
 
 
 def bound(
@@ -102,7 +102,7 @@ def bound(
     ``descend``: where the steepest plan does not solve again at the finer step, turn it down by
     ``min_step`` up to ``descend`` times and solve there (:func:`verify`), so ``refined.npz`` holds
     the steepest slope the finer step confirms; each re-solve runs ``refine_iters`` iterations
-    (default ``iters``). ``margin`` (rad, >= 0): confirm each steepest plan turned down by this much
+    (default ``iters``). ``margin`` (rad, in [0, ``MAX_MARGIN``)): confirm each steepest plan turned down by this much
     first (:func:`verify`), a plan with the clearance of a steeper member."""
     if not jax.config.jax_enable_x64:
         raise jb.InputError("the bound needs float64: jax.config.update('jax_enable_x64', True) first")
@@ -116,8 +116,8 @@ def bound(
     ):
         if not value > low:
             raise jb.InputError(f"{name}={value} must be > {low}")
-    if not 0.0 <= margin < stop:
-        raise jb.InputError(f"margin={margin} rad must be in [0, stop={stop})")
+    if not 0.0 <= margin < MAX_MARGIN:  # NaN fails too
+        raise jb.InputError(f"margin={margin} rad must be in [0, {MAX_MARGIN:g})")
     sc = jb.load_params(path)
     problem = problem_of(sc, knots=knots, segments=segments, steps=steps)
     tail_u_max = float(sc.u_max if tail_u_max is None else tail_u_max)

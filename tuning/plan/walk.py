@@ -29,6 +29,8 @@ from .problem import (
 )
 from .solve import compiled_residual, levenberg_marquardt
 
+MAX_MARGIN = 0.2  # rad: a plan turned down further is a start, not a confirmation
+
 
 def _fit_knots(knots, frac, values):
     """The piecewise linear history through ``knots`` evenly spaced values closest (least squares)
