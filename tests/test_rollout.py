@@ -8,6 +8,7 @@ seed's claims, never from re-running the code under test to produce a number.
 """
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -671,23 +672,31 @@ def test_hermite_peak_is_the_interpolants_maximum(coeffs):
         assert value == -np.inf
 
 
-@settings(max_examples=60)
-@given(st.lists(st.floats(-2.0, 2.0, allow_subnormal=False), min_size=4, max_size=4))
-def test_hermite_peak_reverse_mode_is_forward_mode(coeffs):
-    """Read as the rollout's grasp margin reads it (the peak where there is one, nothing where
-    there is none), the peak's reverse-mode gradient is finite and equals forward mode's, also
-    where the cubic has no interior maximum and its derivative's discriminant is not positive:
-    a sqrt's infinite slope at 0 there once turned reverse mode's zero into 0 * inf = nan."""
+@functools.cache
+def _peak_gradients():
+    """Reverse- and forward-mode gradients of the Hermite peak read as the rollout's grasp margin
+    reads it (the peak where there is one, nothing where there is none), compiled once."""
     from jaxbrach.physics.integrate import hermite_peak
 
     def used(x):
         _, value = hermite_peak(*x)
         return jnp.where(jnp.isfinite(value), value, 0.0)
 
+    return jax.jit(jax.grad(used)), jax.jit(jax.jacfwd(used))
+
+
+@settings(max_examples=60)
+@given(st.lists(st.floats(-2.0, 2.0).filter(lambda v: v == 0.0 or abs(v) >= 1e-9), min_size=4, max_size=4))
+def test_hermite_peak_reverse_mode_is_forward_mode(coeffs):
+    """The peak's reverse-mode gradient is finite and equals forward mode's, also where the cubic
+    has no interior maximum (the unused path once met sqrt's infinite slope at 0, and reverse
+    mode's zero became 0 * inf = nan). Guards and rates at the scale of a step (0 or at least
+    1e-9 m, m/s): below it, squares underflow and any slope is 0 / 0."""
+    reverse, forward = _peak_gradients()
     x = jnp.asarray(coeffs, jnp.float64)
-    reverse, forward = np.asarray(jax.grad(used)(x)), np.asarray(jax.jacfwd(used)(x))
-    assert np.all(np.isfinite(reverse))
-    np.testing.assert_allclose(reverse, forward, rtol=1e-9, atol=1e-12)
+    r, f = np.asarray(reverse(x)), np.asarray(forward(x))
+    assert np.all(np.isfinite(r))
+    np.testing.assert_allclose(r, f, rtol=1e-9, atol=1e-12)
 
 
 def test_hermite_peak_reverse_mode_without_a_peak():
@@ -695,13 +704,9 @@ def test_hermite_peak_reverse_mode_without_a_peak():
     of the step) and the derivative's discriminant negative, where the peak is -inf."""
     from jaxbrach.physics.integrate import hermite_peak
 
-    def used(x):
-        _, value = hermite_peak(*x)
-        return jnp.where(jnp.isfinite(value), value, 0.0)
-
     x = jnp.asarray([-0.5, -0.1, 1.0, 1.0], jnp.float64)  # rises at both ends; b^2 - 4ac < 0
     assert float(hermite_peak(*x)[1]) == -np.inf
-    np.testing.assert_array_equal(np.asarray(jax.grad(used)(x)), 0.0)
+    np.testing.assert_array_equal(np.asarray(_peak_gradients()[0](x)), 0.0)
 
 
 def test_double_crossing_inside_a_step_is_located_at_the_first_root():

@@ -60,15 +60,16 @@ def hermite_peak(g0, g1, dg0, dg1):
     both ends of a step but positive at this peak was crossed twice inside the step.
     """
     rising = (dg0 > 0) & (dg1 < 0)
+    # where it does not rise nothing below is used; a benign cubic in its place keeps reverse
+    # mode's zero cotangent from meeting an infinite slope (0 * inf = nan) on the unused path
+    g0, g1, dg0, dg1 = (jnp.where(rising, v, benign) for v, benign in zip((g0, g1, dg0, dg1), (0.0, 0.0, 1.0, -2.0)))
     gap = g0 - g1
     # the derivative a theta^2 + b theta + c changes sign exactly once in (0, 1) when rising
     a = 6 * gap + 3 * dg0 + 3 * dg1
     b = -6 * gap - 4 * dg0 - 2 * dg1
     c = dg0
-    disc = b * b - 4 * a * c
-    # sqrt's derivative is infinite at 0: kept off it, so reverse mode gets no 0 * inf there
-    root = jnp.where(disc > 0, jnp.sqrt(jnp.where(disc > 0, disc, 1.0)), 0.0)
-    q = -0.5 * (b + jnp.where(b >= 0, 1.0, -1.0) * root)  # no cancellation
+    disc = jnp.maximum(b * b - 4 * a * c, 0.0)
+    q = -0.5 * (b + jnp.where(b >= 0, 1.0, -1.0) * jnp.sqrt(disc))  # no cancellation
     r1 = c / jnp.where(q == 0, 1.0, q)  # the root of the two whose product is c / a, sum -b / a
     r2 = q / jnp.where(a == 0, 1.0, a)
     # the larger of the cubic at the two roots, each clipped to [0, 1]: the derivative changes sign
