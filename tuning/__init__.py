@@ -16,6 +16,9 @@
   from the two-link plan, grown to their mass and walked up too); :func:`bound_table`;
 * :func:`steep` (``python -m tuning steep``): the steep climbs from nothing, a two-link climb,
   the law-free walk with tails, each plan confirmed at the finer step and tracked; :func:`steep_table`;
+* :func:`harden` (``python -m tuning harden FILE``): a plan-tracking law's torques and gains tuned
+  over perturbed robots by Adam through the closed loop and by the elitist evolution strategy,
+  on the same budget of training rollouts, each held out; :func:`harden_table`;
 * :func:`ship` (``python -m tuning ship``): a parameter file into the package's shipped scenarios;
 * :func:`sweep_table`, :func:`frontier_table`, :func:`frontier_energy_table`: their reports as
   Markdown tables; :func:`energy_budget`: where a parameter file's energy goes, stride by stride.
@@ -24,6 +27,8 @@
 from ._frontier import energy_budget, energy_totals, frontier, tail_of
 from ._frontier import energy_table as frontier_energy_table
 from ._frontier import table as frontier_table
+from ._harden import Hardening, harden
+from ._harden_report import table as harden_table
 from ._objective import MARGIN_SCALE, STRIDE_SCALE, Task, candidate_params, evaluate, perturbations, progress, score
 from ._optimize import Settings, gradient_tune, gradients, random_search, values
 from ._polish import Polish, polish
@@ -47,8 +52,11 @@ __all__ = [
     "Settings",
     "Space",
     "Task",
+    "Hardening",
     "bound",
     "bound_table",
+    "harden",
+    "harden_table",
     "ship",
     "steep",
     "steep_table",

@@ -1,4 +1,4 @@
-"""``python -m tuning sweep|frontier|bound|track|stride|steep|ship``: gradient-based tuning from the command line.
+"""``python -m tuning sweep|frontier|bound|track|harden|stride|steep|ship``: gradient-based tuning from the command line.
 
 Every value and the output folder are checked before anything compiles; errors in user input
 print one line (``tuning: error: ...``) and exit with status 2.

@@ -154,19 +154,27 @@ def progress(summary: jb.Summary, slope) -> jax.Array:
 
 def score(task: Task, summary: jb.Summary, slope) -> jax.Array:
     """``J`` of one rollout (see the module docstring); finite for every summary."""
+    if task.mode == "climb":
+        return climb_score(summary, slope, task.strides)
+    err = jnp.where(jnp.isfinite(summary.stride_lengths), summary.stride_lengths - task.target, 0.0)
+    return _scored(summary, 1.0 / (1.0 + jnp.mean(err * err) / STRIDE_SCALE**2), task.strides)
+
+
+def climb_score(summary: jb.Summary, slope, strides: int) -> jax.Array:
+    """``J`` of one climbing rollout of ``strides`` strides on a member at ``slope`` (rad)."""
+    time = jnp.where(summary.success, summary.end_time, 1.0)
+    return _scored(summary, progress(summary, slope) / time, strides)
+
+
+def _scored(summary: jb.Summary, bonus, strides: int) -> jax.Array:
+    """``J``: ``strides + 1 + bonus`` on success, else the strides made plus the margin term."""
     n = summary.strides.astype(summary.end_time.dtype)
     success = summary.success
-    if task.mode == "climb":
-        time = jnp.where(success, summary.end_time, 1.0)
-        bonus = progress(summary, slope) / time
-    else:
-        err = jnp.where(jnp.isfinite(summary.stride_lengths), summary.stride_lengths - task.target, 0.0)
-        bonus = 1.0 / (1.0 + jnp.mean(err * err) / STRIDE_SCALE**2)
     margin = jnp.where(jnp.isfinite(summary.best_margin), summary.best_margin, -10.0)
     margin = jnp.minimum(margin, 0.0)
     weight = jnp.where(jnp.isin(summary.failure, jnp.array(STRIKES)), 0.25, 0.5)
     failed = n + weight * jnp.exp(margin / MARGIN_SCALE)
-    value = jnp.where(success, task.strides + 1.0 + bonus, failed)
+    value = jnp.where(success, strides + 1.0 + bonus, failed)
     return jnp.where(jnp.isfinite(value), value, n)
 
 
@@ -220,4 +228,10 @@ def evaluate(task: Task, z, slope, pert: jb.Draw | None = None, smooth: bool | N
         return score(task, s, d.world.slope), s
 
     values, summaries = jax.vmap(one)(jb.cast(pert, z.dtype))
-    return _tail_mean(values + (task.strides + 1.0) * summaries.success, task.cvar), summaries
+    return robust_value(values, summaries.success, task.strides, task.cvar), summaries
+
+
+def robust_value(values, success, strides: int, cvar: float = 1.0) -> jax.Array:
+    """The robust ``J`` of a batch: the mean (or CVaR of the worst ``cvar``) of ``J + (K + 1)
+    success`` over the per-draw ``values`` (R,) and ``success`` (R,) of ``strides`` = K strides."""
+    return _tail_mean(values + (strides + 1.0) * success, cvar)

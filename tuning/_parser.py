@@ -7,7 +7,7 @@ import os
 
 from jaxbrach.cli.main import HelpFormatter, Parser
 
-from . import _ship
+from . import _harden_report, _ship
 from ._frontier import GYRATION
 from ._space import CONTROLLERS, TAIL_LAW_SPACES
 from ._sweep import BUDGET_PER_STRIDE, DEFAULT_ROBUST, DT, FILE_DT, HOLDOUT_OFFSET
@@ -470,6 +470,7 @@ def build_parser(commands: dict) -> argparse.ArgumentParser:
     _bound_options(p, stop=1.0, descend=8, refine_iters=200)  # re-solves that hold take 9-89 iterations
     _outputs(p, "steep", "no progress lines", "steep.json and each stage's folder: climb/, bound/, track/")
     p.set_defaults(func=commands["steep"])
+    _harden_report.add_parser(sub, _outputs, OUTPUT_RULE)
     _ship.add_parser(sub)
     ship = sub.choices["ship"]
     ship.formatter_class = HelpFormatter  # prose wrapped to the terminal, as every command's
