@@ -188,6 +188,16 @@ def test_the_opt_in_slope_criterion_draws_the_member_and_leaves_the_card_alone()
         rb.robustness_study("climb-fl", criteria=("slopes",), **SIZES)
 
 
+def test_a_tailed_robot_is_refused_before_compiling():
+    """The sampled-data path (noise, delay, impulses, actuator, pulses) and the rotor are the
+    two-link robot's: a tailed scenario's card, and its study of such an axis, are refused."""
+    with pytest.raises(jb.InputError, match="climb-tail-fl has a tail: the scorecard"):
+        rb.robustness_study("climb-tail-fl", **SIZES)
+    for axis in ("noise", "delay", "impulse", "torque_noise"):
+        with pytest.raises(jb.InputError, match=f"{axis}=0.01: the sampled-data controller .* has a tail"):
+            mc.validate_study(jb.Study(scenario="climb-tail-fl", n=1, design="random", axes=((axis, (0.01,)),)))
+
+
 def test_drawn_pulses_follow_the_protocol(card):
     alone, _ = rb.robustness_study("climb-fl", controllers=("fl",), criteria=("perturbation",), **SIZES)
     assert alone.counts[-1] == 3 and sum(alone.counts[:-1]) == 0  # only the perturbation runs have rollouts

@@ -194,6 +194,11 @@ def robustness_study(
     if controllers is not None:
         controllers = tuple(controllers)
     sc = scenario if isinstance(scenario, Scenario) else named(scenario)  # an unknown name raises
+    if sc.robot.tail is not None:
+        raise InputError(
+            f"scenario {sc.name} has a tail: the scorecard's sampled-data controller (noise, delay, actuator "
+            "response, pulses) and rotor are modelled on the two-link robot only"
+        )
     chosen = _levels(sc, criteria, levels, repeats, perturbation_runs, form)
     # every disturbance axis is in the study whatever the criteria, so every rollout runs the same
     # sampled-data controller (and actuator, delay buffer, pulses) and a level's result does not
