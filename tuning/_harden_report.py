@@ -39,11 +39,32 @@ def figure(report: dict, path: str) -> str:
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), sharey=True)
     for i, (method, r) in enumerate(report["methods"].items()):
         heldout = [100 * p["heldout"] for p in r["curve"]]
+        h = r["heldout"]
         for ax, key in zip(axes, ("rollouts", "seconds")):
-            ax.plot([p[key] for p in r["curve"]], heldout, marker="o", color=f"C{i}", label=LABELS[method])
+            x = [p[key] for p in r["curve"]]
+            ax.plot(x, heldout, marker="o", color=f"C{i}", label=LABELS[method])
+            ax.errorbar(  # the result on the larger held-out set, with its Wilson interval
+                [x[-1]],
+                [100 * h["rate"]],
+                yerr=[[100 * (h["rate"] - h["low"])], [100 * (h["high"] - h["rate"])]],
+                marker="D",
+                color=f"C{i}",
+                capsize=4,
+                label=f"on {h['n']} draws, Wilson 95 %" if key == "rollouts" and i == 0 else None,
+            )
+    start = report["start"]["heldout"]
+    for ax in axes:  # the file it started from, on the larger set
+        ax.errorbar(
+            [0],
+            [100 * start["rate"]],
+            yerr=[[100 * (start["rate"] - start["low"])], [100 * (start["high"] - start["rate"])]],
+            marker="D",
+            color="gray",
+            capsize=4,
+        )
     axes[0].set_xlabel("training rollouts")
     axes[1].set_xlabel("tuning time (s; held-out evaluations left out)")
-    axes[0].set_ylabel(f"held-out success (%, {s['curve']} draws)")
+    axes[0].set_ylabel(f"held-out success (%, {s['curve']} draws of seed {s['holdout_seed']})")
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
