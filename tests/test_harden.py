@@ -67,6 +67,7 @@ def test_the_file_is_the_tuned_law_and_the_public_command_holds_it_out(es_report
     np.testing.assert_array_equal(tuned.controller.reference, start.controller.reference)
     np.testing.assert_array_equal(tuned.controller.duration, start.controller.duration)
     assert tuned.controller.torque.shape == start.controller.torque.shape
+    assert tuned.provenance["method"] == "es" and tuned.provenance["rollouts"] == r["rollouts"]
     result = tmp_path / "mc.json"
     argv = ["--params", r["params_file"], "--random", SMALL.robust, "--n", "4", "--seed", "1000003", "--devices", "1"]
     assert cli_call("montecarlo", *argv, "--json", str(result))[0] == 0

@@ -20,7 +20,7 @@ same batch at every evaluation. Both methods get ``budget`` training rollouts:
 
 Each method's result at any moment is the best candidate by training ``J`` so far. ``points``
 times per method it is held out on ``curve`` draws of seed ``holdout_seed``, which no method
-trains on. At the end each method's result is written as a parameter file and held out through
+trains on, and written as ``OUT/METHOD.json`` (an interrupted run keeps the best law so far). At the end each method's result is written as a parameter file and held out through
 the Monte-Carlo runner on ``holdout`` draws of that seed, as is the file it started from. The
 held-out figures are never used to select anything.
 """
@@ -160,6 +160,19 @@ def harden(path: str, settings: Hardening = Hardening(), *, out: str, methods=ME
         "provenance": provenance,
     }
     say(f"harden: {path} held out {_rate(report['start']['heldout'])}")
+
+    def write(method, flat, used):
+        """The law at ``flat`` as ``OUT/METHOD.json``, after ``used`` training rollouts."""
+        file = os.path.join(out, f"{method}.json")
+        theta = jax.tree.map(np.asarray, unravel(jnp.asarray(flat)))
+        law = _tuned_law(sc.controller, theta, np)
+        summary = f"{sc.summary}, tuned over perturbed robots ({LABELS[method]})"
+        prov = dict(provenance, method=method, rollouts=used)
+        jb.save_params(
+            file, sc.replace(name=f"plan-tracking-{method}", summary=summary, controller=law, provenance=prov)
+        )
+        return file
+
     for method in methods:
         total = _rollouts(settings, method)
         marks = [round(total * (i + 1) / settings.points) for i in range(settings.points)]
@@ -167,13 +180,15 @@ def harden(path: str, settings: Hardening = Hardening(), *, out: str, methods=ME
         curve = [dict(rollouts=0, seconds=0.0, heldout=start)]
         clock = [0.0]  # tuning seconds, the held-out evaluations left out
 
-        def record(used, best, curve=curve, marks=marks, clock=clock, bar=bar):
-            """After ``used`` rollouts with ``best`` = (J, flat, success): a curve point where a mark is passed."""
+        def record(used, best, method=method, curve=curve, marks=marks, clock=clock, bar=bar):
+            """After ``used`` rollouts with ``best`` = (J, flat, success): where a mark is passed, a
+            curve point and the best law so far written (an interrupted run keeps it)."""
             if marks and used >= marks[0]:
                 while marks and marks[0] <= used:  # one point for every mark passed
                     marks.pop(0)
                 point = dict(rollouts=used, seconds=round(clock[0], 2), train_j=best[0], train_success=best[2])
                 curve.append(point | {"heldout": float(successes(jnp.asarray(best[1])))})
+                write(method, best[1], used)
             bar.update(used, f"J {best[0]:.3f}, held out {100 * curve[-1]['heldout']:.1f} %")
 
         if method == "gradient":
@@ -181,17 +196,7 @@ def harden(path: str, settings: Hardening = Hardening(), *, out: str, methods=ME
         else:
             best = _evolution(settings, flat0, population_j, record, clock, n_torque=zero["torque"].size)
         seconds = bar.close(f"J {best[0]:.3f}")
-        file = os.path.join(out, f"{method}.json")
-        theta = jax.tree.map(np.asarray, unravel(jnp.asarray(best[1])))
-        jb.save_params(
-            file,
-            sc.replace(
-                name=f"plan-tracking-{method}",
-                summary=f"{sc.summary}, tuned over perturbed robots ({LABELS[method]})",
-                controller=_tuned_law(sc.controller, theta, np),
-                provenance=dict(provenance, method=method),
-            ),
-        )
+        file = write(method, best[1], total)
         held = _held_out(file, axes, settings)
         report["methods"][method] = {
             "params_file": file,
