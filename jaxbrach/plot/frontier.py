@@ -42,17 +42,24 @@ def frontier_figure(doc: dict, path: str) -> str:
     top.set_title(f"held out: n = {s['n']}, seed {s['seed']}, {s['protocol']}", fontsize=9)
 
     rows = doc["rows"]
-    x = np.array([r["slope"] for r in rows])
-    width = 0.02
+    slopes = [r["slope"] for r in rows]
+    # climbs on the same slope side by side, each a share of the bar's width
+    same = [slopes.count(v) for v in slopes]
+    place = [slopes[:i].count(v) for i, v in enumerate(slopes)]
+    width = 0.02 / np.array(same)
+    x = np.array(slopes) + width * (np.array(place) - (np.array(same) - 1) / 2)
     base = np.zeros(len(rows))
     for limit in LIMITS:
         share = 100 * np.array([r["plus_slope"]["limits"][limit] for r in rows])
         bottom.bar(x, share, width, bottom=base, color=_COLOURS[limit], label=f"failed: {limit}")
         base += share
     torque = 100 * np.array([r["plus_slope"]["torque_limit_share"] for r in rows])
-    bottom.scatter(x, torque, marker="_", s=200, color="black", zorder=3, label="peak elbow torque at the limit")
-    for xi, row in zip(x, rows):
-        bottom.annotate(row["scenario"].replace("climb-", ""), (xi, 101), fontsize=6, ha="center", rotation=45)
+    bottom.scatter(
+        x, torque, marker="_", s=200 / np.array(same), color="black", zorder=3, label="peak elbow torque at the limit"
+    )
+    for xi, row, k in zip(x, rows, place):
+        label = row["scenario"].replace("climb-", "")
+        bottom.annotate(label, (xi, 101 + 12 * k), fontsize=6, ha="center", rotation=45)
     bottom.set_ylim(0, 135)
     bottom.set_xlabel("member slope (rad)")
     bottom.set_ylabel(f"% of rollouts (+ slope ±{s['slope_error']:g})")
