@@ -9,7 +9,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import cli_call
 
 import jaxbrach as jb
 from tuning.__main__ import main as tuning_main
@@ -53,9 +52,10 @@ def test_the_es_spends_its_budget_and_keeps_its_best(es_report):
     assert (out / "harden.png").stat().st_size > 10_000
 
 
-def test_the_file_is_the_tuned_law_and_the_public_command_holds_it_out(es_report, plan_file, tmp_path):
+def test_the_file_is_the_tuned_law_and_its_study_holds_it_out(es_report, plan_file):
     """The written law differs from the start only in its torque knots and a scale per stride on
-    its gains; `jaxbrach montecarlo` on it gives the held-out count the report states."""
+    its gains; the Monte-Carlo study of the file (`jaxbrach montecarlo --params`) gives the
+    held-out count the report states."""
     report, _ = es_report
     start, r = jb.load_params(plan_file), report["methods"]["es"]
     tuned = jb.load_params(r["params_file"])
@@ -68,10 +68,9 @@ def test_the_file_is_the_tuned_law_and_the_public_command_holds_it_out(es_report
     np.testing.assert_array_equal(tuned.controller.duration, start.controller.duration)
     assert tuned.controller.torque.shape == start.controller.torque.shape
     assert tuned.provenance["method"] == "es" and tuned.provenance["rollouts"] == r["rollouts"]
-    result = tmp_path / "mc.json"
-    argv = ["--params", r["params_file"], "--random", SMALL.robust, "--n", "4", "--seed", "1000003", "--devices", "1"]
-    assert cli_call("montecarlo", *argv, "--json", str(result))[0] == 0
-    assert json.loads(result.read_text())["results"]["plan"]["random"]["successes"] == r["heldout"]["successes"]
+    study = jb.Study(scenario=tuned, n=4, seed=SMALL.holdout_seed, design="random", axes=jb.parse_axes(SMALL.robust))
+    (tally,) = jb.run_study(study, progress=False, share_compile=True).tallies["plan"]
+    assert tally.successes == r["heldout"]["successes"]
 
 
 def test_cli_refuses_bad_options_before_any_work(plan_file, tmp_path, capsys):

@@ -104,7 +104,9 @@ def add_parser(sub, outputs, rule: str) -> None:
         "trains on, and written as a parameter file.",
         epilog=EXAMPLES + rule,
     )
-    p.add_argument("params", metavar="FILE", help="a parameter file whose law is a plan (`python -m tuning track`)")
+    p.add_argument(
+        "params", metavar="FILE", help="a parameter file whose law is a plan, from `python -m tuning track` (required)"
+    )
     p.add_argument("--method", default="gradient,es", help="gradient, es or both (default %(default)s)")
     p.add_argument("--budget", type=int, default=d.budget, help="training rollouts per method (default %(default)s)")
     p.add_argument("--samples", type=int, default=d.samples, help="training draws (default %(default)s)")
