@@ -1,6 +1,7 @@
 """``python -m tuning harden``: a plan law tuned over perturbed robots by Adam (reverse mode through
 the closed loop) and by the elitist ES, on one budget; its files hold what it reports, its
-gradient is the finite difference of its objective, bad options are refused before any work."""
+gradient is the finite difference of its objective, bad options are refused before any work.
+The tuning runs compile closed-loop rollouts (30-45 s on a fresh 2-core machine): slow tier."""
 
 import dataclasses
 import json
@@ -44,6 +45,7 @@ def es_report(plan_file, tmp_path_factory):
     return harden(plan_file, SMALL, out=str(out), methods=("es",), progress=False), out
 
 
+@pytest.mark.slow
 def test_the_es_spends_its_budget_and_keeps_its_best(es_report):
     report, out = es_report
     # 3 generations of 2 candidates x 2 draws; the points: the first generation past each half
@@ -52,6 +54,7 @@ def test_the_es_spends_its_budget_and_keeps_its_best(es_report):
     assert (out / "harden.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_the_file_is_the_tuned_law_and_its_study_holds_it_out(es_report, plan_file):
     """The written law differs from the start only in its torque knots and a scale per stride on
     its gains; the Monte-Carlo study of the file (`jaxbrach montecarlo --params`) gives the
