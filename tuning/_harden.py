@@ -45,7 +45,7 @@ from jaxbrach.core.errors import check_integer, check_positive
 
 from ._objective import climb_score, robust_value
 from ._progress import Progress
-from ._sweep import DEFAULT_ROBUST, HOLDOUT_OFFSET
+from ._sweep import DEFAULT_ROBUST, HOLDOUT_OFFSET, held_out
 
 METHODS = ("gradient", "es")
 LABELS = {"gradient": "Adam, reverse mode through the closed loop", "es": "elitist evolution strategy"}
@@ -218,21 +218,9 @@ def harden(path: str, settings: Hardening = Hardening(), *, out: str, methods=ME
 
 
 def _held_out(path: str, axes, settings: Hardening) -> dict:
-    """The parameter file at ``path`` through the Monte-Carlo runner on ``holdout`` draws of
-    ``holdout_seed`` (``jaxbrach montecarlo --params PATH --random ... --seed ...``)."""
-    sc = jb.load_params(path)
-    study = jb.Study(
-        scenario=sc, n=settings.holdout, seed=settings.holdout_seed, design="random", axes=axes, controllers=("plan",)
-    )
-    (tally,) = jb.run_study(study, progress=False, share_compile=True).tallies["plan"]
-    low, high = jb.wilson(tally.successes, tally.n)
-    return {
-        "n": tally.n,
-        "successes": int(tally.successes),
-        "rate": tally.successes / tally.n,
-        "low": low,
-        "high": high,
-    }
+    """The parameter file at ``path`` on ``holdout`` Monte-Carlo draws of ``holdout_seed``."""
+    wins, n, low, high = held_out(path, axes, settings.holdout, settings.holdout_seed)
+    return {"n": n, "successes": wins, "rate": wins / n, "low": low, "high": high}
 
 
 def _rate(held: dict) -> str:

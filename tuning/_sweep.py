@@ -342,26 +342,33 @@ def sweep(
     return report
 
 
+def held_out(path: str, protocol: tuple, n: int, seed: int, devices=None, progress=False):
+    """``(successes, n, low, high)``: the parameter file at ``path`` on ``n`` Monte-Carlo draws of
+    ``protocol`` at ``seed`` (``jaxbrach montecarlo --params PATH --random ... --seed ...``), with
+    the Wilson 95 % interval; files of one shape share one compile."""
+    sc = jb.load_params(path)
+    kind = jb.controller_kind(sc.controller)
+    result = jb.run_study(
+        jb.Study(scenario=sc, n=n, seed=seed, design="random", axes=protocol, controllers=(kind,)),
+        devices=devices,
+        progress=progress,
+        share_compile=True,
+    )
+    (tally,) = result.tallies[kind]
+    return (int(tally.successes), tally.n, *jb.wilson(tally.successes, tally.n))
+
+
 def _holdout(arm_results: dict, slopes, protocol: tuple, n: int, seed: int, devices, progress) -> dict:
     """Held-out success (Wilson 95 % interval) of every arm's file on ``n`` fresh Monte-Carlo draws."""
 
     def study_of(path):
-        sc = jb.load_params(path)
-        kind = jb.controller_kind(sc.controller)
-        result = jb.run_study(
-            jb.Study(scenario=sc, n=n, seed=seed, design="random", axes=protocol, controllers=(kind,)),
-            devices=devices,
-            progress=progress,
-            share_compile=True,
-        )  # one compile for every file of an arm
-        (tally,) = result.tallies[kind]
-        low, high = jb.wilson(tally.successes, tally.n)
+        wins, count, low, high = held_out(path, protocol, n, seed, devices, progress)  # one compile per arm
         return {
-            "success_rate": tally.successes / tally.n,
+            "success_rate": wins / count,
             "ci_low": low,
             "ci_high": high,
-            "n": tally.n,
-            "successes": int(tally.successes),
+            "n": count,
+            "successes": wins,
             "params_file": path,
             "seed": seed,
             "protocol": _spec(protocol),
