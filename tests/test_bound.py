@@ -73,6 +73,35 @@ def test_single_swing_residual():
     assert second([0.5, -0.5, 0.5, 1.0, 1.0]) == pytest.approx(0.5 - pb.SWING_RATE + pb.RATE_MARGIN)
 
 
+def test_clearance_is_what_the_strikers_keep_below_the_member():
+    """The strike residual is zero for an elbow ``clearance`` or more below the member and grows
+    metre for metre above that; the gripper's margin is not the strikers' and stays ``MARGIN``."""
+    heights = jnp.asarray([-0.05, -0.021, -0.02, -0.019, -0.001, 0.0])
+    n = heights.shape[0]
+    r = pb.StrideRules(
+        guard=jnp.full(n, -1.0).at[-1].set(0.0),
+        guard_rate=jnp.ones(n),
+        along=jnp.full(n, 0.5),
+        gripper_height=jnp.full(n, -0.005),
+        striker_heights=heights[None],
+        theta_rate=jnp.ones(n),
+    )
+
+    def residuals(clearance):
+        problem = pb.Problem(
+            robot=jb.paper_robot(), q0=jnp.zeros(2), u_max=jnp.asarray([5.0]), steps=n - 1, clearance=clearance
+        )
+        return np.asarray(pb.stride_residuals(problem, r, 2.0))
+
+    tight, roomy = residuals(pb.CLEARANCE), residuals(0.02)
+    struck = slice(4 + 2 * n, 4 + 3 * n)  # after the grasp's four, the early grasps and the gripper's
+    np.testing.assert_allclose(tight[struck], [0, 0, 0, 0, 0, 0.001], atol=1e-12)
+    np.testing.assert_allclose(roomy[struck], [0, 0.0, 0.0, 0.001, 0.019, 0.02], atol=1e-12)
+    rest = np.ones(len(tight), bool)
+    rest[struck] = False
+    np.testing.assert_array_equal(tight[rest], roomy[rest])  # the gripper's 5 mm below costs nothing in either
+
+
 @pytest.fixture(scope="module")
 def one_stride(tmp_path_factory):
     """``bound`` on the tailed climb's first stride: the file, the settings and the report."""
@@ -178,6 +207,8 @@ def test_bound_command_reports_bad_input_in_one_line(tmp_path, capsys):
     assert err.startswith("tuning: error: --step=0 must be a positive") and err.count("\n") == 1
     assert main(["bound", good, "--margin", "-0.01", "--out", str(tmp_path / "o")]) == 2
     assert capsys.readouterr().err == "tuning: error: --margin=-0.01 rad must be in [0, 0.2)\n"
+    assert main(["bound", good, "--clearance", "0", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == "tuning: error: --clearance=0.0 m must be in (0, 0.2)\n"
 
 
 @pytest.mark.slow

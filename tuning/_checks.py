@@ -16,7 +16,7 @@ from jaxbrach.core.errors import (
 from jaxbrach.io.atomic import check_output_path
 
 from ._sweep import BUDGET_PER_STRIDE, DT, FILE_DT
-from .plan.walk import MAX_MARGIN
+from .plan.walk import MAX_CLEARANCE, MAX_MARGIN
 
 
 def _float(text: str, name: str) -> float:
@@ -116,6 +116,8 @@ def _check_walk(args) -> None:
     _check_positive(args, "step", "min_step")
     if not 0.0 <= args.margin < MAX_MARGIN:  # NaN fails too
         raise InputError(f"--margin={args.margin} rad must be in [0, {MAX_MARGIN:g})")
+    if not 0.0 < args.clearance < MAX_CLEARANCE:
+        raise InputError(f"--clearance={args.clearance} m must be in (0, {MAX_CLEARANCE:g})")
 
 
 def _check_plan(args, strides: int, tail: bool) -> None:

@@ -11,6 +11,7 @@ from . import _harden_report, _ship
 from ._frontier import GYRATION
 from ._space import CONTROLLERS, TAIL_LAW_SPACES
 from ._sweep import BUDGET_PER_STRIDE, DEFAULT_ROBUST, DT, FILE_DT, HOLDOUT_OFFSET
+from .plan.problem import CLEARANCE
 from .plan.tvlqr import ANGLE, RATE, SAMPLES, TERMINAL, TORQUE
 
 
@@ -151,6 +152,13 @@ def _bound_options(p, stop: float = 1.5, descend: int = 0, refine_iters: int | N
         "of a steeper member (default %(default)s)",
     )
     p.add_argument(
+        "--clearance",
+        type=float,
+        default=CLEARANCE,
+        help="m, what the elbow (and a tail's tip) keeps below the member in every plan the walk solves: "
+        "room for a robot that is not the nominal one (default %(default)s)",
+    )
+    p.add_argument(
         "--refine-iters",
         type=int,
         default=refine_iters,
@@ -171,6 +179,7 @@ def _bound_settings(args) -> dict:
         refine=args.refine,
         descend=args.descend,
         margin=args.margin,
+        clearance=args.clearance,
         refine_iters=args.refine_iters,
     )
 

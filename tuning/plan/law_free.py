@@ -11,8 +11,9 @@ the rest state ``q0``) integrated by RK4 in ``steps`` steps of the body's own eq
   gripper ``>= min_stride + ALONG_MARGIN`` m ahead along the member, theta rising (a forward swing);
 * before ``T - GUARD_WINDOW`` no earlier grasp: the guard is ``<= -MARGIN`` wherever the gripper is
   far enough ahead to grasp;
-* no strike: the elbow and the body's other strikers (the tail tip) stay ``MARGIN`` below the
-  member, and the gripper wherever it is ahead of the handhold;
+* no strike: the elbow and the body's other strikers (the tail tip) stay the problem's
+  ``clearance`` (by default ``CLEARANCE``) below the member, and the gripper ``MARGIN`` below it
+  wherever it is ahead of the handhold;
 * single swing: once theta's rate has passed ``SWING_RATE``, it stays above ``-SWING_RATE +
   RATE_MARGIN`` (no second forward swing can begin);
 * ``|tau| <= u_max`` per motor (at the knots, which bound a piecewise linear history), the
@@ -51,6 +52,7 @@ import jaxbrach as jb
 from .. import _checkpoint
 from .._frontier import tail_of
 from .problem import (
+    CLEARANCE,
     FEASIBLE,
     HANG_SHARE,
     Problem,
@@ -59,7 +61,7 @@ from .problem import (
 )
 from .solve import levenberg_marquardt
 from .tails import Grown, grow_tail, hang_tail, tail_scaled, with_tail
-from .walk import MAX_MARGIN, Frontier, describe, from_trace, problem_of, source_of, steepest, verify
+from .walk import MAX_CLEARANCE, MAX_MARGIN, Frontier, describe, from_trace, problem_of, source_of, steepest, verify
 
 
 def bound(
@@ -75,6 +77,7 @@ def bound(
     refine=4,
     descend=0,
     margin=0.0,
+    clearance=CLEARANCE,
     refine_iters=None,
     tails=(),
     tail_u_max=None,
@@ -103,7 +106,9 @@ def bound(
     ``min_step`` up to ``descend`` times and solve there (:func:`verify`), so ``refined.npz`` holds
     the steepest slope the finer step confirms; each re-solve runs ``refine_iters`` iterations
     (default ``iters``). ``margin`` (rad, in [0, ``MAX_MARGIN``)): confirm each steepest plan turned down by this much
-    first (:func:`verify`), a plan with the clearance of a steeper member."""
+    first (:func:`verify`), a plan with the clearance of a steeper member. ``clearance`` (m, in
+    (0, ``MAX_CLEARANCE``)): what the elbow and the other strikers keep below the member in every
+    plan the walk solves, room for a robot that is not the nominal one."""
     if not jax.config.jax_enable_x64:
         raise jb.InputError("the bound needs float64: jax.config.update('jax_enable_x64', True) first")
     for name, value, low in (
@@ -118,8 +123,10 @@ def bound(
             raise jb.InputError(f"{name}={value} must be > {low}")
     if not 0.0 <= margin < MAX_MARGIN:  # NaN fails too
         raise jb.InputError(f"margin={margin} rad must be in [0, {MAX_MARGIN:g})")
+    if not 0.0 < clearance < MAX_CLEARANCE:
+        raise jb.InputError(f"clearance={clearance} m must be in (0, {MAX_CLEARANCE:g})")
     sc = jb.load_params(path)
-    problem = problem_of(sc, knots=knots, segments=segments, steps=steps)
+    problem = problem_of(sc, knots=knots, segments=segments, steps=steps, clearance=clearance)
     tail_u_max = float(sc.u_max if tail_u_max is None else tail_u_max)
     if tails and sc.robot.tail is not None:
         raise jb.InputError(f"--tails are hung from a two-link plan; {path} has a tail already")
@@ -127,7 +134,15 @@ def bound(
         raise jb.InputError(f"tail_u_max={tail_u_max} N m must be finite and > 0")
     slope = float(sc.world.slope)
     settings = dict(
-        step=step, min_step=min_step, stop=stop, iters=iters, knots=knots, segments=segments, steps=steps, refine=refine
+        step=step,
+        min_step=min_step,
+        stop=stop,
+        iters=iters,
+        knots=knots,
+        segments=segments,
+        steps=steps,
+        refine=refine,
+        clearance=clearance,
     )
     source = source_of(sc)
     fingerprint = json.dumps({"file": source, **settings}, sort_keys=True)  # what the walks' checkpoints depend on

@@ -14,7 +14,8 @@ import numpy as np
 
 import jaxbrach as jb
 
-MARGIN = 1e-3  # m, clearance from the member and from an early grasp
+MARGIN = 1e-3  # m, the gripper's clearance from the member and from an early grasp
+CLEARANCE = MARGIN  # m, the strikers' (elbow, tail tip) least clearance below the member, by default
 ALONG_MARGIN = 0.02  # m, beyond min_stride at the grasp
 RISE = 0.05  # m/s, the guard's least rate at the grasp
 GUARD_WINDOW = 0.03  # s before the grasp without the early-grasp margin
@@ -39,6 +40,7 @@ class Problem:
     capture_tol: float = 0.01
     min_stride: float = 0.1
     duration: float = 10.0
+    clearance: float = CLEARANCE
     strides: int = dataclasses.field(default=5, metadata=dict(static=True))
     knots: int = dataclasses.field(default=40, metadata=dict(static=True))
     segments: int = dataclasses.field(default=4, metadata=dict(static=True))
@@ -162,7 +164,7 @@ def stride_residuals(problem: Problem, r: StrideRules, duration):
     grasp_zone = r.along >= problem.min_stride - ALONG_MARGIN
     early = relu(r.guard + MARGIN) * (grasp_zone & (t < duration - GUARD_WINDOW))
     ahead = relu(r.gripper_height + MARGIN) * ((r.along > 0.0) & inner)
-    struck = relu(r.striker_heights + MARGIN).ravel()
+    struck = relu(r.striker_heights + problem.clearance).ravel()
     swung = jax.lax.cummax(r.theta_rate) > SWING_RATE
     second = relu(-SWING_RATE + RATE_MARGIN - r.theta_rate) * swung
     end = jnp.stack(
