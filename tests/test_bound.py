@@ -73,33 +73,37 @@ def test_single_swing_residual():
     assert second([0.5, -0.5, 0.5, 1.0, 1.0]) == pytest.approx(0.5 - pb.SWING_RATE + pb.RATE_MARGIN)
 
 
-def test_clearance_is_what_the_strikers_keep_below_the_member():
-    """The strike residual is zero for an elbow ``clearance`` or more below the member and grows
-    metre for metre above that; the gripper's margin is not the strikers' and stays ``MARGIN``."""
-    heights = jnp.asarray([-0.05, -0.021, -0.02, -0.019, -0.001, 0.0])
-    n = heights.shape[0]
+def test_margins_are_what_a_plan_keeps_inside_the_rules():
+    """Each margin moves its own rule by its own amount, metre for metre: the elbow's clearance,
+    the grasp's reach beyond the least stride and its rate up through the member, and theta's rate
+    inside the single-swing rule; the defaults cost nothing on a path that meets the rules."""
+    n = 6
     r = pb.StrideRules(
         guard=jnp.full(n, -1.0).at[-1].set(0.0),
-        guard_rate=jnp.ones(n),
-        along=jnp.full(n, 0.5),
+        guard_rate=jnp.full(n, 0.1),
+        along=jnp.full(n, 0.13),
         gripper_height=jnp.full(n, -0.005),
-        striker_heights=heights[None],
-        theta_rate=jnp.ones(n),
+        striker_heights=jnp.asarray([[-0.05, -0.021, -0.02, -0.019, -0.001, -0.001]]),
+        theta_rate=jnp.asarray([1.0, 1.0, 0.1, 0.5, 0.3, 0.3]),
     )
 
-    def residuals(clearance):
+    def residuals(margins):
         problem = pb.Problem(
-            robot=jb.paper_robot(), q0=jnp.zeros(2), u_max=jnp.asarray([5.0]), steps=n - 1, clearance=clearance
+            robot=jb.paper_robot(), q0=jnp.zeros(2), u_max=jnp.asarray([5.0]), steps=n - 1, margins=margins
         )
         return np.asarray(pb.stride_residuals(problem, r, 2.0))
 
-    tight, roomy = residuals(pb.CLEARANCE), residuals(0.02)
-    struck = slice(4 + 2 * n, 4 + 3 * n)  # after the grasp's four, the early grasps and the gripper's
-    np.testing.assert_allclose(tight[struck], [0, 0, 0, 0, 0, 0.001], atol=1e-12)
-    np.testing.assert_allclose(roomy[struck], [0, 0.0, 0.0, 0.001, 0.019, 0.02], atol=1e-12)
-    rest = np.ones(len(tight), bool)
-    rest[struck] = False
-    np.testing.assert_array_equal(tight[rest], roomy[rest])  # the gripper's 5 mm below costs nothing in either
+    tight = residuals(pb.Margins())
+    roomy = residuals(pb.Margins(clearance=0.02, along=0.05, rise=0.3, rate=0.2))
+    assert pb.Margins().clearance == pb.MARGIN and np.all(tight == 0.0)
+    # the grasp's four (guard, rise, reach, theta's rate), then per sample: early grasps, the gripper, strikers, swings
+    grasp, early, ahead, struck, second = np.split(roomy, [4, 4 + n, 4 + 2 * n, 4 + 3 * n])
+    np.testing.assert_allclose(grasp, [0.0, 0.3 - 0.1, 0.1 + 0.05 - 0.13, 0.0], atol=1e-12)
+    np.testing.assert_allclose(struck, [0, 0.0, 0.0, 0.001, 0.019, 0.019], atol=1e-12)
+    np.testing.assert_allclose(second, [0, 0, -pb.SWING_RATE + 0.2 - 0.1, 0, 0, 0], atol=1e-12)
+    assert np.all(early == 0.0) and np.all(ahead == 0.0)  # the gripper's margin is not the strikers'
+    with pytest.raises(jb.InputError, match=r"margins.rise=-0.1 m/s must be in \[0, 2\)"):
+        pb.Margins(rise=-0.1).validate()
 
 
 @pytest.fixture(scope="module")
@@ -207,8 +211,8 @@ def test_bound_command_reports_bad_input_in_one_line(tmp_path, capsys):
     assert err.startswith("tuning: error: --step=0 must be a positive") and err.count("\n") == 1
     assert main(["bound", good, "--margin", "-0.01", "--out", str(tmp_path / "o")]) == 2
     assert capsys.readouterr().err == "tuning: error: --margin=-0.01 rad must be in [0, 0.2)\n"
-    assert main(["bound", good, "--clearance", "0", "--out", str(tmp_path / "o")]) == 2
-    assert capsys.readouterr().err == "tuning: error: --clearance=0.0 m must be in (0, 0.2)\n"
+    assert main(["bound", good, "--rate-margin", "2", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == "tuning: error: --rate-margin=2.0 rad/s must be in [0, 2)\n"
 
 
 @pytest.mark.slow

@@ -31,6 +31,7 @@ from ._checks import (
 from ._frontier import frontier, parse_tails, tail_of
 from ._parser import RESUMABLE, RESUME, _bound_settings
 from ._space import tail_robot
+from ._steep import U_MAX as STEEP_U_MAX
 from ._steep import steep
 from ._stride import BUDGET_PER_STRIDE as STRIDE_BUDGET
 from ._stride import check_tuned, stride_control, stride_table
@@ -168,7 +169,8 @@ def _frontier_command(args) -> int:
 def _bound_command(args) -> int:
     tails = [] if args.tails == "none" else parse_tails(args.tails)
     sc = jb.load_params(args.params)  # a missing, junk or NaN-holding file: refused naming the field
-    _check_walk(args)
+    tail_limits = [sc.tail_u_max] if sc.robot.tail is not None else [args.tail_umax or sc.u_max] if tails else []
+    _check_walk(args, min([sc.u_max] + tail_limits))
     _check_plan(args, sc.config.target_strides, sc.robot.tail is not None or bool(tails))
     _check_positive(args, "tail_umax")
     _check_out(args)
@@ -245,7 +247,7 @@ def _steep_command(args) -> int:
     slope = parse_slopes(repr(args.slope), "--slope")[0]
     tails = [] if args.tails == "none" else parse_tails(args.tails)
     _check_climb_search(args, 1)
-    _check_walk(args)  # the bound and the tracking run after hours of climb search: checked now
+    _check_walk(args, STEEP_U_MAX)  # the bound and the tracking run after hours of climb search: checked now
     _check_plan(args, args.strides, bool(tails))
     _check_tracking("--samples", args.samples, args.steps * args.refine)
     _check_out(args)

@@ -16,7 +16,24 @@ from jaxbrach.core.errors import (
 from jaxbrach.io.atomic import check_output_path
 
 from ._sweep import BUDGET_PER_STRIDE, DT, FILE_DT
-from .plan.walk import MAX_CLEARANCE, MAX_MARGIN
+from .plan.problem import Margins
+from .plan.walk import MAX_MARGIN
+
+# the plan's margins (tuning.plan.Margins) by field: option, what it keeps
+MARGIN_OPTIONS = {
+    "clearance": ("--clearance", "what the elbow (and a tail's tip) keeps below the member"),
+    "along": ("--along-margin", "how far the grasp lies beyond the member's least stride"),
+    "rise": ("--rise", "the gripper's least rate up through the member at the grasp"),
+    "rate": ("--rate-margin", "how far theta's rate keeps inside the single-swing rule"),
+    "headroom": ("--headroom", "what the planned torques leave of each motor's limit to the feedback"),
+}
+
+
+def margins_of(args) -> Margins:
+    """The plan's margins the command line asks for."""
+    return Margins(
+        **{field: getattr(args, option[2:].replace("-", "_")) for field, (option, _) in MARGIN_OPTIONS.items()}
+    )
 
 
 def _float(text: str, name: str) -> float:
@@ -109,15 +126,14 @@ def _check_out(args) -> None:
     check_output_path("--out", args.out, folder=True)
 
 
-def _check_walk(args) -> None:
+def _check_walk(args, u_max: float) -> None:
     """The law-free walk's settings, named by their options (:func:`tuning.bound` checks them too,
-    by its parameters' names)."""
+    by its parameters' names); ``u_max`` (N m): the smallest motor limit of the walk's robots."""
     _check_counts(args, iters=1, refine=1, descend=0, refine_iters=1)
     _check_positive(args, "step", "min_step")
     if not 0.0 <= args.margin < MAX_MARGIN:  # NaN fails too
         raise InputError(f"--margin={args.margin} rad must be in [0, {MAX_MARGIN:g})")
-    if not 0.0 < args.clearance < MAX_CLEARANCE:
-        raise InputError(f"--clearance={args.clearance} m must be in (0, {MAX_CLEARANCE:g})")
+    margins_of(args).validate(u_max, lambda field: MARGIN_OPTIONS[field][0])
 
 
 def _check_plan(args, strides: int, tail: bool) -> None:

@@ -8,10 +8,11 @@ import os
 from jaxbrach.cli.main import HelpFormatter, Parser
 
 from . import _harden_report, _ship
+from ._checks import MARGIN_OPTIONS, margins_of
 from ._frontier import GYRATION
 from ._space import CONTROLLERS, TAIL_LAW_SPACES
 from ._sweep import BUDGET_PER_STRIDE, DEFAULT_ROBUST, DT, FILE_DT, HOLDOUT_OFFSET
-from .plan.problem import CLEARANCE
+from .plan.problem import Margins
 from .plan.tvlqr import ANGLE, RATE, SAMPLES, TERMINAL, TORQUE
 
 
@@ -151,13 +152,16 @@ def _bound_options(p, stop: float = 1.5, descend: int = 0, refine_iters: int | N
         help="rad: confirm each steepest plan turned down by this much first, so it keeps the clearance "
         "of a steeper member (default %(default)s)",
     )
-    p.add_argument(
-        "--clearance",
-        type=float,
-        default=CLEARANCE,
-        help="m, what the elbow (and a tail's tip) keeps below the member in every plan the walk solves: "
-        "room for a robot that is not the nominal one (default %(default)s)",
-    )
+    for option, text in MARGIN_OPTIONS.values():
+        field = option[2:].removesuffix("-margin")
+        unit, end = Margins.RANGES[field]
+        within = "below the smallest motor limit" if end is None else f"in [0, {end:g})"
+        p.add_argument(
+            option,
+            type=float,
+            default=getattr(Margins(), field),
+            help=f"{unit} {within}: {text}, in every plan the walk solves (default %(default)s)",
+        )
     p.add_argument(
         "--refine-iters",
         type=int,
@@ -179,7 +183,7 @@ def _bound_settings(args) -> dict:
         refine=args.refine,
         descend=args.descend,
         margin=args.margin,
-        clearance=args.clearance,
+        margins=margins_of(args),
         refine_iters=args.refine_iters,
     )
 

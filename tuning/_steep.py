@@ -24,6 +24,8 @@ from .plan import bound, track
 from .plan.problem import FEASIBLE
 from .plan.tvlqr import SAMPLES
 
+U_MAX = 5.0  # N m, both motors' limit in the chain's climb, walks and tracking
+
 
 def steep(
     slope: float = 0.75,
@@ -46,7 +48,15 @@ def steep(
     (``jax_enable_x64``) for the bound and the tracking.
     """
     climb = frontier(
-        [slope], [], strides=strides, beam=beam, fan=fan, seed=seed, out=os.path.join(out, "climb"), progress=progress
+        [slope],
+        [],
+        u_max=U_MAX,
+        strides=strides,
+        beam=beam,
+        fan=fan,
+        seed=seed,
+        out=os.path.join(out, "climb"),
+        progress=progress,
     )
     (row,) = climb["robots"][0]["results"]
     if not row["success"]:

@@ -10,9 +10,9 @@
 
 from .law_free import bound
 from .law_free import table as bound_table
-from .problem import Plan, Problem
+from .problem import Margins, Plan, Problem
 from .tvlqr import table as track_table
 from .tvlqr import track
 from .walk import problem_of, save_plan
 
-__all__ = ["Plan", "Problem", "bound", "bound_table", "problem_of", "save_plan", "track", "track_table"]
+__all__ = ["Margins", "Plan", "Problem", "bound", "bound_table", "problem_of", "save_plan", "track", "track_table"]

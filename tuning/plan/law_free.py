@@ -7,17 +7,20 @@ the rest state ``q0``) integrated by RK4 in ``steps`` steps of the body's own eq
 (``body.terms``/``body.acceleration``), and ``X_{k+1}`` must equal the plastic impact
 (``body.impact``) of stride ``k``'s end. The rollout's rules become residuals (zero when met):
 
-* the stride ends on the grasp: the guard is zero at ``T``, rising at ``>= RISE`` m/s, the
-  gripper ``>= min_stride + ALONG_MARGIN`` m ahead along the member, theta rising (a forward swing);
+* the stride ends on the grasp: the guard is zero at ``T``, rising at ``>= rise`` m/s, the
+  gripper ``>= min_stride + along`` m ahead along the member, theta rising (a forward swing);
 * before ``T - GUARD_WINDOW`` no earlier grasp: the guard is ``<= -MARGIN`` wherever the gripper is
   far enough ahead to grasp;
-* no strike: the elbow and the body's other strikers (the tail tip) stay the problem's
-  ``clearance`` (by default ``CLEARANCE``) below the member, and the gripper ``MARGIN`` below it
-  wherever it is ahead of the handhold;
+* no strike: the elbow and the body's other strikers (the tail tip) stay ``clearance`` below the
+  member, and the gripper ``MARGIN`` below it wherever it is ahead of the handhold;
 * single swing: once theta's rate has passed ``SWING_RATE``, it stays above ``-SWING_RATE +
-  RATE_MARGIN`` (no second forward swing can begin);
-* ``|tau| <= u_max`` per motor (at the knots, which bound a piecewise linear history), the
+  rate`` (no second forward swing can begin);
+* ``|tau| <= u_max - headroom`` per motor (at the knots, which bound a piecewise linear history), the
   strides' total time within ``duration``.
+
+``clearance``, ``along``, ``rise``, ``rate`` and ``headroom`` are the problem's :class:`Margins` (by
+default 1 mm, 2 cm, 0.05 m/s, 0.01 rad/s and 0 N m): the room a plan leaves for a robot that is
+not the nominal one.
 
 Each stride is split into ``segments`` shooting segments (their starts are variables too), so
 no integration runs long enough for the swing's instability to blow up. Levenberg-Marquardt
@@ -52,7 +55,7 @@ import jaxbrach as jb
 from .. import _checkpoint
 from .._frontier import tail_of
 from .problem import (
-    CLEARANCE,
+    DEFAULT_MARGINS,
     FEASIBLE,
     HANG_SHARE,
     Problem,
@@ -61,7 +64,7 @@ from .problem import (
 )
 from .solve import levenberg_marquardt
 from .tails import Grown, grow_tail, hang_tail, tail_scaled, with_tail
-from .walk import MAX_CLEARANCE, MAX_MARGIN, Frontier, describe, from_trace, problem_of, source_of, steepest, verify
+from .walk import MAX_MARGIN, Frontier, describe, from_trace, problem_of, source_of, steepest, verify
 
 
 def bound(
@@ -77,7 +80,7 @@ def bound(
     refine=4,
     descend=0,
     margin=0.0,
-    clearance=CLEARANCE,
+    margins=DEFAULT_MARGINS,
     refine_iters=None,
     tails=(),
     tail_u_max=None,
@@ -106,9 +109,8 @@ def bound(
     ``min_step`` up to ``descend`` times and solve there (:func:`verify`), so ``refined.npz`` holds
     the steepest slope the finer step confirms; each re-solve runs ``refine_iters`` iterations
     (default ``iters``). ``margin`` (rad, in [0, ``MAX_MARGIN``)): confirm each steepest plan turned down by this much
-    first (:func:`verify`), a plan with the clearance of a steeper member. ``clearance`` (m, in
-    (0, ``MAX_CLEARANCE``)): what the elbow and the other strikers keep below the member in every
-    plan the walk solves, room for a robot that is not the nominal one."""
+    first (:func:`verify`), a plan with the clearance of a steeper member. ``margins``
+    (:class:`Margins`): what every plan the walk solves keeps inside the rules."""
     if not jax.config.jax_enable_x64:
         raise jb.InputError("the bound needs float64: jax.config.update('jax_enable_x64', True) first")
     for name, value, low in (
@@ -123,10 +125,9 @@ def bound(
             raise jb.InputError(f"{name}={value} must be > {low}")
     if not 0.0 <= margin < MAX_MARGIN:  # NaN fails too
         raise jb.InputError(f"margin={margin} rad must be in [0, {MAX_MARGIN:g})")
-    if not 0.0 < clearance < MAX_CLEARANCE:
-        raise jb.InputError(f"clearance={clearance} m must be in (0, {MAX_CLEARANCE:g})")
     sc = jb.load_params(path)
-    problem = problem_of(sc, knots=knots, segments=segments, steps=steps, clearance=clearance)
+    problem = problem_of(sc, knots=knots, segments=segments, steps=steps, margins=margins)
+    margins.validate(problem.u_max)
     tail_u_max = float(sc.u_max if tail_u_max is None else tail_u_max)
     if tails and sc.robot.tail is not None:
         raise jb.InputError(f"--tails are hung from a two-link plan; {path} has a tail already")
@@ -142,7 +143,7 @@ def bound(
         segments=segments,
         steps=steps,
         refine=refine,
-        clearance=clearance,
+        margins=dataclasses.asdict(margins),
     )
     source = source_of(sc)
     fingerprint = json.dumps({"file": source, **settings}, sort_keys=True)  # what the walks' checkpoints depend on

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -15,15 +15,56 @@ import numpy as np
 import jaxbrach as jb
 
 MARGIN = 1e-3  # m, the gripper's clearance from the member and from an early grasp
-CLEARANCE = MARGIN  # m, the strikers' (elbow, tail tip) least clearance below the member, by default
+# the plan's margins by default (Margins)
+CLEARANCE = MARGIN  # m, the strikers' (elbow, tail tip) least clearance below the member
 ALONG_MARGIN = 0.02  # m, beyond min_stride at the grasp
 RISE = 0.05  # m/s, the guard's least rate at the grasp
+RATE_MARGIN = 0.01  # rad/s, theta's rate beyond the swing hysteresis
+HEADROOM = 0.0  # N m, below each motor's limit
 GUARD_WINDOW = 0.03  # s before the grasp without the early-grasp margin
 SWING_RATE = 0.05  # rad/s, the rollout's swing hysteresis (the rollout's SWING_RATE)
-RATE_MARGIN = 0.01  # rad/s
 FEASIBLE = 1e-7  # the largest residual of a solution
 MIN_DURATION = 0.3  # s, a stride's shortest duration (T = MIN_DURATION + softplus(raw))
 HANG_SHARE = 1 / 32  # of a tail's mass (and inertia and friction) when it is first hung from a two-link plan
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Margins:
+    """How far inside the rollout's rules a plan stays, room for a robot that is not the
+    nominal one: the elbow and the other strikers ``clearance`` (m) below the member; at the
+    grasp the gripper ``along`` (m) beyond ``min_stride`` and rising at ``rise`` (m/s) or more;
+    theta's rate ``rate`` (rad/s) inside the swing hysteresis (no second forward swing, and a
+    forward swing at the grasp); the planned torques ``headroom`` (N m) inside each motor's limit,
+    left to the feedback that flies the plan."""
+
+    clearance: float = CLEARANCE
+    along: float = ALONG_MARGIN
+    rise: float = RISE
+    rate: float = RATE_MARGIN
+    headroom: float = HEADROOM
+
+    # each margin's unit and the end of its range [0, end): more cannot be kept on a link's scale
+    RANGES: ClassVar[dict] = {
+        "clearance": ("m", 0.2),
+        "along": ("m", 0.2),
+        "rise": ("m/s", 2.0),
+        "rate": ("rad/s", 2.0),
+        "headroom": ("N m", None),  # the smallest motor limit
+    }
+
+    def validate(self, u_max=np.inf, spelled=lambda field: f"margins.{field}") -> Margins:
+        """``self``, or an :class:`~jaxbrach.InputError` naming the first margin out of its range
+        as ``spelled(field)`` spells it; ``u_max`` (N m): the motors' limits."""
+        for field, (unit, end) in self.RANGES.items():
+            value = getattr(self, field)
+            end = float(np.min(u_max)) if end is None else end
+            if not 0.0 <= value < end:  # NaN fails too
+                raise jb.InputError(f"{spelled(field)}={value} {unit} must be in [0, {end:g})")
+        return self
+
+
+DEFAULT_MARGINS = Margins()
 
 
 @jax.tree_util.register_dataclass
@@ -40,7 +81,7 @@ class Problem:
     capture_tol: float = 0.01
     min_stride: float = 0.1
     duration: float = 10.0
-    clearance: float = CLEARANCE
+    margins: Margins = DEFAULT_MARGINS
     strides: int = dataclasses.field(default=5, metadata=dict(static=True))
     knots: int = dataclasses.field(default=40, metadata=dict(static=True))
     segments: int = dataclasses.field(default=4, metadata=dict(static=True))
@@ -161,18 +202,19 @@ def stride_residuals(problem: Problem, r: StrideRules, duration):
     steps = problem.steps
     t = duration * jnp.arange(steps + 1) / steps
     inner = jnp.arange(steps + 1) < steps  # all but the grasp sample
-    grasp_zone = r.along >= problem.min_stride - ALONG_MARGIN
+    margins = problem.margins
+    grasp_zone = r.along >= problem.min_stride - margins.along
     early = relu(r.guard + MARGIN) * (grasp_zone & (t < duration - GUARD_WINDOW))
     ahead = relu(r.gripper_height + MARGIN) * ((r.along > 0.0) & inner)
-    struck = relu(r.striker_heights + problem.clearance).ravel()
+    struck = relu(r.striker_heights + margins.clearance).ravel()
     swung = jax.lax.cummax(r.theta_rate) > SWING_RATE
-    second = relu(-SWING_RATE + RATE_MARGIN - r.theta_rate) * swung
+    second = relu(-SWING_RATE + margins.rate - r.theta_rate) * swung
     end = jnp.stack(
         [
             r.guard[-1] / MARGIN,  # in mm: the grasp
-            relu(RISE - r.guard_rate[-1]),
-            relu(problem.min_stride + ALONG_MARGIN - r.along[-1]),
-            relu(SWING_RATE + RATE_MARGIN - r.theta_rate[-1]),
+            relu(margins.rise - r.guard_rate[-1]),
+            relu(problem.min_stride + margins.along - r.along[-1]),
+            relu(SWING_RATE + margins.rate - r.theta_rate[-1]),
         ]
     )
     return jnp.concatenate([end, early, ahead, struck, second])
@@ -224,10 +266,11 @@ def stride_block(v, slope, problem: Problem, k: int):
 
 
 def limits(z, problem: Problem):
-    """The motor limits at the knots and the total time budget, as residuals."""
+    """The motor limits, less the headroom, at the knots and the total time budget, as residuals."""
     _, _, m = body_and_size(problem)
     plan = unpack(problem, z)
-    excess = 10.0 * jax.nn.relu(jnp.abs(plan.u) - jnp.broadcast_to(problem.u_max, (m,))).ravel()
+    bound = jnp.broadcast_to(problem.u_max, (m,)) - problem.margins.headroom
+    excess = 10.0 * jax.nn.relu(jnp.abs(plan.u) - bound).ravel()
     return jnp.concatenate([excess, jax.nn.relu(jnp.sum(durations(plan)) - problem.duration)[None]])
 
 

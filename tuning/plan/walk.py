@@ -16,7 +16,7 @@ import jaxbrach as jb
 
 from .. import _checkpoint
 from .problem import (
-    CLEARANCE,
+    DEFAULT_MARGINS,
     FEASIBLE,
     MIN_DURATION,
     Plan,
@@ -31,7 +31,6 @@ from .problem import (
 from .solve import compiled_residual, levenberg_marquardt
 
 MAX_MARGIN = 0.2  # rad: a plan turned down further is a start, not a confirmation
-MAX_CLEARANCE = 0.2  # m: about the length of a link; more cannot be kept below the member
 
 
 def _fit_knots(knots, frac, values):
@@ -209,9 +208,9 @@ def save_plan(path: str, problem: Problem, z, slope, worst, source: str) -> None
     )
 
 
-def problem_of(sc: jb.Scenario, *, knots=40, segments=4, steps=300, clearance=CLEARANCE) -> Problem:
-    """The bound's problem for a scenario's robot, start, motors, member and time budget, its
-    strikers kept ``clearance`` (m) below the member."""
+def problem_of(sc: jb.Scenario, *, knots=40, segments=4, steps=300, margins=DEFAULT_MARGINS) -> Problem:
+    """The bound's problem for a scenario's robot, start, motors, member and time budget, kept
+    ``margins`` inside the rollout's rules."""
     if getattr(sc.world, "kind", None) != "member":
         raise jb.InputError(f"the bound reads a sloped member's frame; this file's world is a {sc.world.kind}")
     if steps % segments or knots < 2 or segments < 1:
@@ -227,7 +226,7 @@ def problem_of(sc: jb.Scenario, *, knots=40, segments=4, steps=300, clearance=CL
         capture_tol=float(sc.world.capture_tol),
         min_stride=float(sc.world.min_stride),
         duration=float(sc.config.duration),
-        clearance=float(clearance),
+        margins=margins,
         strides=int(sc.config.target_strides),
         knots=knots,
         segments=segments,
