@@ -147,6 +147,7 @@ REFUSALS = [
     ("tuning", "track {params} {tmp}/pickled.npz", ["pickled.npz", "fingerprint", "pickled"]),
     ("tuning", "track {params} {tmp}/raw.npz", ["raw.npz", "a pickle, which is never loaded"]),
     ("tuning", "track {tmp}/missing.json {tmp}/plan.npz", ["missing.json", "No such file"]),
+    ("tuning", "track {params} {tmp}/plan.npz --retime 1.5", ["--retime=1.5", "a finite number in [0, 1]"]),
     # values argparse refuses: one line too
     ("jaxbrach", "montecarlo --n 1e9", ["argument --n: invalid int value: '1e9'"]),
     ("tuning", "sweep --controller pid", ["argument --controller: invalid choice: 'pid'"]),

@@ -40,9 +40,18 @@ def _spends_its_budget_and_keeps_its_best(report, method, points):
 
 
 @pytest.fixture(scope="module")
-def es_report(plan_file, tmp_path_factory):
+def retimed_file(plan_file, tmp_path_factory):
+    """``plan_file``'s law re-timed by the state (``retime=0.5``)."""
+    sc = jb.load_params(plan_file)
+    path = str(tmp_path_factory.mktemp("retimed") / "plan.json")
+    jb.save_params(path, sc.replace(controller=dataclasses.replace(sc.controller, retime=0.5)))
+    return path
+
+
+@pytest.fixture(scope="module")
+def es_report(retimed_file, tmp_path_factory):
     out = tmp_path_factory.mktemp("harden")
-    return harden(plan_file, SMALL, out=str(out), methods=("es",), progress=False), out
+    return harden(retimed_file, SMALL, out=str(out), methods=("es",), progress=False), out
 
 
 @pytest.mark.slow
@@ -55,12 +64,12 @@ def test_the_es_spends_its_budget_and_keeps_its_best(es_report):
 
 
 @pytest.mark.slow
-def test_the_file_is_the_tuned_law_and_its_study_holds_it_out(es_report, plan_file):
+def test_the_file_is_the_tuned_law_and_its_study_holds_it_out(es_report, retimed_file):
     """The written law differs from the start only in its torque knots and a scale per stride on
-    its gains; the Monte-Carlo study of the file (`jaxbrach montecarlo --params`) gives the
-    held-out count the report states."""
+    its gains (its re-timing kept); the Monte-Carlo study of the file (`jaxbrach montecarlo
+    --params`) gives the held-out count the report states."""
     report, _ = es_report
-    start, r = jb.load_params(plan_file), report["methods"]["es"]
+    start, r = jb.load_params(retimed_file), report["methods"]["es"]
     tuned = jb.load_params(r["params_file"])
     gain, before = np.asarray(tuned.controller.gain), np.asarray(start.controller.gain)
     rows = np.arange(len(before))
@@ -69,6 +78,7 @@ def test_the_file_is_the_tuned_law_and_its_study_holds_it_out(es_report, plan_fi
     np.testing.assert_allclose(gain, before * scale[:, None, None, None], rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(tuned.controller.reference, start.controller.reference)
     np.testing.assert_array_equal(tuned.controller.duration, start.controller.duration)
+    assert tuned.controller.retime == start.controller.retime == 0.5
     assert tuned.controller.torque.shape == start.controller.torque.shape
     assert tuned.provenance["method"] == "es" and tuned.provenance["rollouts"] == r["rollouts"]
     study = jb.Study(scenario=tuned, n=4, seed=SMALL.holdout_seed, design="random", axes=jb.parse_axes(SMALL.robust))
@@ -98,10 +108,13 @@ def test_cli_refuses_bad_options_before_any_work(plan_file, tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_the_gradient_is_the_finite_difference_of_the_objective(plan_file):
+@pytest.mark.parametrize("retime", [0.0, 1.0])
+def test_the_gradient_is_the_finite_difference_of_the_objective(plan_file, retime):
     """Reverse mode through the closed loop (checkpointed, grasps included) against a central
-    difference of the same objective along a random direction, in float64."""
+    difference of the same objective along a random direction, in float64; the clock law and
+    the law re-timed by the state."""
     sc = jb.load_params(plan_file)
+    sc = sc.replace(controller=dataclasses.replace(sc.controller, retime=retime))
     train = jb.draw_batch(sc, jb.parse_axes(SMALL.robust), 2, 0)
     _, objective, zero = closed_loop(sc, train, jnp.float64)
     reverse = dataclasses.replace(sc.config, checkpoint=True)

@@ -228,7 +228,7 @@ REFUSED = [
         'controller.kind: expected one of "fl", "smc", "td", "plan", "replay", "switched-tracking"; got "pid"',
     ),
     ("sim", DELETE, "sim: missing (required)"),
-    ("version", 5, "version: 5 is newer than this jaxbrach reads (4)"),
+    ("version", 6, "version: 6 is newer than this jaxbrach reads (5)"),
     ("schema", "other", 'schema: expected "jaxbrach.params"'),
     ("world.slope", 1.6, "world.slope=1.6 must be inside (-pi/2, pi/2)"),
     ("controller.eps", -0.1, "controller.eps=-0.1"),

@@ -1,15 +1,21 @@
 """The plan-tracking law (jaxbrach.PlanTracking) and its gains (tuning.plan.track): the law against a
-NumPy evaluation of its formula, its checks, its parameter file, and the Riccati gains against
-the batch least-squares solution of the same LQR problem."""
+NumPy evaluation of its formula, its re-timing by the state against a plan that is a straight line
+in state space, its checks, its parameter file, and the Riccati gains against the batch
+least-squares solution of the same LQR problem."""
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import jaxbrach as jb
+from jaxbrach.control.plan import MAX_SHIFT, _row_at
+from jaxbrach.core.numerics import wrap_angle
 from tuning.plan import problem as pb  # the plan's problem and its steps, to linearise by hand
 from tuning.plan import tvlqr as _track  # the Riccati recursion and saltation matrix, tested alone
 
@@ -57,6 +63,77 @@ def test_plan_law_is_its_formula(law, stride, clock):
     )
 
 
+def _clock_only(law, q, dq, stride, clock):
+    """The law read at its clock alone, as it was before re-timing (the same interpolations)."""
+    k = jnp.minimum(stride, S - 1)
+    frac = jnp.clip(clock / law.duration[k], 0.0, 1.0)
+    planned = _row_at(law.reference[k], frac)[0]
+    error = jnp.concatenate([wrap_angle(q - planned[:N]), dq - planned[N:]])
+    return jb.knot_torque(law.torque[k], frac) - _row_at(law.gain[k], frac)[0] @ error
+
+
+_torques = jax.jit(lambda law, q, dq, stride, clock: law.motor_torques(q, dq, stride, clock))
+
+
+@given(st.integers(0, 2**32 - 1))
+def test_retime_zero_is_the_clock_law_bit_for_bit(law, seed):
+    """Any state, far off the plan or on it, any stride and clock: ``retime=0`` gives the clock
+    law's torques exactly (every shipped plan's result stays what it was)."""
+    rng = np.random.default_rng(seed)
+    q, dq = rng.normal(scale=3.0, size=N), rng.normal(scale=10.0, size=N)
+    stride, clock = rng.integers(0, 4), rng.uniform(-0.2, 2.0)
+    args = (jnp.asarray(q), jnp.asarray(dq), jnp.int32(stride), jnp.asarray(clock))
+    assert law.retime == 0.0
+    np.testing.assert_array_equal(_torques(law, *args), jax.jit(_clock_only)(law, *args))
+
+
+@pytest.fixture(scope="module")
+def line_law(law):
+    """The law of a plan whose planned states run on a straight line, ``x(frac) = a + b frac``."""
+    rng = np.random.default_rng(3)
+    a, b = rng.uniform(-0.5, 0.5, size=(S, 1, 2 * N)), rng.uniform(-1.0, 1.0, size=(S, 1, 2 * N))
+    line = a + b * np.linspace(0.0, 1.0, R)[None, :, None]
+    return dataclasses.replace(law, reference=jnp.asarray(line), retime=1.0), a[:, 0], b[:, 0]
+
+
+@pytest.mark.parametrize(
+    "retime, shift, read", [(1.0, 0.06, 0.06), (1.0, -0.08, -0.08), (0.5, 0.06, 0.03), (1.0, 0.3, MAX_SHIFT)]
+)
+def test_retimed_law_reads_the_plan_where_the_state_is(line_law, retime, shift, read):
+    """The state on the planned line ``shift`` of a stride ahead of its clock: the law with
+    ``retime`` reads the plan at ``retime * shift`` ahead (the nearest planned state, for 1),
+    at most ``MAX_SHIFT``; its torque is the NumPy formula's at that clock."""
+    law, a, b = line_law
+    law = dataclasses.replace(law, retime=retime)
+    stride, frac0 = 1, 0.4
+    x = a[stride] + b[stride] * (frac0 + shift)
+    clock = frac0 * float(law.duration[stride])
+    got = law.motor_torques(jnp.asarray(x[:N]), jnp.asarray(x[N:]), stride, clock)
+    expected = _expected(law, x[:N], x[N:], stride, (frac0 + read) * float(law.duration[stride]))
+    np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-10)
+    clock_law = _expected(law, x[:N], x[N:], stride, clock)
+    assert np.max(np.abs(got - clock_law)) > 1e-3  # the clock alone reads another point
+
+
+def test_retimed_law_at_a_rest_sample_is_finite_and_differentiable(law):
+    """A plan at rest (every sample alike: no direction along it) is read at the clock, and the
+    law's gradient there is finite."""
+    still = dataclasses.replace(law, reference=jnp.broadcast_to(law.reference[:, :1], law.reference.shape), retime=1.0)
+    q, dq = jnp.full(N, 0.3), jnp.full(N, -0.2)
+    clock = jnp.asarray(0.5)
+    np.testing.assert_array_equal(
+        still.motor_torques(q, dq, 0, clock), dataclasses.replace(still, retime=0.0).motor_torques(q, dq, 0, clock)
+    )
+    grads = jax.grad(lambda q, c: jnp.sum(still.motor_torques(q, dq, 0, c)), argnums=(0, 1))(q, clock)
+    assert all(np.all(np.isfinite(g)) for g in grads)
+
+
+@pytest.mark.parametrize("retime", [-0.1, 1.5, float("nan"), float("inf")])
+def test_retime_outside_0_1_is_refused(law, retime):
+    with pytest.raises(jb.InputError, match=rf"controller\.retime={retime:g} must be a finite number in \[0, 1\]"):
+        dataclasses.replace(law, retime=retime).validate("controller")
+
+
 def test_plan_law_checks_its_shapes_and_the_robot(law):
     tailed = jb.paper_robot(tail=jb.Link(1.0, 0.0025, 0.5, 0.5))
     sc = jb.scenario("climb-tail-fl").replace(controller=law, tail_controller=None, robot=tailed)
@@ -86,6 +163,26 @@ def test_plan_law_round_trips_its_parameter_file(law, tmp_path):
     assert jb.controller_kind(back.controller) == "plan" and back.tail_controller is None
     for field in ("duration", "torque", "reference", "gain"):
         np.testing.assert_array_equal(getattr(back.controller, field), getattr(law, field))
+    # at retime 0 the field is left out and the file stays as old as its contents (a tailed robot's: 2)
+    doc = json.loads(open(path).read())
+    assert "retime" not in doc["controller"] and doc["version"] == 2 and back.controller.retime == 0.0
+    jb.save_params(path, sc.replace(controller=dataclasses.replace(law, retime=0.5)))
+    doc = json.loads(open(path).read())
+    assert doc["controller"]["retime"] == 0.5 and doc["version"] == 5
+    assert jb.load_params(path).controller.retime == 0.5
+    doc["version"] = 4  # a version-5 field in an older file is refused by name
+    open(path, "w").write(json.dumps(doc))
+    with pytest.raises(jb.InputError, match="controller.retime: a field of version 5 in a version-4 file"):
+        jb.load_params(path)
+    doc["version"], doc["controller"]["retime"] = 5, 2.0
+    open(path, "w").write(json.dumps(doc))
+    with pytest.raises(jb.InputError, match=r"plan.json: controller.retime=2 must be a finite number in \[0, 1\]"):
+        jb.load_params(path)
+
+
+def test_shipped_plan_files_read_with_retime_zero():
+    """The shipped plans' files have no ``retime``: they read as the clock law."""
+    assert jb.scenario("climb-plan-robust-0.6").controller.retime == 0.0
 
 
 def test_riccati_gains_are_the_batch_least_squares_optimum():

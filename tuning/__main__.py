@@ -23,6 +23,7 @@ from ._checks import (
     _check_out,
     _check_plan,
     _check_positive,
+    _check_retime,
     _check_sweep,
     _check_tracking,
     _check_walk,
@@ -192,6 +193,7 @@ def _bound_command(args) -> int:
 def _track_command(args) -> int:
     _check_counts(args, samples=2)
     _check_positive(args, "angle", "rate", "torque", "terminal")
+    _check_retime(args)
     _check_out(args)
     import jax  # noqa: PLC0415 (after argument checks)
 
@@ -207,6 +209,7 @@ def _track_command(args) -> int:
         rate=args.rate,
         torque=args.torque,
         terminal=args.terminal,
+        retime=args.retime,
         progress=not args.quiet,
     )
     _print(report, plan.track_table(report), args.json)

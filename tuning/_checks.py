@@ -4,6 +4,7 @@ anything compiles; each failure is one :class:`jaxbrach.InputError`."""
 from __future__ import annotations
 
 from jaxbrach import InputError
+from jaxbrach.control.plan import check_retime
 from jaxbrach.core.errors import (
     MAX_STEPS,
     check_integer,
@@ -154,6 +155,11 @@ def _check_tracking(option: str, samples: int, steps: int) -> None:
     check_integer(option, samples, 2, MAX_STEPS + 1)
     if steps % (samples - 1):
         raise InputError(f"{option}={samples}: samples - 1 must divide the re-solved plan's {steps:,} steps per stride")
+
+
+def _check_retime(args) -> None:
+    """``--retime``, the tracking law's re-timing by the state: a number in [0, 1]."""
+    check_retime("--retime", args.retime)
 
 
 HOLDOUT_CHUNK = 8192  # rollouts per device call of the held-out Monte Carlo (jaxbrach.run_study's default)

@@ -419,6 +419,13 @@ def build_parser(commands: dict) -> argparse.ArgumentParser:
     p.add_argument(
         "--terminal", type=float, default=TERMINAL, help="the grasp's state cost in running costs (default %(default)s)"
     )
+    p.add_argument(
+        "--retime",
+        type=float,
+        default=0.0,
+        help="0...1, the share of the step to the nearest planned state the law takes to re-time "
+        "itself by the state (0: by the clock alone; default %(default)s)",
+    )
     _outputs(p, "track", "no progress lines", "plan-tracking.json (the law) and track.json")
     p.set_defaults(func=commands["track"])
     p = _sub(

@@ -48,11 +48,14 @@ def check_nonnegative(name: str, value) -> np.ndarray:
     return _check(name, value, lambda a: ~np.isfinite(a) | (a < 0), "a finite number >= 0")
 
 
-def check_interval(name: str, value, low: float, high: float, *, text: str, closed_high: bool = False) -> np.ndarray:
-    """Open interval (low, high), or (low, high] with ``closed_high``; ``text`` spells it for the
-    message, e.g. ``"inside (-pi/2, pi/2)"``."""
+def check_interval(
+    name: str, value, low: float, high: float, *, text: str, closed_low: bool = False, closed_high: bool = False
+) -> np.ndarray:
+    """Open interval (low, high), closed at ``low`` with ``closed_low`` and at ``high`` with
+    ``closed_high``; ``text`` spells it for the message, e.g. ``"inside (-pi/2, pi/2)"``."""
+    below = np.less if closed_low else np.less_equal
     above = np.greater if closed_high else np.greater_equal
-    return _check(name, value, lambda a: ~np.isfinite(a) | (a <= low) | above(a, high), text)
+    return _check(name, value, lambda a: ~np.isfinite(a) | below(a, low) | above(a, high), text)
 
 
 def check_choice(name: str, value: str, choices) -> str:

@@ -46,6 +46,8 @@ from .params_schema import (
     _free,
     _infinite_default,
     _refuse_non_finite,
+    added_field,
+    added_version,
     package_version,
 )
 from .scenarios import Scenario
@@ -94,11 +96,13 @@ def _robot(robot: Robot) -> dict:
 def _kinded(table: dict, obj, where: str) -> dict:
     """A registered controller, tail law or world as ``{"kind": ..., field: value, ...}``: each
     dataclass field a number, or nested lists for its ``array_fields``; a field at an infinite
-    default is ``null``."""
+    default is ``null``; a field added later (``ADDED_FIELDS``) at its default is left out."""
     depth = getattr(type(obj), "array_fields", {})
     out = {"kind": kind_of(table, obj, where)}
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
+        if added_field(where, out["kind"], f.name) and _scalar(f"{where}.{f.name}", value) == f.default:
+            continue
         if depth.get(f.name):
             out[f.name] = _list(value)
         else:
@@ -157,6 +161,7 @@ def document(sc: Scenario) -> dict:
         law = sc.tail_controller
         doc["tail_controller"] = None if law is None else _kinded(TAIL_LAWS, law, "tail_controller")
         doc["tail_u_max"] = _or_null(_scalar("tail_u_max", sc.tail_u_max), math.inf)
+    doc["version"] = max(doc["version"], added_version(doc))
     return doc
 
 

@@ -21,10 +21,14 @@ from ..physics.world import WORLDS
 from ..sim.config import SimConfig
 
 SCHEMA = "jaxbrach.params"
-VERSION = 4  # a reader refuses files of a newer version; fields are only ever added with a new version
+VERSION = 5  # a reader refuses files of a newer version; fields are only ever added with a new version
 TAIL_VERSION = 2  # the tail's fields (robot.tail, tail_controller, tail_u_max) came with version 2
 ROTOR_VERSION = 3  # the elbow motor's rotor (robot.rotor) came with version 3
 SETTLE_VERSION = 4  # the settling grasp (sim.impact "settle") came with version 4
+RETIME_VERSION = 5  # the plan law's re-timing (controller.retime of kind "plan") came with version 5
+# fields a kind gained after its first version: (section, kind, field) -> that version. Absent, a
+# reader takes the field's default; at its default, a writer leaves it out (older readers read the file)
+ADDED_FIELDS = {("controller", "plan", "retime"): RETIME_VERSION}
 ROTOR = ("inertia", "gear_ratio")
 SCHEDULE = ("alpha0", "nu0", "omega")
 LINK = ("mass", "inertia", "length", "com")
@@ -157,19 +161,41 @@ def _angles(value, where):
     return tuple(float(v) for v in value)
 
 
-def _kinded_reader(table: dict, every_field: bool = False):
-    """Reader of a :func:`_kinded` record of one of ``table``'s classes: fields without a default
-    (or, with ``every_field``, all) required, ``null`` for a field whose default is infinite."""
+def added_field(section: str, kind: str, field: str) -> bool:
+    """Whether ``field`` of kind ``kind`` in ``section`` came after the kind's first version (:data:`ADDED_FIELDS`)."""
+    return (section, kind, field) in ADDED_FIELDS
+
+
+def _added_held(doc: dict) -> list[tuple[str, int]]:
+    """``(section.field, version)`` of each of the :data:`ADDED_FIELDS` that ``doc`` holds."""
+    return [
+        (f"{section}.{field}", version)
+        for (section, kind, field), version in ADDED_FIELDS.items()
+        if isinstance(doc.get(section), dict) and doc[section].get("kind") == kind and field in doc[section]
+    ]
+
+
+def added_version(doc: dict) -> int:
+    """The newest version among the :data:`ADDED_FIELDS` that ``doc`` holds (1 if none)."""
+    return max((version for _, version in _added_held(doc)), default=1)
+
+
+def _kinded_reader(table: dict, section: str, every_field: bool = False):
+    """Reader of a :func:`_kinded` record of one of ``table``'s classes in ``section``: fields
+    without a default (or, with ``every_field``, all but :data:`ADDED_FIELDS`) required, ``null``
+    for a field whose default is infinite."""
 
     def read(value, where):
-        cls = table[_kind(value, where, tuple(table))]
+        kind = _kind(value, where, tuple(table))
+        cls = table[kind]
         depth = getattr(cls, "array_fields", {})
         fields = {"kind": _required(_string)}
         for f in dataclasses.fields(cls):
             reader = _nested(depth[f.name]) if depth.get(f.name) else _number
             if _infinite_default(f):
                 reader = _nullable(reader, f.default)
-            fields[f.name] = (reader, every_field or f.default is dataclasses.MISSING)
+            every = every_field and not added_field(section, kind, f.name)
+            fields[f.name] = (reader, every or f.default is dataclasses.MISSING)
         out = _object(fields)(value, where)
         del out["kind"]
         return cls(**out)
@@ -177,9 +203,9 @@ def _kinded_reader(table: dict, every_field: bool = False):
     return read
 
 
-_controller = _kinded_reader(CONTROLLER_TYPES, every_field=True)  # a file states every gain
-_world_of = _kinded_reader(WORLDS)
-_tail_law = _kinded_reader(TAIL_LAWS, every_field=True)
+_controller = _kinded_reader(CONTROLLER_TYPES, "controller", every_field=True)  # a file states every gain
+_world_of = _kinded_reader(WORLDS, "world")
+_tail_law = _kinded_reader(TAIL_LAWS, "tail_controller", every_field=True)
 
 
 def _links(value, where):
@@ -274,6 +300,11 @@ def _check_version(doc) -> None:
             f"sim.impact: 'settle' came with version {SETTLE_VERSION}; a version-{doc['version']} file "
             f'cannot ask for it (write "version": {SETTLE_VERSION})'
         )
+    for field, version in _added_held(doc):
+        if doc["version"] < version:
+            raise InputError(
+                f'{field}: a field of version {version} in a version-{doc["version"]} file (write "version": {version})'
+            )
 
 
 class _NonFinite(float):

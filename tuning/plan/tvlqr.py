@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxbrach as jb
+from jaxbrach.control.plan import ANGLE, RATE, check_retime, error_weights
 
 from .. import _checkpoint
 from .._replay import command, replay
@@ -43,17 +44,17 @@ from .problem import (
 from .tails import with_tail
 from .walk import problem_of, source_of
 
-# Bryson's weights: the angle (rad), rate (rad/s) and torque (N m) of equal cost, the grasp's
-# state cost in running costs, and the samples per stride; chosen on the 1 kg tail's plans at
-# 0.9375 and 0.98125 rad (Monte-Carlo seed 0; docs/plans.md)
-ANGLE, RATE, TORQUE, TERMINAL, SAMPLES = 0.02, 0.2, 1.0, 1.0, 121
+# Bryson's weights: the angle (rad) and rate (rad/s) of equal cost (jaxbrach.control.plan's, which
+# a retimed law measures its distance from the plan in), the torque (N m) of equal cost, the
+# grasp's state cost in running costs, and the samples per stride; chosen on the 1 kg tail's
+# plans at 0.9375 and 0.98125 rad (Monte-Carlo seed 0; docs/plans.md)
+TORQUE, TERMINAL, SAMPLES = 1.0, 1.0, 121
 
 
 def _weights(n: int, m: int, angle: float, rate: float, torque: float):
     """``Q = diag(angle^-2 ..., rate^-2 ...)``, ``R = torque^-2 I``: the errors (rad, rad/s) and
     the torque (N m) of equal cost (Bryson's rule)."""
-    q = jnp.diag(jnp.concatenate([jnp.full(n, angle**-2.0), jnp.full(n, rate**-2.0)]))
-    return q, jnp.eye(m) / torque**2
+    return jnp.diag(error_weights(n, angle, rate)), jnp.eye(m) / torque**2
 
 
 def _linearised(problem, k, z):
@@ -127,6 +128,7 @@ def tracker(
     rate: float = RATE,
     torque: float = TORQUE,
     terminal: float = TERMINAL,
+    retime: float = 0.0,
 ) -> jb.PlanTracking:
     """The :class:`jaxbrach.PlanTracking` law of the plan ``z`` of ``problem`` solved on a member
     at ``slope`` (rad).
@@ -136,12 +138,14 @@ def tracker(
     but the last adds the next stride's cost-to-go carried back through the grasp
     (:func:`saltation`), so that the gains of one stride see what its errors cost the next.
     ``samples`` reference points per stride, ``problem.steps`` a multiple of ``samples - 1``.
+    ``retime`` (0...1): the law's re-timing by the state (:class:`jaxbrach.PlanTracking`).
     """
     if samples < 2 or problem.steps % (samples - 1):
         raise jb.InputError(f"samples={samples}: samples - 1 must divide the plan's {problem.steps} steps per stride")
     for name, value in (("angle", angle), ("rate", rate), ("torque", torque), ("terminal", terminal)):
         if not (np.isfinite(value) and value > 0):
             raise jb.InputError(f"{name}={value}: expected a positive finite number")
+    check_retime("retime", retime)
     _, n, m = body_and_size(problem)
     z = jnp.asarray(z)
     q_cost, r_cost = _weights(n, m, angle, rate, torque)
@@ -161,6 +165,7 @@ def tracker(
         torque=plan.u,
         reference=jnp.stack([paths[k][::every] for k in range(problem.strides)]),
         gain=jnp.stack([gains[k][::every] for k in range(problem.strides)]),
+        retime=retime,
     )
 
 
@@ -226,6 +231,7 @@ def track(
     rate: float = RATE,
     torque: float = TORQUE,
     terminal: float = TERMINAL,
+    retime: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Turn the solved plan ``plan_path`` (a bound's ``refined.npz``, :func:`tuning.save_plan`)
@@ -233,10 +239,12 @@ def track(
     it as the parameter file ``out/plan-tracking.json`` on the plan's slope, and replay that file
     through ``jaxbrach run --params FILE --dt DT`` at each step of :data:`REPLAY_DTS` (float32,
     as the CLI does), and once with the gains zeroed (the plan's torques alone) at 1 ms.
+    ``retime`` (0...1): the law's re-timing by the state (:class:`jaxbrach.PlanTracking`).
     Writes ``out/track.json`` (the report, also returned); ``progress``: a line on stderr per
     stage. Needs float64 (``jax_enable_x64``)."""
     if not jax.config.jax_enable_x64:
         raise jb.InputError("track needs float64: jax.config.update('jax_enable_x64', True) first")
+    check_retime("retime", retime)
     sc = jb.load_params(path)
     source = source_of(sc)
     try:
@@ -262,7 +270,8 @@ def track(
         )
     slope = float(saved["slope"])
     say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else (lambda text: None)
-    law = tracker(problem, saved["z"], slope, samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal)
+    settings = dict(samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal, retime=retime)
+    law = tracker(problem, saved["z"], slope, **settings)
     say(
         f"track: TVLQR gains of {problem.strides} strides x {problem.steps} steps, largest {float(jnp.max(jnp.abs(law.gain))):.3g}"
     )
@@ -283,11 +292,7 @@ def track(
             "python -m tuning track",
             params=path,
             plan=plan_path,
-            samples=samples,
-            angle=angle,
-            rate=rate,
-            torque=torque,
-            terminal=terminal,
+            **settings,
             plan_steps_per_stride=problem.steps,
         ),
     )
@@ -322,7 +327,7 @@ def track(
         else {f.name: float(getattr(robot.tail, f.name)) for f in dataclasses.fields(robot.tail)},
         "u_max": [float(v) for v in problem.u_max],
         "planned_durations": [float(v) for v in law.duration],
-        "settings": dict(samples=samples, angle=angle, rate=rate, torque=torque, terminal=terminal),
+        "settings": settings,
         "replays": rows,
     }
     jb.write_text(os.path.join(out, "track.json"), json.dumps(report, indent=1) + "\n")
