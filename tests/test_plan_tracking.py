@@ -64,7 +64,8 @@ def test_plan_law_is_its_formula(law, stride, clock):
 
 
 def _clock_only(law, q, dq, stride, clock):
-    """The law read at its clock alone, as it was before re-timing (the same interpolations)."""
+    """The law read at its clock alone, as it was before re-timing (its own interpolation,
+    ``_row_at``, so that the torques can agree bit for bit)."""
     k = jnp.minimum(stride, S - 1)
     frac = jnp.clip(clock / law.duration[k], 0.0, 1.0)
     planned = _row_at(law.reference[k], frac)[0]
@@ -93,7 +94,7 @@ def line_law(law):
     rng = np.random.default_rng(3)
     a, b = rng.uniform(-0.5, 0.5, size=(S, 1, 2 * N)), rng.uniform(-1.0, 1.0, size=(S, 1, 2 * N))
     line = a + b * np.linspace(0.0, 1.0, R)[None, :, None]
-    return dataclasses.replace(law, reference=jnp.asarray(line), retime=1.0), a[:, 0], b[:, 0]
+    return dataclasses.replace(law, reference=jnp.asarray(line)), a[:, 0], b[:, 0]
 
 
 @pytest.mark.parametrize(
@@ -124,7 +125,7 @@ def test_retimed_law_at_a_rest_sample_is_finite_and_differentiable(law):
     np.testing.assert_array_equal(
         still.motor_torques(q, dq, 0, clock), dataclasses.replace(still, retime=0.0).motor_torques(q, dq, 0, clock)
     )
-    grads = jax.grad(lambda q, c: jnp.sum(still.motor_torques(q, dq, 0, c)), argnums=(0, 1))(q, clock)
+    grads = jax.jit(jax.grad(lambda q, c: jnp.sum(still.motor_torques(q, dq, 0, c)), argnums=(0, 1)))(q, clock)
     assert all(np.all(np.isfinite(g)) for g in grads)
 
 
