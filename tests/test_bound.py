@@ -156,6 +156,26 @@ def test_a_margin_confirms_the_plan_turned_down(one_stride, tmp_path):
     assert float(saved["a:slope"]) == refined["slope"] and int(saved["a:steps"]) == 2 * 300
 
 
+@pytest.mark.slow
+def test_a_plan_with_margins_keeps_them(tmp_path):
+    """Solved with 0.5 N m of headroom and 2 cm of clearance, a two-link climb's first stride
+    (climb-robust-0.3's) keeps both, at the walk's step and at the finer one (the report's peaks
+    and clearances, read from the solved path), and the report records them."""
+    sc = jb.scenario("climb-robust-0.3")
+    path = str(tmp_path / "one-stride.json")
+    jb.save_params(path, dataclasses.replace(sc, config=dataclasses.replace(sc.config, target_strides=1)))
+    margins = pb.Margins(clearance=0.02, headroom=0.5)
+    report = bound(path, step=0.05, stop=0.3, refine=2, out=str(tmp_path / "b"), progress=False, margins=margins)
+    assert report["solves"][0]["largest_residual"] < pb.FEASIBLE and report["refined"]["residual_after"] < pb.FEASIBLE
+    (row,) = report["per_stride"]
+    assert 4.4 < max(row["peak_torque"]) <= 4.5 + 1e-6 and row["at_limit"] == [0.0]  # the headroom binds
+    assert row["clearance"] >= 0.02 - 1e-6
+    assert report["settings"]["margins"] == dataclasses.asdict(margins)
+    saved = np.load(tmp_path / "b" / "refined.npz", allow_pickle=False)
+    u = pb.unpack(dataclasses.replace(walk.problem_of(jb.load_params(path)), steps=600), saved["a:z"]).u
+    assert float(np.max(np.abs(u))) <= 4.5 + 1e-6  # the confirmed plan too
+
+
 def test_bound_refuses_what_it_cannot_read(tmp_path):
     """A ladder, unlimited motors and a bad step count are refused before anything compiles."""
     sc = jb.scenario("climb-tail-fl")
