@@ -38,7 +38,7 @@ def frontier_figure(doc: dict, path: str) -> str:
     top.set_ylim(-2, 102)
     top.grid(alpha=0.3)
     # the climbs sit near 100 % at the shallow end and below 30 % at the steep end
-    top.legend(fontsize=7, loc="center right")
+    top.legend(fontsize=7, loc="lower left", framealpha=0.6)  # below the gentle slopes, where no series runs
     top.set_title(f"held out: n = {s['n']}, seed {s['seed']}, {s['protocol']}", fontsize=9)
 
     rows = doc["rows"]
