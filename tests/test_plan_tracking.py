@@ -181,9 +181,11 @@ def test_plan_law_round_trips_its_parameter_file(law, tmp_path):
         jb.load_params(path)
 
 
-def test_shipped_plan_files_read_with_retime_zero():
-    """The shipped plans' files have no ``retime``: they read as the clock law."""
-    assert jb.scenario("climb-plan-robust-0.6").controller.retime == 0.0
+def test_shipped_plan_files_read_their_retime():
+    """A shipped plan's file without ``retime`` reads as the clock law; the tuned ones say 0.5."""
+    assert jb.scenario("climb-plan-0.85625").controller.retime == 0.0
+    for name in ("climb-plan-robust-0.6", "climb-plan-robust-0.8"):
+        assert jb.scenario(name).controller.retime == 0.5, name
 
 
 def test_riccati_gains_are_the_batch_least_squares_optimum():
