@@ -170,8 +170,12 @@ def _frontier_command(args) -> int:
 def _bound_command(args) -> int:
     tails = [] if args.tails == "none" else parse_tails(args.tails)
     sc = jb.load_params(args.params)  # a missing, junk or NaN-holding file: refused naming the field
-    tail_limits = [sc.tail_u_max] if sc.robot.tail is not None else [args.tail_umax or sc.u_max] if tails else []
-    _check_walk(args, min([sc.u_max] + tail_limits))
+    limits = [sc.u_max]  # the motors the walk's plans drive: the elbow's, and a tail's
+    if sc.robot.tail is not None:
+        limits.append(sc.tail_u_max)
+    elif tails:
+        limits.append(args.tail_umax or sc.u_max)
+    _check_walk(args, min(limits))
     _check_plan(args, sc.config.target_strides, sc.robot.tail is not None or bool(tails))
     _check_positive(args, "tail_umax")
     _check_out(args)

@@ -152,8 +152,7 @@ def _bound_options(p, stop: float = 1.5, descend: int = 0, refine_iters: int | N
         help="rad: confirm each steepest plan turned down by this much first, so it keeps the clearance "
         "of a steeper member (default %(default)s)",
     )
-    for option, text in MARGIN_OPTIONS.values():
-        field = option[2:].removesuffix("-margin")
+    for field, (option, text) in MARGIN_OPTIONS.items():
         unit, end = Margins.RANGES[field]
         within = "below the smallest motor limit" if end is None else f"in [0, {end:g})"
         p.add_argument(
