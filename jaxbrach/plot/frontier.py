@@ -57,14 +57,16 @@ def frontier_figure(doc: dict, path: str) -> str:
     bottom.scatter(
         x, torque, marker="_", s=200 / np.array(same), color="black", zorder=3, label="peak elbow torque at the limit"
     )
-    for xi, row, k in zip(x, rows, place):
+    # names upright above the bars, those on one slope spread wider than their bars so they do not overlap
+    spread = 0.014 * (np.array(place) - (np.array(same) - 1) / 2)
+    for xi, row in zip(np.array(slopes) + spread, rows):
         label = row["scenario"].replace("climb-", "")
-        bottom.annotate(label, (xi, 101 + 12 * k), fontsize=6, ha="center", rotation=45)
-    bottom.set_ylim(0, 135)
+        bottom.annotate(label, (xi, 103), fontsize=6, ha="center", va="bottom", rotation=90)
+    bottom.set_ylim(0, 150)
     bottom.set_xlabel("member slope (rad)")
     bottom.set_ylabel(f"% of rollouts (+ slope ±{s['slope_error']:g})")
     bottom.grid(alpha=0.3)
-    bottom.legend(fontsize=7, loc="upper center", ncol=4)
+    bottom.legend(fontsize=7, loc="center left")  # over the gentle slopes, whose bars stay low
     prov = doc.get("provenance", {})
     fig.text(
         0.01,
