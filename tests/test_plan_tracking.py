@@ -182,10 +182,12 @@ def test_plan_law_round_trips_its_parameter_file(law, tmp_path):
 
 
 def test_shipped_plan_files_read_their_retime():
-    """A shipped plan's file without ``retime`` reads as the clock law; the tuned ones say 0.5."""
+    """A shipped plan's file without ``retime`` reads as the clock law; the tuned ones carry the
+    value each was shipped with."""
     assert jb.scenario("climb-plan-0.85625").controller.retime == 0.0
-    for name in ("climb-plan-robust-0.6", "climb-plan-robust-0.8"):
-        assert jb.scenario(name).controller.retime == 0.5, name
+    shipped = {"climb-plan-robust-0.5": 0.875, "climb-plan-robust-0.6": 0.5, "climb-plan-robust-0.8": 0.875}
+    for name, retime in shipped.items():
+        assert jb.scenario(name).controller.retime == retime, name
 
 
 def test_riccati_gains_are_the_batch_least_squares_optimum():

@@ -30,7 +30,10 @@ LIMITS = {
 # the shipped climbs, each with its robot and law (the figure's series)
 SHIPPED = (
     *((f"climb-robust-{s}", "two links", "robust oscillator law") for s in ("0.1", "0.2", "0.3", "0.4", "0.5")),
-    *((f"climb-plan-robust-{s}", "two links", "tracked plan, tuned over perturbed robots") for s in ("0.6", "0.8")),
+    *(
+        (f"climb-plan-robust-{s}", "two links", "tracked plan, tuned over perturbed robots")
+        for s in ("0.5", "0.6", "0.8")
+    ),
     ("climb-plan-0.85625", "two links", "tracked plan (TVLQR)"),
     ("climb-tail-fl", "tail 0.3 kg x 0.5 m", "oscillator law, phase-locked tail"),
     ("climb-plan-tail-0.9875", "tail 1 kg x 0.5 m", "tracked plan (TVLQR)"),
