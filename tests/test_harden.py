@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import jaxbrach as jb
+import tuning
 from tuning.__main__ import main as tuning_main
 from tuning._harden import Hardening, closed_loop, harden
 
@@ -84,6 +85,35 @@ def test_the_file_is_the_tuned_law_and_its_study_holds_it_out(es_report, retimed
     study = jb.Study(scenario=tuned, n=4, seed=SMALL.holdout_seed, design="random", axes=jb.parse_axes(SMALL.robust))
     (tally,) = jb.run_study(study, progress=False, share_compile=True).tallies["plan"]
     assert tally.successes == r["heldout"]["successes"]
+
+
+def test_a_delay_among_the_draws_gets_the_studys_buffer(plan_file):
+    """The config a tuner's rollouts of delayed draws need keeps the buffer the Monte-Carlo study
+    keeps for the same axes; without a delay the config is left as it is."""
+    sc = jb.load_params(plan_file)
+    config, delayed = sc.config, jb.parse_axes("q0=0.016,delay=0.04")
+    buffered = jb.draw_config(config, delayed)
+    assert buffered.max_delay_steps == round(0.04 / config.dt) + 1 == 21
+    assert buffered.max_delay_steps == jb.Study(scenario=sc, axes=delayed).config.max_delay_steps
+    assert jb.draw_config(config, jb.parse_axes("q0=0.016")) is config
+    task = tuning.Task(space=tuning.space("fl", 2), strides=2, duration=3.2, u_max=5.0, dt=0.004, robust=delayed)
+    assert task.config().max_delay_steps == round(0.04 / 0.004) + 1  # the robust sweep's rollouts too
+
+
+@pytest.mark.slow
+def test_the_tuners_rollouts_of_delayed_draws_are_the_studys(plan_file, tmp_path):
+    """With a delay among its perturbations, harden's own rollouts of its held-out draws (the
+    curve's start) climb as many as the Monte-Carlo study of the same draws (the held-out
+    figure); in the scenario's own config (no buffer) the delay would not act, and fewer fail."""
+    delayed = dataclasses.replace(SMALL, robust="q0=0.016,delay=0.1", curve=16, holdout=16)
+    report = harden(plan_file, delayed, out=str(tmp_path), methods=("es",), progress=False)
+    climbed = report["start"]["heldout"]["successes"]
+    assert round(report["start"]["curve"] * 16) == climbed
+    sc, axes = jb.load_params(plan_file), jb.parse_axes(delayed.robust)
+    draws = jb.draw_batch(sc, axes, 16, delayed.holdout_seed)
+    summaries, _, zero = closed_loop(sc, draws)
+    unbuffered = summaries(zero, draws, sc.config)
+    assert int(np.sum(unbuffered.success)) != climbed  # these draws tell a delay from none
 
 
 def test_cli_refuses_bad_options_before_any_work(plan_file, tmp_path, capsys):

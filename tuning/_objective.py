@@ -89,13 +89,14 @@ class Task:
     max_swings: int | None = 1
 
     def config(self, smooth: bool | None = None) -> jb.SimConfig:
-        return jb.SimConfig(
+        config = jb.SimConfig(
             dt=self.dt,
             duration=self.duration,
             target_strides=self.strides,
             smooth_limit=self.smooth_limit if smooth is None else smooth,
             max_swings=self.max_swings,
         ).validate()
+        return jb.draw_config(config, self.robust)  # a robust delay axis needs its buffer
 
     @property
     def feedback(self) -> bool:

@@ -65,10 +65,11 @@ stride target are the study's scenario's for all of them. A study of a :class:`S
 (e.g. a parameter file) runs its own controller, oscillator and stride feedback only.
 
 :func:`draw_batch` and :func:`apply_draw` give the same draws and parameters to other code (a
-tuner scoring candidates on the study's perturbations).
+tuner scoring candidates on the study's perturbations), :func:`draw_config` the config their
+rollouts need (a sensing delay's buffer).
 """
 
-from .draws import Draw, apply_draw, draw, draw_batch, draws, sim_params
+from .draws import Draw, apply_draw, draw, draw_batch, draw_config, draws, sim_params
 from .runner import run_study
 from .scores import StudyResult, Tally, wilson
 from .study import (
@@ -83,6 +84,7 @@ from .study import (
     ROTOR_GEAR_RATIO,
     SHIFT_AXES,
     Study,
+    delay_buffer,
     parse_axes,
     study_controllers,
     validate_study,
@@ -105,7 +107,9 @@ __all__ = [
     "Tally",
     "apply_draw",
     "draw",
+    "delay_buffer",
     "draw_batch",
+    "draw_config",
     "draws",
     "parse_axes",
     "run_study",

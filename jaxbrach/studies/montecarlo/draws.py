@@ -16,7 +16,7 @@ from ...io.scenarios import Scenario
 from ...physics.body import body_of
 from ...physics.robot import Link, Robot, Rotor
 from ...physics.world import Ladder, Member
-from ...sim.config import SimParams
+from ...sim.config import SimConfig, SimParams
 from ...sim.disturbance import Disturbance, Pulses
 from .study import (
     _DISTURBANCE_AXES,
@@ -34,6 +34,7 @@ from .study import (
     SHIFT_AXES,
     TAIL_STREAM,
     Study,
+    delay_buffer,
     study_controllers,
     validate_study,
 )
@@ -265,13 +266,22 @@ def draw_batch(scenario: str | Scenario, axes: tuple, n: int, seed: int) -> Draw
     Every leaf has a leading axis ``n``; draw ``i`` is the one the study's rollout ``i`` runs
     (:func:`draw` of the same key and sizes, the same compiled function as :func:`draws`).
     ``axes`` as :func:`parse_axes` gives them (``()``: the nominal scenario). Validated eagerly
-    (:class:`InputError`). Score a candidate ``params`` on them with :func:`apply_draw`::
+    (:class:`InputError`). Score a candidate ``params`` on them with :func:`apply_draw`, in the
+    config :func:`draw_config` sizes for them (a delay needs its buffer)::
 
+        config = draw_config(sc.config, axes)
         jax.vmap(lambda d: rollout(config, apply_draw(params, d), d.q0))(draw_batch(sc, axes, n, seed))
     """
     study = Study(scenario=scenario, design="random", axes=axes, n=n, seed=seed)
     validate_study(study)
     return _validated_draws(study, np.arange(study.n))
+
+
+def draw_config(config: SimConfig, axes: tuple) -> SimConfig:
+    """``config`` with the sensing-delay buffer the draws of ``axes`` need (:func:`delay_buffer`,
+    the study's own rule); ``config`` itself where it keeps enough."""
+    need = delay_buffer(axes, config.dt)
+    return config if config.max_delay_steps >= need else dataclasses.replace(config, max_delay_steps=need)
 
 
 def _validated_draws(study: Study, indices) -> Draw:

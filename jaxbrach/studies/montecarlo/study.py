@@ -168,9 +168,7 @@ class Study:
         )
 
     def _delay_buffer(self) -> int:
-        dt = self.base.config.dt if self.dt is None else float(self.dt)
-        largest = max([s for a, sizes in self.axes if a == "delay" for s in sizes], default=0.0)
-        return int(round(largest / dt)) + 1 if largest > 0 else 0  # +1: the current sample too
+        return delay_buffer(self.axes, self.base.config.dt if self.dt is None else float(self.dt))
 
     @property
     def active(self) -> frozenset:
@@ -209,6 +207,15 @@ class Study:
     def validate(self) -> Study:
         validate_study(self)
         return self
+
+
+def delay_buffer(axes: tuple, dt: float) -> int:
+    """``SimConfig.max_delay_steps`` for ``axes`` (as :func:`parse_axes` gives them) at step ``dt``:
+    the largest sensing delay in steps, plus the current sample; 0 without a delay axis. A
+    rollout whose config keeps no buffer reads its sensors undelayed, one too short the wrong
+    samples."""
+    largest = max([s for a, sizes in axes if a == "delay" for s in sizes], default=0.0)
+    return int(round(largest / dt)) + 1 if largest > 0 else 0
 
 
 def parse_axes(spec: str, design: str = "random") -> tuple:
