@@ -185,7 +185,12 @@ def test_shipped_plan_files_read_their_retime():
     """A shipped plan's file without ``retime`` reads as the clock law; the tuned ones carry the
     value each was shipped with."""
     assert jb.scenario("climb-plan-0.85625").controller.retime == 0.0
-    shipped = {"climb-plan-robust-0.5": 0.875, "climb-plan-robust-0.6": 0.5, "climb-plan-robust-0.8": 0.875, "climb-plan-robust-tail-0.9": 0.9375}
+    shipped = {
+        "climb-plan-robust-0.5": 0.875,
+        "climb-plan-robust-0.6": 0.5,
+        "climb-plan-robust-0.8": 0.875,
+        "climb-plan-robust-tail-0.9": 0.9375,
+    }
     for name, retime in shipped.items():
         assert jb.scenario(name).controller.retime == retime, name
 
