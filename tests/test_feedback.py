@@ -169,6 +169,7 @@ def _move_schedule(p, e):
 DIRECTIONS = {"gain[0,0,0]": _move_gain, "reference[1,2]": _move_reference, "nu0[1]": _move_schedule}
 
 
+@pytest.mark.slow
 def test_derivatives_match_central_differences():
     """d(grasp times, stride lengths)/d(gain entry, reference entry, schedule entry), forward mode,
     against central differences at two steps (1e-6 and 2e-6)."""

@@ -398,6 +398,7 @@ def climbs(climb_fl_runs):
     return climb_fl_runs
 
 
+@pytest.mark.slow
 def test_float32_agrees_with_float64_on_grasp_times(climbs):
     f64, f32 = climbs(), climbs(dtype="float32")
     swing, climb = RUNS

@@ -24,6 +24,7 @@ def _tailed(params, tail=TAIL, law=LAW, **robot_changes):
     return dataclasses.replace(params, robot=robot, tail_controller=law, tail_u_max=5.0)
 
 
+@pytest.mark.slow
 def test_a_free_rotor_tail_leaves_the_two_link_rollout_unchanged():
     # a massless tail is a rotor at the elbow; without torque or friction it does not act on the
     # arm, in flight or in the impact (tests/test_tail.py), so the hybrid rollout is the seed's
