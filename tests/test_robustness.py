@@ -188,14 +188,14 @@ def test_the_opt_in_slope_criterion_draws_the_member_and_leaves_the_card_alone()
         rb.robustness_study("climb-fl", criteria=("slopes",), **SIZES)
 
 
-def test_a_tailed_robot_is_refused_before_compiling():
-    """The sampled-data path (noise, delay, impulses, actuator, pulses) and the rotor are the
-    two-link robot's: a tailed scenario's card, and its study of such an axis, are refused."""
-    with pytest.raises(jb.InputError, match="climb-tail-fl has a tail: the scorecard"):
-        rb.robustness_study("climb-tail-fl", **SIZES)
-    for axis in ("noise", "delay", "impulse", "torque_noise"):
-        with pytest.raises(jb.InputError, match=f"{axis}=0.01: the sampled-data controller .* has a tail"):
-            mc.validate_study(jb.Study(scenario="climb-tail-fl", n=1, design="random", axes=((axis, (0.01,)),)))
+def test_a_tailed_robots_card_has_every_criterion_but_the_rotor():
+    """A rotor is modelled on the two-link robot only: a tailed scenario's card leaves its level
+    out of the model criterion, and keeps every other criterion and level of the two-link card."""
+    tailed = {(lv.criterion, lv.axis, lv.size) for lv in rb.robustness_study("climb-tail-fl", **SIZES)[1]}
+    two = {(lv.criterion, lv.axis, lv.size) for lv in rb.robustness_study("climb-fl", **SIZES)[1]}
+    assert {a for _, a, _ in two - tailed} == {"rotor"} and tailed < two
+    for axis in ("noise", "delay", "impulse", "torque_noise", "response", "pulses"):
+        mc.validate_study(jb.Study(scenario="climb-tail-fl", n=1, design="random", axes=((axis, (0.01,)),)))
 
 
 def test_drawn_pulses_follow_the_protocol(card):

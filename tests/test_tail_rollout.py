@@ -40,6 +40,32 @@ def test_a_free_rotor_tail_leaves_the_two_link_rollout_unchanged():
     np.testing.assert_allclose(got.max_abs_torque, [float(two.max_abs_torque), 0.0])
 
 
+def test_the_sampled_data_controller_acts_on_a_tailed_robot_as_on_the_two_link_one():
+    # a massless tail without torque or friction is a free rotor (above): under the same
+    # deterministic disturbance (delay, actuator response, elbow pulses, a velocity impulse; no
+    # noise, whose draws differ in size) the tailed rollout must be the two-link one
+    sc = jb.scenario("climb-fl")
+    config = dataclasses.replace(sc.config, duration=1.0, max_delay_steps=8)
+    pulses = jb.Pulses(center=jnp.array([0.3, 0.6]), width=jnp.array([0.05, 0.08]), amplitude=jnp.array([1.5, -2.0]))
+    d = jb.Disturbance(
+        jax.random.PRNGKey(0),
+        delay_steps=6,
+        response=0.6,
+        pulses=pulses,
+        impulse_time=0.45,
+        impulse_dq=jnp.array([0.3, -0.5]),
+    )
+    rotor = jb.Link(mass=0.0, inertia=1e-3, length=0.3, com=0.15)
+    tailed = _tailed(sc.params(), tail=rotor, law=None, tail_viscous=0.0, tail_coulomb=0.0)
+    two = jb.simulate(config, dataclasses.replace(sc.params(), disturbance=d), np.array(sc.q0))
+    got = jb.simulate(config, dataclasses.replace(tailed, disturbance=d), np.array(list(sc.q0) + [0.0]))
+    undisturbed = jb.simulate(config, sc.params(), np.array(sc.q0))
+    assert np.max(np.abs(np.asarray(two.final_q) - np.asarray(undisturbed.final_q))) > 0.05  # it acts
+    np.testing.assert_allclose(got.final_q[:2], two.final_q, atol=1e-8)
+    np.testing.assert_allclose(got.final_dq[:2], two.final_dq, atol=1e-7)
+    np.testing.assert_allclose(got.max_abs_torque, [float(two.max_abs_torque), 0.0], atol=1e-9)
+
+
 def test_feedback_linearization_compensates_the_tail_torque():
     # started on the oscillator (theta = alpha, theta' = alpha'), x' = -lam2 x keeps theta on it
     # whatever the tail does, if and only if the elbow law inverts the tailed model correctly
@@ -128,10 +154,6 @@ def test_tailed_inputs_validated_before_compiling():
         jb.simulate(sc.config, dataclasses.replace(params, tail_controller=bad), np.zeros(3))
     with pytest.raises(jb.InputError, match="tail_u_max=0"):
         jb.simulate(sc.config, dataclasses.replace(params, tail_u_max=0.0), np.zeros(3))
-    with pytest.raises(jb.InputError, match="disturbance: .* not supported for a robot with a tail"):
-        jb.simulate(
-            sc.config, dataclasses.replace(params, disturbance=jb.Disturbance(key=jax.random.PRNGKey(0))), np.zeros(3)
-        )
 
 
 @pytest.mark.slow

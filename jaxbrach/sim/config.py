@@ -287,8 +287,6 @@ def validate(config: SimConfig, params: SimParams, q0=None, dq0=None) -> None:
                 "(jaxbrach.paper_robot(tail=jaxbrach.Link(...))) or drop the tail law"
             )
         validate_tail_law(params.tail_controller)
-    if tailed and params.disturbance is not None:
-        raise InputError("disturbance: sensing noise, delay and pulses are not supported for a robot with a tail yet")
     if tailed and params.feedback is not None:
         raise InputError("feedback: stride feedback is not supported for a robot with a tail yet")
     if is_concrete(params.tail_u_max):

@@ -87,18 +87,24 @@ def actuate(d: Disturbance, previous, commanded):
     return previous + d.response * (commanded - previous)
 
 
-def measure(d: Disturbance, step, q, dq):
-    """Noisy measurement of ``(q, dq)`` and the torque-noise sample for grid step ``step``."""
+def measure(d: Disturbance, step, q, dq, motors: int = 1):
+    """Noisy measurement of ``(q, dq)`` (``n`` coordinates each) and the torque-noise sample for
+    grid step ``step``: a scalar with one motor, shape ``(motors,)`` with several (one draw of
+    ``2 n + motors`` normals, so the two-link robot's noise is what it always was)."""
+    n = q.shape[-1]
     key = jax.random.fold_in(d.key, step)
-    noise = jax.random.normal(key, (5,), q.dtype)
-    return q + d.q_std * noise[0:2], dq + d.dq_std * noise[2:4], d.tau_std * noise[4]
+    noise = jax.random.normal(key, (2 * n + motors,), q.dtype)
+    tau = noise[2 * n] if motors == 1 else noise[2 * n :]
+    return q + d.q_std * noise[:n], dq + d.dq_std * noise[n : 2 * n], d.tau_std * tau
 
 
 def impulse(d: Disturbance, step, dt, dq):
-    """``dq`` after the impulse, applied at the end of the step that contains ``impulse_time``."""
+    """``dq`` after the impulse, applied at the end of the step that contains ``impulse_time``
+    (to the two links' joints; a tail's joint gets none)."""
     t0 = step.astype(dq.dtype) * dt
     hit = (t0 < d.impulse_time) & (d.impulse_time <= t0 + dt)
-    return jnp.where(hit, dq + d.impulse_dq, dq)
+    jump = jnp.pad(d.impulse_dq, (0, dq.shape[-1] - d.impulse_dq.shape[-1]))
+    return jnp.where(hit, dq + jump, dq)
 
 
 def validate_disturbance(d: Disturbance | None, max_delay_steps: int, name: str = "disturbance"):

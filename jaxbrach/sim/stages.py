@@ -288,21 +288,35 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
 
     else:  # sampled-data controller: one delayed, noisy measurement per step, torque held
         d = params.disturbance
+        n = body.coordinates
         if config.max_delay_steps > 0:  # the delay acts on the true state, the noise after it
             size = config.delay_buffer
             history = history.at[s.step % size].set(jnp.concatenate([s.q, s.dq]))
             delayed = history[(s.step - jnp.minimum(d.delay_steps, s.step)) % size]
-            q_m, dq_m, tau_noise = measure(d, s.step, delayed[:2], delayed[2:])
+            q_m, dq_m, tau_noise = measure(d, s.step, delayed[:n], delayed[n:], body.motors)
         else:
-            q_m, dq_m, tau_noise = measure(d, s.step, s.q, s.dq)
+            q_m, dq_m, tau_noise = measure(d, s.step, s.q, s.dq, body.motors)
         mode = s.mode if switch is None else switch(s.mode, q_m, dq_m)
         held = body.terms(c if c_model is None else c_model, q_m, dq_m)
         # the limited command through the actuator, then the motor's noise, then the limit
-        # (the order of double_pendulum's Simulator.get_real_applied_u)
+        # (the order of double_pendulum's Simulator.get_real_applied_u), each motor its own
         commanded = motors(held, q_m, dq_m, clock0, None if switch is None else mode)
-        tau_held = limit_torque(actuate(d, s.tau, commanded) + tau_noise, params.u_max, config.smooth_limit)
-        # external pulses act on the plant beside the motor: not limited, not in the recorded torque
-        tau_plant = tau_held if d.pulses is None else tau_held + pulse_torque(d.pulses, s.step.astype(h.dtype) * dt)
+        applied = actuate(d, s.tau, commanded) + tau_noise
+        if body.motors == 1:
+            tau_held = limit_torque(applied, params.u_max, config.smooth_limit)
+        else:
+            tau_held = jnp.stack(
+                [
+                    limit_torque(applied[0], params.u_max, config.smooth_limit),
+                    limit_torque(applied[1], params.tail_u_max, config.smooth_limit),
+                ]
+            )
+        # external pulses act on the elbow beside the motor: not limited, not in the recorded torque
+        if d.pulses is None:
+            tau_plant = tau_held
+        else:
+            pulse = pulse_torque(d.pulses, s.step.astype(h.dtype) * dt)
+            tau_plant = tau_held + pulse if body.motors == 1 else tau_held.at[0].add(pulse)
 
         def field(y, frac):
             q, dq = y

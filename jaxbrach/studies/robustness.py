@@ -9,7 +9,9 @@ differs from the acrobot protocol):
                          parameters (:data:`LEADERBOARD_MODEL`) at their grids: rotor inertia
                          0 .. 1e-4 kg m^2, COMs, inertias and the swinging link's mass at
                          factors 0.75 .. 1.25 (the nominal among them), viscous friction
-                         shifted by -0.1 .. 0.1 N m s/rad and Coulomb by -0.2 .. 0.2 N m.
+                         shifted by -0.1 .. 0.1 N m s/rad and Coulomb by -0.2 .. 0.2 N m
+                         (a tailed robot's: the nine without the rotor, which is modelled on
+                         the two-link robot only).
                          ``relative``: factors 0.75 .. 1.25 of each link's mass, inertia and
                          COM and of the four friction coefficients, and friction 0.
     ``velocity_noise``   Gaussian noise on the measured joint velocities, std 0 .. 0.5 rad/s.
@@ -119,6 +121,8 @@ def _model_levels(robot, levels: int, form: str) -> list[_Level]:
     else:
         sweeps = [(axis, axis) for axis in LINK_AXES + FRICTION_AXES]
     for par, axis in sweeps:
+        if axis == "rotor" and robot.tail is not None:
+            continue  # a rotor is modelled on the two-link robot only: a tailed robot's card leaves it out
         if axis == "rotor":
             values = sizes = np.linspace(0.0, ROTOR_LEVELS, levels)
         elif axis.endswith("_shift"):
@@ -194,11 +198,6 @@ def robustness_study(
     if controllers is not None:
         controllers = tuple(controllers)
     sc = scenario if isinstance(scenario, Scenario) else named(scenario)  # an unknown name raises
-    if sc.robot.tail is not None:
-        raise InputError(
-            f"scenario {sc.name} has a tail: the scorecard's sampled-data controller (noise, delay, actuator "
-            "response, pulses) and rotor are modelled on the two-link robot only"
-        )
     chosen = _levels(sc, criteria, levels, repeats, perturbation_runs, form)
     # every disturbance axis is in the study whatever the criteria, so every rollout runs the same
     # sampled-data controller (and actuator, delay buffer, pulses) and a level's result does not

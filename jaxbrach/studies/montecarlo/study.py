@@ -340,11 +340,6 @@ def _check_size(study: Study, axis: str, s) -> None:
             raise InputError(f"pulse_window={w!r} s must be in (0, duration={study.config.duration:g}] s")
     if axis == "rotor" and sc.robot.tail is not None:
         raise InputError(f"rotor={s:g}: a rotor is modelled on the two-link robot only; {sc.name} has a tail")
-    if axis in _DISTURBANCE_AXES and sc.robot.tail is not None:
-        raise InputError(
-            f"{axis}={s:g}: the sampled-data controller (noise, delay, impulses, actuator response, pulses) "
-            f"is modelled on the two-link robot only; {sc.name} has a tail"
-        )
     limits = {"mass": 1.0, "inertia": 1.0, "torque": 1.0, "capture": 1.0}
     if axis in limits and s >= limits[axis]:
         raise InputError(f"{axis}={s:g} must be < 1 (a {s:.0%} error makes the value <= 0)")
