@@ -3,6 +3,8 @@
     python benchmarks/acromonk_checks.py torque-lag          # measured against commanded torque, per log
     python benchmarks/acromonk_checks.py lag-replay DIR      # a lag on the replayed torque, identified robot of DIR
     python benchmarks/acromonk_checks.py fit VARIANT         # the fit with one change (VARIANTS), held-out errors
+    python benchmarks/acromonk_checks.py oracle              # the model fitted to the held-out logs themselves
+    python benchmarks/acromonk_checks.py rest-offsets DIR    # the single manoeuvres' shoulder reading at rest
 
 DIR is ``jaxbrach identify --out DIR``'s folder (its report.json holds the identified parameters).
 Runs in float64 on the CPU; a fit takes 1-3 minutes on 2 shared cores.
@@ -125,16 +127,75 @@ def fit_variant(variant):
         )
 
 
+SINGLE = ("ZF_pd_1x", "ZB_tvlqr_1x", "ZB_pd_1x", "ZF_tvlqr_1x")  # the logs that start hanging at rest, elbow at 0
+
+
+def rest_offsets(folder):
+    """Each single manoeuvre's first row (the robot hanging at rest from hook 1, elbow at 0), and
+    the identified robot's errors at 0.5 s on the held-out ones with the shoulder offset taken
+    from that row instead of the fitted one (the model's rest pose there is theta1 = 0)."""
+    with open(f"{folder}/report.json") as fh:
+        p = idf.physical(_z_of(json.load(fh)["parameters"]))
+    fitted = np.asarray(p.offsets)
+    for name in SINGLE:
+        log = acromonk_log(name)
+        rest = float(log.shoulder[0])
+        print(
+            f"{name:12s} first row: shoulder {rest:+.4f} rad, elbow {log.elbow[0]:+.4f} rad, "
+            f"rates {log.shoulder_rate[0]:+.3f}, {log.elbow_rate[0]:+.3f} rad/s"
+        )
+        if name not in idf.HELD_OUT:
+            continue
+        for label, offsets in (("fitted offsets", fitted), ("shoulder offset at rest", np.array([rest, fitted[1]]))):
+            d = idf.horizon_errors(p.robot, offsets, {name: idf.HELD_OUT[name]})[name]["0.5"]
+            print(
+                f"    {label:24s} {offsets[0]:+.4f}: 0.5 s elbow / shoulder {d['elbow_rms']:.3f} / {d['shoulder_rms']:.3f}"
+            )
+
+
+def oracle():
+    """The model fitted to the logs it is then scored on: every training and held-out stride at once
+    (with the fit's prior, then without), and each held-out log alone without the prior. The
+    held-out errors at 0.5 s say what one parameter vector of this model can reach on these logs
+    at best, and the per-log vectors how far the logs disagree."""
+    everything = {
+        log: tuple(sorted({*idf.TRAIN.get(log, ()), *idf.HELD_OUT.get(log, ())}))
+        for log in {**idf.TRAIN, **idf.HELD_OUT}
+    }
+    runs = [
+        ("all strides, the fit's prior", everything, idf.PRIOR, 100),
+        ("all strides, no prior", everything, 0.0, 200),
+    ]
+    runs += [(f"{log} alone, no prior", {log: strides}, 0.0, 200) for log, strides in idf.HELD_OUT.items()]
+    shown = ("mass0", "mass1", "inertia0", "inertia1", "elbow_coulomb", "shoulder_offset", "elbow_offset")
+    for label, split, prior, steps in runs:
+        f = idf.fit(train=split, max_steps=steps, prior=prior)
+        values = idf.values(f.physical)
+        print(
+            f"{label}: {f.steps} steps, loss {f.loss_end:.5f}, {f.seconds:.0f} s; "
+            + ", ".join(f"{k} {float(values[k]):.4g}" for k in shown)
+        )
+        scored = idf.HELD_OUT if len(split) > 1 else split
+        for log, d in idf.horizon_errors(f.physical.robot, f.physical.offsets, scored).items():
+            print(f"    {log:12s} 0.5 s elbow / shoulder {d['0.5']['elbow_rms']:.3f} / {d['0.5']['shoulder_rms']:.3f}")
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="check", required=True)
     sub.add_parser("torque-lag")
     sub.add_parser("lag-replay").add_argument("folder")
     sub.add_parser("fit").add_argument("variant", choices=sorted(VARIANTS))
+    sub.add_parser("oracle")
+    sub.add_parser("rest-offsets").add_argument("folder")
     args = parser.parse_args()
     if args.check == "torque-lag":
         torque_lag()
     elif args.check == "lag-replay":
         lag_replay(args.folder)
+    elif args.check == "oracle":
+        oracle()
+    elif args.check == "rest-offsets":
+        rest_offsets(args.folder)
     else:
         fit_variant(args.variant)

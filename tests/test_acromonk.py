@@ -167,6 +167,30 @@ def test_the_fit_loss_derivatives_equal_finite_differences():
         assert abs(float(derivative)) > 1e-6
 
 
+def test_the_reports_goals_name_each_miss_and_where_the_limits_are_shown():
+    from jaxbrach.cli.identify import report_text
+
+    def cells(e25, s25, e5, s5):
+        return {"0.25": {"elbow_rms": e25, "shoulder_rms": s25}, "0.5": {"elbow_rms": e5, "shoulder_rms": s5}}
+
+    held_out = {
+        "A": {"urdf": cells(0.3, 0.1, 0.5, 0.2), "identified": cells(0.02, 0.01, 0.05, 0.041)},
+        "B": {"urdf": cells(0.3, 0.1, 0.5, 0.2), "identified": cells(0.31, 0.01, 0.03, 0.02)},
+    }
+    g = idf.goal_checks(held_out, seconds=130.0)
+    a, b = g["held_out"]["A"], g["held_out"]["B"]
+    assert a["elbow_rms"]["met"] and not a["shoulder_rms"]["met"]  # 0.05 meets its goal, 0.041 misses 0.04
+    assert b["elbow_rms"]["met"] and b["shoulder_rms"]["met"]
+    assert not g["all_met"] and not g["fit_within_goal"] and "What limits it" in idf.LIMITS
+    assert not g["identified_better_everywhere"]  # B's elbow at 0.25 s: 0.31 against the URDF's 0.3
+    report = {"horizons": ["0.25", "0.5"], "held_out": held_out, "train": {}, "goals": g, "seconds": 130.0}
+    report |= {"parameters": {"mass0": 1.0}, "determined": {"urdf": {"mass1": 0.6}, "identified": {"mass1": 0.7}}}
+    text = report_text(report)
+    assert "elbow <= 0.05 rad met on every log" in text and "shoulder <= 0.04 rad missed on A (0.041)" in text
+    g = idf.goal_checks({"B": held_out["B"] | {"identified": cells(0.02, 0.01, 0.03, 0.02)}}, seconds=60.0)
+    assert g["all_met"] and g["identified_better_everywhere"] and g["fit_within_goal"] and g["limits"] is None
+
+
 def test_identify_refuses_an_output_folder_under_a_file(tmp_path):
     (tmp_path / "file").write_text("")
     code, _, err = call(*["identify", "--out", str(tmp_path / "file" / "out")])
@@ -185,6 +209,7 @@ def test_identify_writes_a_loadable_robot_better_than_the_urdf_on_every_held_out
         for h in idf.HORIZONS:
             for angle in ("elbow_rms", "shoulder_rms"):
                 assert robots["identified"][h][angle] < robots["urdf"][h][angle], (log, h, angle)
+    assert report["goals"]["identified_better_everywhere"] and set(report["goals"]["held_out"]) == set(idf.HELD_OUT)
     sc = jb.load_params(tmp_path / "identified.json")
     assert sc.robot.rotor is not None and sc.robot.rotor.gear_ratio == 6.0
     assert report["seconds"] < 120

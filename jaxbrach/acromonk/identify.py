@@ -33,6 +33,10 @@ REPORT_EVERY = 0.25  # s between the report's window starts
 FIT_HORIZON = 0.5  # s, the fit's windows
 FIT_EVERY = 0.1  # s between the fit's window starts
 PRIOR = 0.02  # weight of the prior per parameter (relative to one window's RMS residual in rad)
+GOAL_HORIZON = "0.5"  # s: the horizon the replay goals are set at
+GOALS = {"elbow_rms": 0.05, "shoulder_rms": 0.04}  # rad: median window RMS, every held-out log
+FIT_GOAL = 120.0  # s: the fit's goal on 2 cores
+LIMITS = "docs/acromonk.md, 'What limits it' (python benchmarks/acromonk_checks.py oracle)"
 
 # the fitted parameters: name -> (kind, scale). "log": URDF value * exp(z); "soft": scale * softplus(z)
 # (non-negative, from ~0); "shift": URDF value + scale * z
@@ -149,18 +153,18 @@ def pieces(split: dict[str, tuple[int, ...]], logs: dict[str, Log] | None = None
     return out
 
 
-def residuals(z, w: rp.Windows):
+def residuals(z, w: rp.Windows, prior: float = PRIOR):
     """The fit's residuals: every window's angle errors (rad) over the root of its sample count
-    (each window weighs alike), then the prior ``PRIOR * z``."""
+    (each window weighs alike), then the prior ``prior * z``."""
     p = physical(z)
     e = rp.errors(rp.predict(p.robot, w, p.offsets), w)
     per_window = e / jnp.sqrt(jnp.sum(w.mask, axis=1) * w.q0.shape[0])[:, None, None]
-    return jnp.concatenate([per_window.ravel(), PRIOR * z / np.sqrt(len(z))])
+    return jnp.concatenate([per_window.ravel(), prior * z / np.sqrt(len(z))])
 
 
-def loss(z, w: rp.Windows):
+def loss(z, w: rp.Windows, prior: float = PRIOR):
     """Half the sum of squared :func:`residuals` (what Levenberg-Marquardt minimises)."""
-    r = residuals(z, w)
+    r = residuals(z, w, prior)
     return 0.5 * jnp.sum(r**2)
 
 
@@ -179,24 +183,55 @@ def fit_windows(train=TRAIN, logs: dict[str, Log] | None = None) -> rp.Windows:
     return rp.make_windows(pieces(train, logs), FIT_HORIZON, FIT_EVERY)
 
 
-def fit(train=TRAIN, max_steps: int = 40, logs: dict[str, Log] | None = None) -> Fit:
-    """Fit :data:`PARAMETERS` to the training strides by Levenberg-Marquardt (optimistix)."""
+def fit(train=TRAIN, max_steps: int = 40, logs: dict[str, Log] | None = None, prior: float = PRIOR) -> Fit:
+    """Fit :data:`PARAMETERS` to the training strides by Levenberg-Marquardt (optimistix), with the
+    prior's weight ``prior`` (0: none)."""
     import optimistix as optx
 
     start = time.perf_counter()
     w = fit_windows(train, logs)
     z0 = jnp.zeros(len(PARAMETERS))
     solver = optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8)
-    sol = optx.least_squares(lambda z, _: residuals(z, w), solver, z0, max_steps=max_steps, throw=False)
+    sol = optx.least_squares(lambda z, _: residuals(z, w, prior), solver, z0, max_steps=max_steps, throw=False)
     z = np.asarray(sol.value)
     return Fit(
         z=z,
         physical=physical(z),
-        loss_start=float(loss(z0, w)),
-        loss_end=float(loss(sol.value, w)),
+        loss_start=float(loss(z0, w, prior)),
+        loss_end=float(loss(sol.value, w, prior)),
         steps=int(sol.stats["num_steps"]),
         seconds=time.perf_counter() - start,
     )
+
+
+def goal_checks(held_out: dict, seconds: float) -> dict:
+    """The report's goals against its figures: per held-out log, each angle's error at
+    :data:`GOAL_HORIZON` against :data:`GOALS`; whether the identified robot beats the URDF's on
+    every log and horizon; whether the fit took at most :data:`FIT_GOAL` s. ``held_out``: the
+    report's ``{log: {"urdf": {H: ...}, "identified": {H: ...}}}``."""
+    per_log = {
+        log: {
+            k: {"rms": robots["identified"][GOAL_HORIZON][k], "met": robots["identified"][GOAL_HORIZON][k] <= goal}
+            for k, goal in GOALS.items()
+        }
+        for log, robots in held_out.items()
+    }
+    better = all(
+        robots["identified"][h][k] < robots["urdf"][h][k]
+        for robots in held_out.values()
+        for h in robots["identified"]
+        for k in GOALS
+    )
+    met = all(c["met"] for checks in per_log.values() for c in checks.values())
+    return {
+        "horizon": GOAL_HORIZON,
+        "goals": dict(GOALS),
+        "held_out": per_log,
+        "all_met": met,
+        "identified_better_everywhere": better,
+        "fit_within_goal": seconds <= FIT_GOAL,
+        "limits": None if met else LIMITS,
+    }
 
 
 def horizon_errors(robot: Robot, offsets, split, logs: dict[str, Log] | None = None) -> dict:

@@ -52,7 +52,20 @@ def report_text(report: dict) -> str:
         f"{k} {v:.4g} (URDF {report['determined']['urdf'][k]:.4g})"
         for k, v in report["determined"]["identified"].items()
     )
-    return "\n".join(lines) + f"\n\nparameters: {params}\ndetermined: {determined}\nfit: {report['seconds']:.1f} s\n"
+    goals = report["goals"]
+    checks = []
+    for k, goal in goals["goals"].items():
+        missed = [f"{log} ({c[k]['rms']:.3f})" for log, c in goals["held_out"].items() if not c[k]["met"]]
+        checks.append(
+            f"{k.split('_')[0]} <= {goal:g} rad {'met on every log' if not missed else 'missed on ' + ', '.join(missed)}"
+        )
+    verdict = f"goals at {goals['horizon']} s, held out: " + "; ".join(checks)
+    if goals["limits"]:
+        verdict += f". What limits it: {goals['limits']}"
+    return (
+        "\n".join(lines)
+        + f"\n\n{verdict}\nparameters: {params}\ndetermined: {determined}\nfit: {report['seconds']:.1f} s\n"
+    )
 
 
 def _identify(args) -> int:
@@ -76,6 +89,7 @@ def _identify(args) -> int:
         floor = idf.noise_floor(logs)
         report[split] = {log: {label: errors[label][log] for label in robots} | {"noise": floor[log]} for log in logs}
     report |= {
+        "goals": idf.goal_checks(report["held_out"], result.seconds),
         "parameters": {k: float(v) for k, v in idf.values(fitted).items()},
         "determined": {
             label: {k: float(v) for k, v in idf.determined(physical).items()}
