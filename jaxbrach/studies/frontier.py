@@ -38,7 +38,7 @@ SHIPPED = (
     ("climb-tail-fl", "tail 0.3 kg x 0.5 m", "oscillator law, phase-locked tail"),
     ("climb-plan-tail-0.9875", "tail 1 kg x 0.5 m", "tracked plan (TVLQR)"),
     ("climb-plan-robust-tail-0.9", "tail 1 kg x 0.5 m", "tracked plan, tuned over perturbed robots"),
-    ("climb-plan-grasp-tail-0.9", "tail 1 kg x 0.5 m", "tracked plan with grasp margins"),
+    ("climb-plan-grasp-tail-0.9", "tail 1 kg x 0.5 m", "tracked plan with grasp margins, tuned over a broad family"),
 )
 
 
