@@ -241,6 +241,18 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
         alpha, dalpha, ddalpha = evaluate(s.setting, clock)
         return params.controller.torque(terms, q, dq, alpha, dalpha, ddalpha, tau_tail)
 
+    def limited(tau):
+        """Every motor's torque within its limit: the elbow's (a scalar with one motor), or
+        (elbow, tail) within the elbow's and the tail's."""
+        if body.motors == 1:
+            return limit_torque(tau, params.u_max, config.smooth_limit)
+        return jnp.stack(
+            [
+                limit_torque(tau[0], params.u_max, config.smooth_limit),
+                limit_torque(tau[1], params.tail_u_max, config.smooth_limit),
+            ]
+        )
+
     def motors(terms, q, dq, clock, mode=None):
         """The limited motor torques: the elbow's, or (elbow, tail) with the tail law first, so the
         elbow's feedback linearization compensates the tail torque the plant receives; or every
@@ -249,16 +261,9 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
         if whole_body:
             extra = {} if mode is None else {"mode": mode}
             tau = params.controller.motor_torques(q, dq, s.stride, clock, **extra)
-            if body.motors == 1:
-                return limit_torque(tau[0], params.u_max, config.smooth_limit)
-            return jnp.stack(
-                [
-                    limit_torque(tau[0], params.u_max, config.smooth_limit),
-                    limit_torque(tau[1], params.tail_u_max, config.smooth_limit),
-                ]
-            )
+            return limited(tau[0] if body.motors == 1 else tau)
         if body.motors == 1:
-            return limit_torque(control(terms, q, dq, clock), params.u_max, config.smooth_limit)
+            return limited(control(terms, q, dq, clock))
         law = params.tail_controller
         tau_tail = (
             jnp.zeros_like(q[0])
@@ -301,16 +306,7 @@ def integrate(config: SimConfig, params: SimParams, s: State, c) -> Integrated:
         # the limited command through the actuator, then the motor's noise, then the limit
         # (the order of double_pendulum's Simulator.get_real_applied_u), each motor its own
         commanded = motors(held, q_m, dq_m, clock0, None if switch is None else mode)
-        applied = actuate(d, s.tau, commanded) + tau_noise
-        if body.motors == 1:
-            tau_held = limit_torque(applied, params.u_max, config.smooth_limit)
-        else:
-            tau_held = jnp.stack(
-                [
-                    limit_torque(applied[0], params.u_max, config.smooth_limit),
-                    limit_torque(applied[1], params.tail_u_max, config.smooth_limit),
-                ]
-            )
+        tau_held = limited(actuate(d, s.tau, commanded) + tau_noise)
         # external pulses act on the elbow beside the motor: not limited, not in the recorded torque
         if d.pulses is None:
             tau_plant = tau_held
