@@ -34,6 +34,7 @@ SHIPPED = (
         (f"climb-plan-robust-{s}", "two links", "tracked plan, tuned over perturbed robots")
         for s in ("0.5", "0.6", "0.8")
     ),
+    ("climb-plan-grasp-0.6", "two links", "tracked plan with grasp margins"),
     ("climb-plan-0.85625", "two links", "tracked plan (TVLQR)"),
     ("climb-tail-fl", "tail 0.3 kg x 0.5 m", "oscillator law, phase-locked tail"),
     ("climb-plan-tail-0.9875", "tail 1 kg x 0.5 m", "tracked plan (TVLQR)"),
