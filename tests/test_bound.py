@@ -191,6 +191,8 @@ def test_bound_refuses_what_it_cannot_read(tmp_path):
     jb.save_params(good, sc)
     with pytest.raises(jb.InputError, match="multiple of"):
         bound(good, steps=301, out=str(tmp_path / "c"), progress=False)
+    with pytest.raises(jb.InputError, match="give at least one tail"):
+        bound(good, walk_two_link=False, out=str(tmp_path / "d"), progress=False)
 
 
 @pytest.mark.slow
@@ -233,6 +235,10 @@ def test_bound_command_reports_bad_input_in_one_line(tmp_path, capsys):
     assert capsys.readouterr().err == "tuning: error: --margin=-0.01 rad must be in [0, 0.2)\n"
     assert main(["bound", good, "--rate-margin", "2", "--out", str(tmp_path / "o")]) == 2
     assert capsys.readouterr().err == "tuning: error: --rate-margin=2.0 rad/s must be in [0, 2)\n"
+    assert main(["bound", good, "--tails-only", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err == (
+        "tuning: error: --tails-only walks the tails alone: give them with --tails MASSxLENGTH\n"
+    )
 
 
 @pytest.mark.slow
@@ -240,7 +246,8 @@ def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
     """``bound(..., tails=...)`` on a two-link climb's stride: the tail hung from the two-link
     plan hangs straight down below the elbow at every segment start, is carried to its mass at
     the file's slope through solved plans, walks the slope, keeps its tip below the member, and
-    a rerun resumes from the tail's checkpoint (the same report, no growth or walk again)."""
+    a rerun resumes from the tail's checkpoint (the same report, no growth or walk again); the
+    tail walked alone (the two-link robot not walked up) is the same tail."""
     sc = jb.scenario("climb-tail-fl")  # without its tail: one single-swing stride at 0.6 rad
     # Coulomb friction smoothed over 0.3 rad/s (not 0.01): a light tail's joint is stiff to RK4
     # (coulomb / (coulomb_scale * inertia), 1/s) at 300 steps per stride otherwise
@@ -288,6 +295,16 @@ def test_tails_hang_from_the_two_link_plan_grow_and_walk(tmp_path):
     assert again["tails"] == report["tails"]
     assert (tmp_path / "b" / "tails.png").stat().st_size > 0
     assert "| tail 0.04 kg x 0.5 m | 0.04 |" in bound_table(again)
+    alone = bound(path, **{**settings, "out": str(tmp_path / "alone")}, walk_two_link=False)
+
+    def untimed(entry):  # the solves' wall times differ from run to run
+        if isinstance(entry, dict):
+            return {k: untimed(v) for k, v in entry.items() if k != "seconds"}
+        return [untimed(v) for v in entry] if isinstance(entry, list) else entry
+
+    assert untimed(alone["tails"]) == untimed(report["tails"]) and alone["steepest"] is None
+    assert not (tmp_path / "alone" / "plan.npz").exists() and not (tmp_path / "alone" / "refined.npz").exists()
+    assert f"| two-link | - | not walked: solved at {slope:g} | - |" in bound_table(alone)
 
 
 @pytest.mark.slow

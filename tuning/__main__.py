@@ -178,6 +178,8 @@ def _bound_command(args) -> int:
     _check_walk(args, min(limits))
     _check_plan(args, sc.config.target_strides, sc.robot.tail is not None or bool(tails))
     _check_positive(args, "tail_umax")
+    if args.tails_only and not tails:
+        raise InputError("--tails-only walks the tails alone: give them with --tails MASSxLENGTH")
     _check_out(args)
     import jax  # noqa: PLC0415 (after argument checks)
 
@@ -189,6 +191,7 @@ def _bound_command(args) -> int:
         **_bound_settings(args),
         tails=tails,
         tail_u_max=args.tail_umax,
+        walk_two_link=not args.tails_only,
         out=args.out,
         progress=not args.quiet,
     )

@@ -398,6 +398,12 @@ def build_parser(commands: dict) -> argparse.ArgumentParser:
     p.add_argument(
         "--tail-umax", type=float, default=None, help="N m, the tails' motor limit (default: the file's elbow limit)"
     )
+    p.add_argument(
+        "--tails-only",
+        action="store_true",
+        help="with --tails: walk the tails alone; the two-link plan is solved at the file's slope, where they "
+        "hang, and not walked up (default: walk it too)",
+    )
     _outputs(p, "bound", "no progress lines", "bound.json, the plans plan.npz and refined.npz (the checkpoints)")
     p.set_defaults(func=commands["bound"])
     p = _sub(

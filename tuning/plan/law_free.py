@@ -84,6 +84,7 @@ def bound(
     refine_iters=None,
     tails=(),
     tail_u_max=None,
+    walk_two_link=True,
     out="out/bound",
     progress=True,
 ) -> dict:
@@ -103,7 +104,9 @@ def bound(
     ``HANG_SHARE`` of its mass), grown to its mass there (:func:`grow_tail`) and walked up the slope as the
     two-link robot was, its motor limited to ``tail_u_max`` (N m, default the elbow's): the bound
     against tail mass from one start. Each writes ``out/tail-MxL/plan.npz`` (its checkpoint) and
-    ``out/tail-MxL/refined.npz``.
+    ``out/tail-MxL/refined.npz``. ``walk_two_link=False`` (with ``tails`` only) walks the tails
+    alone: the two-link plan is solved at the file's slope, where they hang, and not walked up
+    (the report's ``steepest`` is then None).
 
     ``descend``: where the steepest plan does not solve again at the finer step, turn it down by
     ``min_step`` up to ``descend`` times and solve there (:func:`verify`), so ``refined.npz`` holds
@@ -131,6 +134,8 @@ def bound(
     tail_u_max = float(sc.u_max if tail_u_max is None else tail_u_max)
     if tails and sc.robot.tail is not None:
         raise jb.InputError(f"--tails are hung from a two-link plan; {path} has a tail already")
+    if not (walk_two_link or tails):
+        raise jb.InputError("walk_two_link=False walks the tails alone: give at least one tail")
     if tails and not (np.isfinite(tail_u_max) and tail_u_max > 0):
         raise jb.InputError(f"tail_u_max={tail_u_max} N m must be finite and > 0")
     slope = float(sc.world.slope)
@@ -182,38 +187,52 @@ def bound(
             ),
         )
 
-    if os.path.exists(plan_path):
-        saved, _ = _checkpoint.load(plan_path, fingerprint)
-        frontier = Frontier(float(saved["slope"]), saved["z"], [tuple(row) for row in saved["solves"]])
-        next_step, start_worst = float(saved["step"]), float(saved["start_worst"])
-        say(f"bound: resuming at {frontier.slope:g} rad (step {next_step:g})")
-    else:
-        first = start_plan()
-        frontier, next_step, start_worst = (
-            Frontier(slope, first.z, [(slope, first.worst, first.iterations, first.seconds)]),
-            step,
-            first.worst,
-        )
-        save(frontier, next_step, start_worst)
+    def walk_two() -> dict:
+        """The two-link robot walked up from the file's slope: its report entries."""
+        if os.path.exists(plan_path):
+            saved, _ = _checkpoint.load(plan_path, fingerprint)
+            frontier = Frontier(float(saved["slope"]), saved["z"], [tuple(row) for row in saved["solves"]])
+            next_step, start_worst = float(saved["step"]), float(saved["start_worst"])
+            say(f"bound: resuming at {frontier.slope:g} rad (step {next_step:g})")
+        else:
+            first = start_plan()
+            frontier, next_step, start_worst = (
+                Frontier(slope, first.z, [(slope, first.worst, first.iterations, first.seconds)]),
+                step,
+                first.worst,
+            )
+            save(frontier, next_step, start_worst)
 
-    def report_solve(at, s, ok):
-        say(
-            f"bound: {at:g} rad: {'solved' if ok else 'no plan'} (largest residual {s.worst:.2e}, "
-            f"{s.iterations} iterations, {s.seconds:.0f} s)"
-        )
+        def report_solve(at, s, ok):
+            say(
+                f"bound: {at:g} rad: {'solved' if ok else 'no plan'} (largest residual {s.worst:.2e}, "
+                f"{s.iterations} iterations, {s.seconds:.0f} s)"
+            )
 
-    frontier = steepest(
-        problem,
-        frontier.z,
-        frontier.slope,
-        step=next_step,
-        min_step=min_step,
-        stop=stop,
-        iters=iters,
-        solves=frontier.solves,
-        progress=report_solve,
-        checkpoint=lambda f, s: save(f, s, start_worst),
-    )
+        frontier = steepest(
+            problem,
+            frontier.z,
+            frontier.slope,
+            step=next_step,
+            min_step=min_step,
+            stop=stop,
+            iters=iters,
+            solves=frontier.solves,
+            progress=report_solve,
+            checkpoint=lambda f, s: save(f, s, start_worst),
+        )
+        return {
+            "steepest": frontier.slope,
+            "refined": verify(
+                problem, frontier.z, frontier.slope, save=os.path.join(out, "refined.npz"), source=source, **check
+            )._asdict(),
+            "solves": [
+                dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1))
+                for a, b, c, d in frontier.solves
+            ],
+            **describe(problem, frontier.z, frontier.slope),
+        }
+
     report = {
         "params": path,
         "robot": "two-link" if problem.robot.tail is None else "tail",
@@ -224,15 +243,8 @@ def bound(
         "u_max": [float(v) for v in problem.u_max],
         "strides": problem.strides,
         "start_slope": slope,
-        "steepest": frontier.slope,
-        "refined": verify(
-            problem, frontier.z, frontier.slope, save=os.path.join(out, "refined.npz"), source=source, **check
-        )._asdict(),
-        "solves": [
-            dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in frontier.solves
-        ],
+        **(walk_two() if walk_two_link else {"steepest": None}),
         "settings": {**settings, "descend": descend, "margin": margin, "refine_iters": check["iters"]},
-        **describe(problem, frontier.z, frontier.slope),
     }
     if tails:
         report["tails"] = [
@@ -418,22 +430,25 @@ def _tail_bound(
 
 def table(report: dict) -> str:
     """The report as Markdown: the steepest slope, and the plan's strides there."""
-    lines = [
-        f"steepest slope with {report['strides']} single-swing strides from rest, any torque history within "
-        f"{report['u_max']} N m: **{report['steepest']:g} rad** (from {report['start_slope']:g} rad)",
-        "at {refine}x the steps: largest residual {residual_before:.1e}; at {slope:g} rad solved again to "
-        "{residual_after:.1e} in {iterations} iterations, torques moved by {torque_change:.2g} N m".format(
-            **{"slope": report["steepest"], **report["refined"]}
-        ),
-        "",
-        "| stride | duration (s) | length (m) | peak torque (N m) | knots at the limit | clearance (m) |",
-        "|---|---|---|---|---|---|",
-    ]
-    for k, row in enumerate(report["per_stride"]):
-        lines.append(
-            f"| {k + 1} | {row['duration']:.3f} | {row['stride']:.3f} | {row['peak_torque']} | "
-            f"{row['at_limit']} | {row['clearance']:.4f} |"
-        )
+    walked = report["steepest"] is not None
+    lines = []
+    if walked:
+        lines += [
+            f"steepest slope with {report['strides']} single-swing strides from rest, any torque history within "
+            f"{report['u_max']} N m: **{report['steepest']:g} rad** (from {report['start_slope']:g} rad)",
+            "at {refine}x the steps: largest residual {residual_before:.1e}; at {slope:g} rad solved again to "
+            "{residual_after:.1e} in {iterations} iterations, torques moved by {torque_change:.2g} N m".format(
+                **{"slope": report["steepest"], **report["refined"]}
+            ),
+            "",
+            "| stride | duration (s) | length (m) | peak torque (N m) | knots at the limit | clearance (m) |",
+            "|---|---|---|---|---|---|",
+        ]
+        for k, row in enumerate(report["per_stride"]):
+            lines.append(
+                f"| {k + 1} | {row['duration']:.3f} | {row['stride']:.3f} | {row['peak_torque']} | "
+                f"{row['at_limit']} | {row['clearance']:.4f} |"
+            )
     if report.get("tails"):
 
         def refined(r):
@@ -445,7 +460,9 @@ def table(report: dict) -> str:
             "",
             "| robot | carried to (kg) | steepest (rad) | at the finer steps: residual -> re-solved, at |",
             "|---|---|---|---|",
-            f"| two-link | - | {report['steepest']:g} | {refined(report['refined'])} |",
+            f"| two-link | - | {report['steepest']:g} | {refined(report['refined'])} |"
+            if walked
+            else f"| two-link | - | not walked: solved at {report['start_slope']:g} | - |",
         ]
         for t in report["tails"]:
             walk = (
@@ -456,7 +473,7 @@ def table(report: dict) -> str:
             lines.append(
                 f"| tail {t['tail']['mass']:g} kg x {t['tail']['length']:g} m | {t['mass_reached']:g} | {walk} |"
             )
-    return "\n".join(lines)
+    return "\n".join(lines).strip("\n")
 
 
 def tail_figure(report: dict, path: str) -> None:
@@ -470,9 +487,8 @@ def tail_figure(report: dict, path: str) -> None:
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for length in sorted({t["tail"]["length"] for t in report["tails"]}):
         rows = sorted((t for t in report["tails"] if t["tail"]["length"] == length), key=lambda t: t["tail"]["mass"])
-        walked = [(0.0, report["steepest"])] + [
-            (t["tail"]["mass"], t["steepest"]) for t in rows if t["steepest"] is not None
-        ]
+        two_link = [] if report["steepest"] is None else [(0.0, report["steepest"])]  # not walked: no point
+        walked = two_link + [(t["tail"]["mass"], t["steepest"]) for t in rows if t["steepest"] is not None]
         (line,) = ax.plot(*zip(*walked), "o-", label=f"tail {length:g} m")
         stuck = [t["tail"]["mass"] for t in rows if t["steepest"] is None]
         if stuck:
