@@ -221,17 +221,7 @@ def bound(
             progress=report_solve,
             checkpoint=lambda f, s: save(f, s, start_worst),
         )
-        return {
-            "steepest": frontier.slope,
-            "refined": verify(
-                problem, frontier.z, frontier.slope, save=os.path.join(out, "refined.npz"), source=source, **check
-            )._asdict(),
-            "solves": [
-                dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1))
-                for a, b, c, d in frontier.solves
-            ],
-            **describe(problem, frontier.z, frontier.slope),
-        }
+        return _walked(problem, frontier, out, source, check)
 
     report = {
         "params": path,
@@ -415,16 +405,21 @@ def _tail_bound(
         ),
         checkpoint=lambda f, s: save(grown, f, s),
     )
+    return {**entry, **_walked(tailed, walk, folder, source, check)}
+
+
+def _walked(problem: Problem, walk: Frontier, folder, source, check) -> dict:
+    """A walk's report entries: its steepest slope, that plan confirmed at the finer step (written
+    to ``folder/refined.npz``), its solves and the plan's strides."""
     return {
-        **entry,
         "steepest": walk.slope,
         "refined": verify(
-            tailed, walk.z, walk.slope, save=os.path.join(folder, "refined.npz"), source=source, **check
+            problem, walk.z, walk.slope, save=os.path.join(folder, "refined.npz"), source=source, **check
         )._asdict(),
         "solves": [
             dict(slope=a, largest_residual=b, iterations=int(c), seconds=round(d, 1)) for a, b, c, d in walk.solves
         ],
-        **describe(tailed, walk.z, walk.slope),
+        **describe(problem, walk.z, walk.slope),
     }
 
 
