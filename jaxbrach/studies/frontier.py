@@ -40,7 +40,11 @@ SHIPPED = (
     ("climb-plan-tail-0.9875", "tail 1 kg x 0.5 m", "tracked plan (TVLQR)"),
     ("climb-plan-robust-tail-0.9", "tail 1 kg x 0.5 m", "tracked plan, tuned over perturbed robots"),
     ("climb-plan-grasp-tail-0.9", "tail 1 kg x 0.5 m", "tracked plan with grasp margins, tuned over a broad family"),
-    ("climb-plan-biased-tail-0.9", "tail 1 kg x 0.5 m", "tracked plan solved 0.01 rad steeper, tuned over a broad family"),
+    (
+        "climb-plan-biased-tail-0.9",
+        "tail 1 kg x 0.5 m",
+        "tracked plan solved 0.01 rad steeper, tuned over a broad family",
+    ),
 )
 
 
