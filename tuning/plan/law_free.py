@@ -484,7 +484,8 @@ def tail_figure(report: dict, path: str) -> None:
         rows = sorted((t for t in report["tails"] if t["tail"]["length"] == length), key=lambda t: t["tail"]["mass"])
         two_link = [] if report["steepest"] is None else [(0.0, report["steepest"])]  # not walked: no point
         walked = two_link + [(t["tail"]["mass"], t["steepest"]) for t in rows if t["steepest"] is not None]
-        (line,) = ax.plot(*zip(*walked), "o-", label=f"tail {length:g} m")
+        masses, slopes = zip(*walked) if walked else ((), ())  # none: the two-link robot not walked, no tail carried
+        (line,) = ax.plot(masses, slopes, "o-", label=f"tail {length:g} m")
         stuck = [t["tail"]["mass"] for t in rows if t["steepest"] is None]
         if stuck:
             ax.plot(stuck, [report["start_slope"]] * len(stuck), "o", mfc="none", color=line.get_color())
