@@ -193,6 +193,7 @@ def test_shipped_plan_files_read_their_retime():
         "climb-plan-grasp-tail-0.9": 1.0,
         "climb-plan-grasp-0.6": 0.5,
         "climb-plan-biased-tail-0.9": 1.0,
+        "climb-plan-biased-0.8": 0.875,
     }
     for name, retime in shipped.items():
         assert jb.scenario(name).controller.retime == retime, name

@@ -35,6 +35,11 @@ SHIPPED = (
         for s in ("0.5", "0.6", "0.8")
     ),
     ("climb-plan-grasp-0.6", "two links", "tracked plan with grasp margins"),
+    (
+        "climb-plan-biased-0.8",
+        "two links",
+        "tracked plan solved 0.005 rad steeper, tuned over perturbed slopes and a broad family",
+    ),
     ("climb-plan-0.85625", "two links", "tracked plan (TVLQR)"),
     ("climb-tail-fl", "tail 0.3 kg x 0.5 m", "oscillator law, phase-locked tail"),
     ("climb-plan-tail-0.9875", "tail 1 kg x 0.5 m", "tracked plan (TVLQR)"),
